@@ -1,0 +1,90 @@
+"""The closed loop of section IV as one vector field: plant (3) + LuGre (49) + faults (2, 50) + controller
+(15, 28, 29) + tracking differentiator (30), plus the running cost integrands (ISE, IAE, fuel)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from .controller import ControllerOutput, ControllerState, paper_controller
+from .faults import actual_torque, fault_regime
+from .friction import lugre
+from .gains import Gains
+from .plant import Plant, acceleration
+from .reference import reference
+from .scenario import Scenario
+
+
+class PlantState(NamedTuple):
+    """Joint angles p, velocities p' and LuGre bristle states w, each (n,)."""
+
+    p: Array
+    pdot: Array
+    w: Array
+
+
+class LoopState(NamedTuple):
+    """Everything RK4 integrates: 5n + 2 closed-loop states and the three running cost integrals
+    costs = (int ||p_e||^2, int sum |p_e,i|, int ||u||^2), kept in float64 even when the loop runs in float32."""
+
+    plant: PlantState
+    ctrl: ControllerState
+    costs: Array
+
+
+class Signals(NamedTuple):
+    """Signals at one evaluation point, recorded in trajectories and metrics."""
+
+    pd: Array
+    p_e: Array
+    alpha: Array
+    u: Array
+    u_actual: Array
+    x2: Array
+
+
+COST_NAMES = ("ise", "iae", "fuel")
+
+
+def initial_state(gains: Gains, scenario: Scenario, cost_dtype) -> LoopState:
+    """p(0), p'(0) from the scenario; w(0) = 0; z1(0) = v(0), z2(0) = 0 (NOTES.md); mu_hat(0) from the gains."""
+    p, pdot = scenario.p0, scenario.pdot0
+    pd, pd_dot = reference(jnp.zeros_like(p[0]), scenario.reference)
+    b_low = scenario.faults.b_low_before
+    out, _ = paper_controller(jnp.zeros_like(p[0]), p, pdot, pd, pd_dot, b_low,
+                              ControllerState(jnp.zeros_like(p), jnp.zeros_like(p), gains.mu_hat0), gains)
+    return LoopState(PlantState(p, pdot, jnp.zeros_like(p)),
+                     ControllerState(out.v, jnp.zeros_like(p), gains.mu_hat0.astype(p.dtype)),
+                     jnp.zeros(3, dtype=cost_dtype))
+
+
+def plant_rates(plant: Plant, state: PlantState, u_actual: Array, scenario: Scenario) -> PlantState:
+    """p'' from eq. (3) with tau = u_actual + tau_d, and the bristle rate w' of eq. (49)."""
+    w_dot, tau_d = lugre(state.pdot, state.w, scenario.friction)
+    pddot = acceleration(plant, state.p, state.pdot, u_actual + tau_d, scenario.plant)
+    return PlantState(state.pdot, pddot, w_dot)
+
+
+def cost_rates(p_e: Array, u: Array, dtype) -> Array:
+    """Integrands of ISE, IAE and fuel: (||p_e||^2, sum |p_e,i|, ||u||^2), cast to the accumulator dtype."""
+    return jnp.stack([jnp.sum(p_e ** 2), jnp.sum(jnp.abs(p_e)), jnp.sum(u ** 2)]).astype(dtype)
+
+
+def controller_signals(t: Array, plant_state: PlantState, ctrl: ControllerState, gains: Gains,
+                       scenario: Scenario, faulted: Array) -> tuple[ControllerOutput, ControllerState, Signals]:
+    """Controller output at time t for the fault regime ``faulted``, its state rates, and the recorded signals."""
+    pd, pd_dot = reference(t, scenario.reference)
+    B, u_b, b_low = fault_regime(t, scenario.faults, faulted)
+    out, rates = paper_controller(t, plant_state.p, plant_state.pdot, pd, pd_dot, b_low, ctrl, gains)
+    u_actual = actual_torque(out.u, B, u_b)
+    return out, rates, Signals(pd, out.p_e, out.alpha, out.u, u_actual, out.x2)
+
+
+def closed_loop_rates(plant: Plant, t: Array, x: LoopState, gains: Gains, scenario: Scenario,
+                      faulted: Array) -> tuple[LoopState, Signals]:
+    """dx/dt of the continuous-time closed loop, and the signals at (t, x)."""
+    out, ctrl_rates, signals = controller_signals(t, x.plant, x.ctrl, gains, scenario, faulted)
+    return (LoopState(plant_rates(plant, x.plant, signals.u_actual, scenario), ctrl_rates,
+                      cost_rates(out.p_e, out.u, x.costs.dtype)), signals)

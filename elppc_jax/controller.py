@@ -1,0 +1,82 @@
+"""The paper's adaptive fault-tolerant BLF controller: virtual control (15), control law (28), adaptive laws (29),
+with theta built from the tracking-differentiator output z2 in place of v' (eq. 30)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from .differentiator import td_rates
+from .envelope import envelope, normalised_error
+from .gains import Gains
+from .norms import safe_norm
+
+
+class ControllerState(NamedTuple):
+    """TD states z1, z2 (n,) and the adaptive estimates mu_hat = (mu1_hat, mu2_hat) (2,)."""
+
+    z1: Array
+    z2: Array
+    mu_hat: Array
+
+
+class ControllerOutput(NamedTuple):
+    """u (commanded torque, eq. 28) and the intermediate signals the metrics and plots need."""
+
+    u: Array
+    v: Array
+    x2: Array
+    alpha: Array
+    p_e: Array
+    theta: Array
+    adaptive_input: Array   # (2,) the driving terms of eq. (29)
+
+
+def barrier_factor(x1: Array) -> Array:
+    """1 / (1 - x1^2)^2, guarded: it is only evaluated inside the envelope (|x1| < 1). Outside, the simulator
+    has already stopped the scenario; the guard keeps values and gradients finite (double-where)."""
+    inside = jnp.abs(x1) < 1
+    gap = 1 - jnp.where(inside, x1, 0.0) ** 2
+    return jnp.where(inside, 1 / gap ** 2, 0.0)
+
+
+def virtual_control(p_e: Array, pd_dot: Array, alpha: Array, alpha_dot: Array, K1: Array) -> Array:
+    """v_i = -K1_i p_e,i + p_d,i' + (alpha_i'/alpha_i) p_e,i - 2 x1_i / ((1 - x1_i^2)^2 alpha_i), eq. (15)."""
+    x1 = normalised_error(p_e, alpha)
+    return -K1 * p_e + pd_dot + alpha_dot / alpha * p_e - 2 * x1 * barrier_factor(x1) / alpha
+
+
+def control_law(x2: Array, theta: Array, mu_hat: Array, K2: Array, sigma0: Array, b_low: Array) -> tuple[Array, Array]:
+    """u = -K2 x2 - x2/(4 b) - mu1 theta^2 x2/(theta ||x2|| + sigma0) - mu2 x2/(||x2|| + sigma0), eq. (28).
+
+    Also returns the driving terms of eq. (29): (theta^2 ||x2||^2/(theta ||x2|| + sigma0), ||x2||^2/(||x2|| + sigma0)).
+    """
+    nx2 = safe_norm(x2)
+    g1 = theta ** 2 / (theta * nx2 + sigma0)
+    g2 = 1 / (nx2 + sigma0)
+    u = -K2 * x2 - x2 / (4 * b_low) - mu_hat[0] * g1 * x2 - mu_hat[1] * g2 * x2
+    return u, jnp.stack([g1, g2]) * nx2 ** 2
+
+
+def adaptive_rates(mu_hat: Array, adaptive_input: Array) -> Array:
+    """mu_hat' = -mu_hat + (theta^2 ||x2||^2/(theta ||x2|| + sigma0), ||x2||^2/(||x2|| + sigma0)), eq. (29)."""
+    return -mu_hat + adaptive_input
+
+
+def paper_controller(t: Array, p: Array, pdot: Array, pd: Array, pd_dot: Array, b_low: Array,
+                     state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
+    """Commanded torque (28) and the rates of the controller's own states (29), (30).
+
+    theta = ||p'|| ||v|| + ||z2|| + 1, with the TD output z2 standing in for v' (section III-A).
+    """
+    alpha, alpha_dot = envelope(t, gains.alpha0, gains.alpha_inf, gains.gamma)
+    p_e = p - pd
+    v = virtual_control(p_e, pd_dot, alpha, alpha_dot, gains.K1)
+    x2 = pdot - v                                                             # eq. (12)
+    theta = safe_norm(pdot) * safe_norm(v) + safe_norm(state.z2) + 1
+    u, drive = control_law(x2, theta, state.mu_hat, gains.K2, gains.sigma0, b_low)
+    z1_dot, z2_dot = td_rates(state.z1, state.z2, v, gains.c0, gains.c1, gains.c2)
+    rates = ControllerState(z1_dot, z2_dot, adaptive_rates(state.mu_hat, drive))
+    return ControllerOutput(u, v, x2, alpha, p_e, theta, drive), rates

@@ -1,0 +1,120 @@
+"""Per-scenario metrics, accumulated step by step inside the scan (nothing is stored per step).
+
+Node quantities use every RK4 node (finer than the 0.01 s output grid): the envelope margin
+min_{t,i} (1 - |p_e,i| / alpha_i), the first violation time, settling times, total variation and peak of u, and
+the trust metric: the fraction of steps at which some component of x2 changes sign (0 at the paper's gains; > 0
+wherever fixed-step RK4 chatters across the near-sign terms of eq. 28 and cannot be trusted).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+SETTLING_TOLERANCES = (0.05, 0.02)
+
+
+class Metrics(NamedTuple):
+    """One row per scenario. Times are seconds; inf means "never" (no violation, never settled)."""
+
+    ise: Array                      # int ||p_e||^2 dt
+    iae: Array                      # int sum_i |p_e,i| dt
+    fuel: Array                     # int ||u||^2 dt (commanded torque, eq. 28)
+    tv_fault_window: Array          # total variation of u on [t_f, t_f + 1]
+    tv_after_window: Array          # total variation of u on [t_f + 1, T]
+    tv_total: Array                 # total variation of u on [0, T]
+    peak_u: Array                   # max_{t,i} |u_i|
+    margin: Array                   # min_{t,i} (1 - |p_e,i| / alpha_i); <= 0 means the envelope was crossed
+    violation_time: Array           # first time |p_e,i| >= alpha_i or a state turned non-finite
+    settling_time_005: Array        # last time max_i |p_e,i| > 0.05 rad
+    settling_time_002: Array        # same for 0.02 rad
+    settling_pre_fault_005: Array   # last time before t_f that max_i |p_e,i| > 0.05
+    recovery_time_005: Array        # (last time after t_f that max_i |p_e,i| > 0.05) - t_f, 0 if never
+    x2_sign_change_fraction: Array  # trust metric of the fixed-step path
+    finite: Array                   # every state stayed finite
+    violated: Array                 # the envelope was crossed or the run diverged
+
+
+METRIC_NAMES = Metrics._fields
+
+
+class MetricsCarry(NamedTuple):
+    alive: Array
+    finite: Array
+    violation_time: Array
+    margin: Array
+    peak_u: Array
+    tv: Array              # (3,) fault window, after window, total
+    u_prev: Array
+    x2_prev: Array
+    sign_changes: Array
+    last_exceed: Array     # (3,) last time above 0.05, above 0.02, above 0.05 before t_f
+    last_exceed_post: Array
+
+
+def node_margin(p_e: Array, alpha: Array) -> Array:
+    """min_i (1 - |p_e,i| / alpha_i) at one node; -inf if non-finite."""
+    m = jnp.min(1 - jnp.abs(p_e) / alpha)
+    return jnp.where(jnp.isfinite(m), m, -jnp.inf)
+
+
+def init_carry(t0: Array, p_e0: Array, alpha0: Array, u0: Array, x2_0: Array, onset: Array) -> MetricsCarry:
+    dtype = p_e0.dtype
+    inf = jnp.asarray(jnp.inf, dtype)
+    zero = jnp.zeros((), dtype)
+    err = jnp.max(jnp.abs(p_e0))
+    exceed = jnp.stack([err > SETTLING_TOLERANCES[0], err > SETTLING_TOLERANCES[1], err > SETTLING_TOLERANCES[0]])
+    return MetricsCarry(
+        alive=jnp.array(True), finite=jnp.array(True), violation_time=inf, margin=node_margin(p_e0, alpha0),
+        peak_u=jnp.max(jnp.abs(u0)), tv=jnp.zeros(3, dtype), u_prev=u0, x2_prev=x2_0,
+        sign_changes=zero, last_exceed=jnp.where(exceed, t0, zero), last_exceed_post=jnp.where(t0 >= onset, t0, -inf))
+
+
+def observe_control(m: MetricsCarry, t: Array, u: Array, x2: Array, onset: Array) -> MetricsCarry:
+    """Fold the commanded torque and x2 at node t (t > 0) into the carry (only while the run is alive)."""
+    du = jnp.sum(jnp.abs(u - m.u_prev))
+    window = jnp.stack([(t > onset) & (t <= onset + 1), t > onset + 1, jnp.array(True)])
+    changed = jnp.any(x2 * m.x2_prev < 0)
+    alive = m.alive
+    return m._replace(
+        peak_u=jnp.where(alive, jnp.maximum(m.peak_u, jnp.max(jnp.abs(u))), m.peak_u),
+        tv=jnp.where(alive & window, m.tv + du, m.tv),
+        u_prev=jnp.where(alive, u, m.u_prev), x2_prev=jnp.where(alive, x2, m.x2_prev),
+        sign_changes=m.sign_changes + jnp.where(alive & changed, 1, 0).astype(m.sign_changes.dtype))
+
+
+def observe_state(m: MetricsCarry, t: Array, p_e: Array, alpha: Array, state_finite: Array,
+                  onset: Array) -> MetricsCarry:
+    """Fold the tracking error at node t into the carry; a crossing or a non-finite state ends the run."""
+    margin = jnp.where(state_finite, node_margin(p_e, alpha), -jnp.inf)
+    bad = (margin <= 0) | ~state_finite
+    alive = m.alive
+    err = jnp.max(jnp.abs(p_e))
+    exceed = jnp.stack([err > SETTLING_TOLERANCES[0], err > SETTLING_TOLERANCES[1],
+                        (err > SETTLING_TOLERANCES[0]) & (t < onset)])
+    return m._replace(
+        alive=alive & ~bad, finite=m.finite & (~alive | state_finite),
+        violation_time=jnp.where(alive & bad, t, m.violation_time),
+        margin=jnp.where(alive, jnp.minimum(m.margin, margin), m.margin),
+        last_exceed=jnp.where(alive & exceed, t, m.last_exceed),
+        last_exceed_post=jnp.where(alive & (t >= onset) & (err > SETTLING_TOLERANCES[0]), t, m.last_exceed_post))
+
+
+def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, n_steps: int) -> Metrics:
+    """Metrics from the carry at T. A run that ended early, or whose error at T is above a tolerance, never settled."""
+    dtype = m.margin.dtype
+    inf = jnp.asarray(jnp.inf, dtype)
+    settled = [m.alive & (final_error <= tol) for tol in SETTLING_TOLERANCES]
+    recovery = jnp.where(jnp.isfinite(onset), jnp.maximum(m.last_exceed_post - onset, 0.0), 0.0)
+    return Metrics(
+        ise=costs[0], iae=costs[1], fuel=costs[2],
+        tv_fault_window=m.tv[0], tv_after_window=m.tv[1], tv_total=m.tv[2], peak_u=m.peak_u, margin=m.margin,
+        violation_time=m.violation_time,
+        settling_time_005=jnp.where(settled[0], m.last_exceed[0], inf),
+        settling_time_002=jnp.where(settled[1], m.last_exceed[1], inf),
+        settling_pre_fault_005=jnp.where(m.alive | (m.violation_time > onset), m.last_exceed[2], inf),
+        recovery_time_005=jnp.where(settled[0], recovery, inf).astype(dtype),
+        x2_sign_change_fraction=m.sign_changes / n_steps,
+        finite=m.finite, violated=~m.alive)

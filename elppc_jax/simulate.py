@@ -1,0 +1,85 @@
+"""Entry point: simulate a batch of scenarios with one set of gains (jit + vmap here, and only here)."""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .gains import Gains
+from .integrate import Trajectory, integrate_fixed_step
+from .metrics import Metrics
+from .plant import TWO_LINK, Plant
+from .scenario import Scenario
+from .sim_config import SimConfig
+from .validation import validate_inputs
+
+
+class SimResult(NamedTuple):
+    """Batched trajectories (None when not recorded) and per-scenario metrics, leading axis = scenario."""
+
+    trajectory: Optional[Trajectory]
+    metrics: Metrics
+
+
+def _simulate_one(plant: Plant, config: SimConfig, record: bool, gains: Gains, scenario: Scenario):
+    if config.integrator == "kvaerno5":
+        from .accurate import integrate_adaptive
+        return integrate_adaptive(plant, config, gains, scenario, record)
+    return integrate_fixed_step(plant, config, gains, scenario, record)
+
+
+@partial(jax.jit, static_argnames=("plant", "config", "record"))
+def simulate_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: SimConfig,
+                   record: bool) -> tuple[Optional[Trajectory], Metrics]:
+    """Jitted, vmapped over the leading axis of ``scenarios``; inputs must already have the config's dtype.
+    Gains and scenarios are traced arrays: new values do not recompile."""
+    return jax.vmap(partial(_simulate_one, plant, config, record), in_axes=(None, 0))(gains, scenarios)
+
+
+def cast_tree(tree, dtype):
+    """Every floating leaf to ``dtype`` (as jax arrays)."""
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype), tree)
+
+
+def _shard_batch(tree, n_batch: int):
+    """Put the batch axis over every device JAX sees (a 1-D mesh); pads to a multiple of the device count."""
+    devices = jax.devices()
+    n_dev = len(devices)
+    if n_dev == 1:
+        return tree, n_batch
+    padded = -(-n_batch // n_dev) * n_dev
+    if padded != n_batch:
+        tree = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - n_batch, axis=0)]), tree)
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    return jax.device_put(tree, sharding), n_batch
+
+
+def simulate(gains: Gains, scenarios: Scenario, config: SimConfig = SimConfig(), plant: Plant = TWO_LINK,
+             record: bool = True, validate: bool = True) -> SimResult:
+    """Simulate scenarios (one, or a batch with a leading axis) under ``gains``.
+
+    Inputs are validated first (a ValueError names the field, its value and the allowed range); float64 needs
+    ``jax.config.update("jax_enable_x64", True)`` at program start. The batch axis is sharded over all devices.
+    """
+    single = np.ndim(scenarios.p0) == 1
+    if single:
+        scenarios = jax.tree.map(lambda x: np.asarray(x)[None], scenarios)
+    if validate:
+        validate_inputs(gains, scenarios, config, plant)
+    dtype = jnp.dtype(config.dtype)
+    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype: float64 needs jax_enable_x64; call jax.config.update('jax_enable_x64', True) "
+                         "at program start, or use dtype='float32'")
+    n_batch = int(np.shape(scenarios.p0)[0])
+    scen, _ = _shard_batch(cast_tree(scenarios, dtype), n_batch)
+    trajectory, metrics = simulate_batch(cast_tree(gains, dtype), scen, plant=plant, config=config, record=record)
+    trim = lambda tree: jax.tree.map(lambda x: x[:n_batch], tree)  # noqa: E731
+    trajectory, metrics = trim(trajectory), trim(metrics)
+    if single:
+        trajectory, metrics = jax.tree.map(lambda x: x[0], (trajectory, metrics))
+    return SimResult(trajectory, metrics)

@@ -1,0 +1,144 @@
+"""Input checks run on concrete values before anything is traced: each failure is a ValueError that names the
+field, the offending value (with scenario and joint index) and the allowed range."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from .gains import Gains
+from .plant import Plant
+from .scenario import Scenario
+from .sim_config import INTEGRATORS, TIME_MODELS, SimConfig
+
+_DTYPES = ("float64", "float32")
+
+
+def _where(index: tuple[int, ...], batched: bool) -> str:
+    parts = []
+    if batched and index:
+        parts.append(f"scenario {index[0]}")
+        index = index[1:]
+    if index:
+        parts.append(f"joint {index[0] + 1}")
+    return f" ({', '.join(parts)})" if parts else ""
+
+
+def check_range(name: str, value, ok: Callable[[np.ndarray], np.ndarray], allowed: str, batched: bool = False):
+    """Raise ValueError naming ``name`` if ``ok(value)`` fails anywhere (NaN fails every check)."""
+    arr = np.asarray(value, dtype=np.float64)
+    good = np.asarray(ok(arr)) & ~np.isnan(arr)
+    if not np.all(good):
+        index = tuple(int(i) for i in np.argwhere(~good)[0]) if arr.ndim else ()
+        raise ValueError(f"{name} = {arr[index] if index else arr!r}{_where(index, batched)}: "
+                         f"allowed range is {allowed}")
+
+
+def check_shape(name: str, value, shape: tuple[int, ...], what: str):
+    got = np.shape(value)
+    if got != shape:
+        raise ValueError(f"{name}: expected {what} (shape {shape}), got shape {got}")
+
+
+def validate_config(config: SimConfig) -> None:
+    check_range("dt", config.dt, lambda x: x > 0, "dt > 0 seconds")
+    check_range("horizon", config.horizon, lambda x: x > 0, "horizon > 0 seconds")
+    steps = config.horizon / config.dt
+    if abs(steps - round(steps)) > 1e-6 * max(steps, 1):
+        raise ValueError(f"horizon = {config.horizon}: must be a whole number of steps of dt = {config.dt}")
+    if not isinstance(config.sample_every, int) or config.sample_every < 1:
+        raise ValueError(f"sample_every = {config.sample_every!r}: allowed range is an integer >= 1 (steps)")
+    if config.n_steps % config.sample_every:
+        raise ValueError(f"sample_every = {config.sample_every} steps: must divide the {config.n_steps} steps "
+                         f"of the horizon")
+    for name, value, allowed in (("dtype", config.dtype, _DTYPES), ("integrator", config.integrator, INTEGRATORS),
+                                 ("time_model", config.time_model, TIME_MODELS)):
+        if value not in allowed:
+            raise ValueError(f"{name} = {value!r}: allowed values are {', '.join(allowed)}")
+    if config.time_model == "sampled":
+        check_range("controller_period", config.controller_period, lambda x: x > 0, "controller_period > 0 s")
+        ratio = config.controller_period / config.dt
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise ValueError(f"controller_period = {config.controller_period}: must be a whole multiple of "
+                             f"dt = {config.dt}")
+        if config.sample_every % config.substeps or config.n_steps % config.substeps:
+            raise ValueError(f"sample_every = {config.sample_every} steps: must be a multiple of the "
+                             f"{config.substeps} steps of a controller period")
+        if config.integrator != "rk4":
+            raise ValueError("integrator: the sampled time model integrates the plant with RK4 substeps; "
+                             "use integrator = 'rk4'")
+    if config.integrator == "kvaerno5":
+        check_range("rtol", config.rtol, lambda x: (x > 0) & (x < 1), "0 < rtol < 1")
+        check_range("atol", config.atol, lambda x: x > 0, "atol > 0")
+
+
+def validate_gains(gains: Gains, n: int) -> None:
+    for name in ("K1", "K2", "gamma", "alpha0", "alpha_inf"):
+        check_shape(f"gains.{name}", getattr(gains, name), (n,), f"one value per joint for {n} joints")
+    check_shape("gains.mu_hat0", gains.mu_hat0, (2,), "(mu1_hat(0), mu2_hat(0))")
+    for name in ("sigma0", "c0", "c1", "c2"):
+        check_shape(f"gains.{name}", getattr(gains, name), (), "a scalar")
+    for name in ("K1", "K2", "gamma", "sigma0", "alpha_inf", "c0", "c1", "c2"):
+        check_range(f"gains.{name}", getattr(gains, name), lambda x: (x > 0) & np.isfinite(x), "> 0 and finite")
+    check_range("gains.alpha0", np.asarray(gains.alpha0) - np.asarray(gains.alpha_inf), lambda x: x > 0,
+                "alpha0 > alpha_inf")
+    check_range("gains.mu_hat0", gains.mu_hat0, lambda x: (x >= 0) & np.isfinite(x), ">= 0 and finite")
+
+
+def _per_joint_fields(s: Scenario):
+    yield "p0", s.p0
+    yield "pdot0", s.pdot0
+    for group, tree in (("reference", s.reference), ("faults.additive_before", s.faults.additive_before),
+                        ("faults.additive_after", s.faults.additive_after), ("friction", s.friction)):
+        for field, value in zip(tree._fields, tree):
+            yield f"{group}.{field}", value
+    yield "faults.B_before", s.faults.B_before
+    yield "faults.B_after", s.faults.B_after
+    yield "plant.masses", s.plant.masses
+    yield "plant.lengths", s.plant.lengths
+
+
+def validate_scenarios(s: Scenario, n: int, gains: Gains) -> None:
+    """Scenario batch (leading axis) for an n-joint plant under ``gains``."""
+    b = np.shape(s.p0)[0] if np.ndim(s.p0) == 2 else None
+    if b is None:
+        raise ValueError(f"scenario.p0: expected shape (batch, {n}), got {np.shape(s.p0)}")
+    for name, value in _per_joint_fields(s):
+        check_shape(f"scenario.{name}", value, (b, n), f"one value per joint for {n} joints")
+        check_range(f"scenario.{name}", value, np.isfinite, "finite", batched=True)
+    for name in ("onset", "b_low_before", "b_low_after"):
+        check_shape(f"scenario.faults.{name}", getattr(s.faults, name), (b,), "a scalar per scenario")
+    check_shape("scenario.plant.g", s.plant.g, (b,), "a scalar per scenario")
+    f = s.faults
+    check_range("scenario.faults.onset", f.onset, lambda x: ~np.isnan(x), "a time in seconds or inf", True)
+    for side in ("before", "after"):
+        b_low = np.asarray(getattr(f, f"b_low_{side}"))
+        check_range(f"scenario.faults.b_low_{side}", b_low, lambda x: (x > 0) & (x <= 1), "(0, 1]", True)
+        B = np.asarray(getattr(f, f"B_{side}"))
+        check_range(f"scenario.faults.B_{side}", B, lambda x: (x >= b_low[:, None]) & (x <= 1),
+                    f"[b_low_{side}, 1] (b_low_{side} = {b_low.min():g})", True)
+    check_range("scenario.plant.masses", s.plant.masses, lambda x: x > 0, "> 0 kg", True)
+    check_range("scenario.plant.lengths", s.plant.lengths, lambda x: x > 0, "> 0 m", True)
+    check_range("scenario.plant.g", s.plant.g, lambda x: (x >= 0) & np.isfinite(x), ">= 0", True)
+    fr = s.friction
+    for name in ("chi0", "Fc", "Fs", "ps"):
+        check_range(f"scenario.friction.{name}", getattr(fr, name), lambda x: x > 0, "> 0", True)
+    for name in ("chi1", "chi2"):
+        check_range(f"scenario.friction.{name}", getattr(fr, name), lambda x: x >= 0, ">= 0", True)
+    # The envelope must contain the initial error: alpha0 > |p_e,i(0)| (section III-A, below eq. 5).
+    r = s.reference
+    pd0 = np.asarray(r.offset) + np.asarray(r.amplitude) * np.sin(np.asarray(r.phase))
+    err = np.abs(np.asarray(s.p0) - pd0)
+    alpha0 = np.asarray(gains.alpha0)[None, :]
+    bad = np.argwhere(err >= alpha0)
+    if bad.size:
+        i, j = (int(v) for v in bad[0])
+        raise ValueError(f"scenario.p0: initial error |p_e,{j + 1}(0)| = {err[i, j]:g} (scenario {i}, joint {j + 1}) "
+                         f"must be < alpha0 = {alpha0[0, j]:g}; allowed range is |p0 - p_d(0)| < alpha0")
+
+
+def validate_inputs(gains: Gains, scenarios: Scenario, config: SimConfig, plant: Plant) -> None:
+    validate_config(config)
+    validate_gains(gains, plant.n_joints)
+    validate_scenarios(scenarios, plant.n_joints, gains)
