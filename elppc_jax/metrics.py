@@ -2,8 +2,11 @@
 
 Node quantities use every RK4 node (finer than the 0.01 s output grid): the envelope margin
 min_{t,i} (1 - |p_e,i| / alpha_i), the first violation time, settling times, total variation and peak of u, and
-the trust metric: the fraction of steps at which some component of x2 changes sign (0 at the paper's gains; > 0
-wherever fixed-step RK4 chatters across the near-sign terms of eq. 28 and cannot be trusted).
+the trust metric: the fraction of steps at which some component of x2 changes sign for the second step in a row,
+i.e. chatters across x2 = 0 under the near-sign terms of eq. (28). Isolated zero crossings of a physical
+transient are not counted (the paper's cases have 4-9 of them); measured: exactly 0 on the paper's three cases
+at dt = 5e-4 and 2e-4, and > 0 on each of them at K1 = gamma = 1 and 2 at dt = 2e-4, where RK4 is 10-3000 %
+off an LSODA integration in fuel.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ class Metrics(NamedTuple):
     settling_time_002: Array        # same for 0.02 rad
     settling_pre_fault_005: Array   # last time before t_f that max_i |p_e,i| > 0.05
     recovery_time_005: Array        # (last time after t_f that max_i |p_e,i| > 0.05) - t_f, 0 if never
-    x2_sign_change_fraction: Array  # trust metric of the fixed-step path
+    x2_sign_change_fraction: Array  # trust metric of the fixed-step path (0 = trusted)
     finite: Array                   # every state stayed finite
     violated: Array                 # the envelope was crossed or the run diverged
 
@@ -49,6 +52,7 @@ class MetricsCarry(NamedTuple):
     tv: Array              # (3,) fault window, after window, total
     u_prev: Array
     x2_prev: Array
+    flipped_prev: Array    # (n,) x2_i changed sign at the previous node
     sign_changes: Array
     last_exceed: Array     # (3,) last time above 0.05, above 0.02, above 0.05 before t_f
     last_exceed_post: Array
@@ -68,7 +72,7 @@ def init_carry(t0: Array, p_e0: Array, alpha0: Array, u0: Array, x2_0: Array, on
     exceed = jnp.stack([err > SETTLING_TOLERANCES[0], err > SETTLING_TOLERANCES[1], err > SETTLING_TOLERANCES[0]])
     return MetricsCarry(
         alive=jnp.array(True), finite=jnp.array(True), violation_time=inf, margin=node_margin(p_e0, alpha0),
-        peak_u=jnp.max(jnp.abs(u0)), tv=jnp.zeros(3, dtype), u_prev=u0, x2_prev=x2_0,
+        peak_u=jnp.max(jnp.abs(u0)), tv=jnp.zeros(3, dtype), u_prev=u0, x2_prev=x2_0, flipped_prev=jnp.zeros(x2_0.shape, bool),
         sign_changes=zero, last_exceed=jnp.where(exceed, t0, zero), last_exceed_post=jnp.where(t0 >= onset, t0, -inf))
 
 
@@ -76,13 +80,15 @@ def observe_control(m: MetricsCarry, t: Array, u: Array, x2: Array, onset: Array
     """Fold the commanded torque and x2 at node t (t > 0) into the carry (only while the run is alive)."""
     du = jnp.sum(jnp.abs(u - m.u_prev))
     window = jnp.stack([(t > onset) & (t <= onset + 1), t > onset + 1, jnp.array(True)])
-    changed = jnp.any(x2 * m.x2_prev < 0)
+    flipped = x2 * m.x2_prev < 0
+    chatter = jnp.any(flipped & m.flipped_prev)
     alive = m.alive
     return m._replace(
         peak_u=jnp.where(alive, jnp.maximum(m.peak_u, jnp.max(jnp.abs(u))), m.peak_u),
         tv=jnp.where(alive & window, m.tv + du, m.tv),
         u_prev=jnp.where(alive, u, m.u_prev), x2_prev=jnp.where(alive, x2, m.x2_prev),
-        sign_changes=m.sign_changes + jnp.where(alive & changed, 1, 0).astype(m.sign_changes.dtype))
+        flipped_prev=jnp.where(alive, flipped, m.flipped_prev),
+        sign_changes=m.sign_changes + jnp.where(alive & chatter, 1, 0).astype(m.sign_changes.dtype))
 
 
 def observe_state(m: MetricsCarry, t: Array, p_e: Array, alpha: Array, state_finite: Array,

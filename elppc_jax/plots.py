@@ -1,0 +1,183 @@
+"""Figures of one closed-loop run, in the spirit of the paper's Figs. 2-13 (matplotlib only).
+
+Every ``*_figure`` function takes numpy arrays (``t`` of shape (N,), per-joint signals of shape (N, n)) and returns
+a ``matplotlib.figure.Figure`` drawn on an Agg canvas (no pyplot, no global backend state); ``save_figure`` writes
+one to a path. The prescribed-performance envelope (eq. 5) is always drawn as a shaded band. Samples after a run
+left the envelope are NaN and show as gaps.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+BAND_COLOUR = "tab:green"
+SIGNAL_COLOUR = "tab:blue"
+SECOND_COLOUR = "tab:red"
+ONSET_COLOUR = "0.35"
+
+
+def _figure(n_rows: int, n_cols: int, title: str, window: Sequence[float], width: float = 10.5,
+            row_height: float = 2.4):
+    """A constrained-layout figure on an Agg canvas with an (n_rows, n_cols) grid of axes sharing the time axis
+    ``window`` = (t_start, t_end)."""
+    fig = Figure(figsize=(width, 0.9 + row_height * n_rows), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(n_rows, n_cols, sharex=True, squeeze=False)
+    fig.suptitle(title, fontsize="large")
+    axes[0, 0].set_xlim(float(window[0]), float(window[-1]))
+    for ax in axes[-1]:
+        ax.set_xlabel("time t [s]")
+    return fig, axes
+
+
+def _style(ax: Axes, ylabel: str, onset: float, outside: bool = True) -> None:
+    """Grid, y label, a dotted line at the fault onset when it is inside the plotted time range, and a legend
+    (to the right of the panel, clear of the data, unless ``outside`` is False)."""
+    lo, hi = ax.get_xlim()
+    if math.isfinite(onset) and lo <= onset <= hi:
+        ax.axvline(onset, color=ONSET_COLOUR, linestyle=":", linewidth=1.2, label=f"fault onset t = {onset:g} s")
+        ax.set_xlim(lo, hi)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    if outside:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", frameon=False)
+    else:
+        ax.legend(loc="best", fontsize="small", framealpha=0.85)
+
+
+def _joint_rows(signals: np.ndarray) -> range:
+    return range(np.shape(signals)[1])
+
+
+def angles_figure(t: np.ndarray, p: np.ndarray, pd: np.ndarray, alpha: np.ndarray, onset: float = math.inf,
+                  title: str = "Joint angles") -> Figure:
+    """p_i(t) and p_d,i(t) with the band p_d,i +- alpha_i inside which p_i must stay (eqs. 4-5)."""
+    fig, axes = _figure(pd.shape[1], 1, title, t)
+    for i in _joint_rows(pd):
+        ax = axes[i, 0]
+        ax.fill_between(t, pd[:, i] - alpha[:, i], pd[:, i] + alpha[:, i], color=BAND_COLOUR, alpha=0.18,
+                        linewidth=0, label=r"envelope $p_d \pm \alpha$")
+        ax.plot(t, pd[:, i], color="k", linestyle="--", linewidth=1.0, label=f"$p_{{d,{i + 1}}}$")
+        ax.plot(t, p[:, i], color=SIGNAL_COLOUR, linewidth=1.4, label=f"$p_{i + 1}$")
+        _style(ax, f"$p_{i + 1}$ [rad]", onset)
+    return fig
+
+
+def errors_figure(t: np.ndarray, pe: np.ndarray, alpha: np.ndarray, onset: float = math.inf,
+                  title: str = "Tracking errors against the envelope", tolerance: float = 0.05) -> Figure:
+    """|p_e,i(t)| below alpha_i(t) on a logarithmic axis: the gap between the two is the envelope margin. The
+    dashed line is the settling ``tolerance`` of the metrics (rad)."""
+    fig, axes = _figure(pe.shape[1], 1, title, t)
+    err = np.abs(pe)
+    floor = 10.0 ** math.floor(math.log10(max(np.nanmin(np.where(err > 0, err, np.inf)), 1e-12)))
+    floor = max(floor, 1e-8)
+    for i in _joint_rows(pe):
+        ax = axes[i, 0]
+        ax.fill_between(t, floor, alpha[:, i], color=BAND_COLOUR, alpha=0.18, linewidth=0,
+                        label=r"inside the envelope $|p_e| < \alpha$")
+        ax.plot(t, alpha[:, i], color=BAND_COLOUR, linewidth=1.2, label=rf"$\alpha_{i + 1}$")
+        ax.axhline(tolerance, color="0.45", linestyle="--", linewidth=0.9, label=f"{tolerance:g} rad (settling)")
+        ax.plot(t, np.maximum(err[:, i], floor), color=SIGNAL_COLOUR, linewidth=1.0,
+                label=f"$|p_{{e,{i + 1}}}|$")
+        ax.set_yscale("log")
+        ax.set_ylim(floor, 2 * float(np.nanmax(alpha[:, i])))
+        _style(ax, f"$|p_{{e,{i + 1}}}|$ [rad]", onset)
+    return fig
+
+
+def velocities_figure(t: np.ndarray, pdot: np.ndarray, onset: float = math.inf,
+                      title: str = "Joint velocities") -> Figure:
+    """p'_i(t), one panel per joint."""
+    fig, axes = _figure(pdot.shape[1], 1, title, t, row_height=2.0)
+    for i in _joint_rows(pdot):
+        axes[i, 0].plot(t, pdot[:, i], color=SIGNAL_COLOUR, linewidth=1.2, label=f"$\\dot p_{i + 1}$")
+        _style(axes[i, 0], f"$\\dot p_{i + 1}$ [rad/s]", onset)
+    return fig
+
+
+def _torque_panel(ax: Axes, t: np.ndarray, u: np.ndarray, u_actual: np.ndarray, i: int, onset: float,
+                  outside: bool = True) -> None:
+    ax.plot(t, u[:, i], color=SIGNAL_COLOUR, linewidth=1.0, label=f"commanded $u_{i + 1}$ (28)")
+    ax.plot(t, u_actual[:, i], color=SECOND_COLOUR, linewidth=1.0, alpha=0.8,
+            label=f"actual $B_{i + 1} u_{i + 1} + u_{{b,{i + 1}}}$ (2)")
+    _style(ax, f"$u_{i + 1}$ [N m]", onset, outside)
+
+
+def torques_figure(t: np.ndarray, u: np.ndarray, u_actual: np.ndarray, onset: float = math.inf,
+                   title: str = "Joint torques", clip_after: float = 1.0) -> Figure:
+    """Commanded torque u (eq. 28) and the torque the faulty actuator delivers, B u + u_b (eq. 2).
+
+    The first ``clip_after`` seconds hold a large transient; the y range is fitted to the rest of the run (with a
+    note) so that the fault response stays readable."""
+    fig, axes = _figure(u.shape[1], 1, title, t)
+    late = t >= min(clip_after, float(t[-1]) / 2)
+    for i in _joint_rows(u):
+        ax = axes[i, 0]
+        _torque_panel(ax, t, u, u_actual, i, onset)
+        both = np.concatenate([u[late, i], u_actual[late, i]])
+        both = both[np.isfinite(both)]
+        peak = float(np.nanmax(np.abs(u[:, i]))) if np.isfinite(u[:, i]).any() else 0.0
+        if both.size and peak > 3 * float(np.max(np.abs(both))):
+            lo, hi = float(both.min()), float(both.max())
+            pad = 0.15 * max(hi - lo, 1e-6)
+            ax.set_ylim(lo - pad, hi + pad)
+            ax.text(1.02, 0.02, f"y range clipped:\n|u| peaks at {peak:.0f} N m\nfor t < {clip_after:g} s",
+                    transform=ax.transAxes, fontsize="small", va="bottom", color="0.3")
+    return fig
+
+
+def adaptive_figure(t: np.ndarray, mu_hat: np.ndarray, onset: float = math.inf,
+                    title: str = r"Adaptive parameters $\hat\mu_1$, $\hat\mu_2$ (29)") -> Figure:
+    """The two adaptive estimates mu1_hat(t), mu2_hat(t) of eq. (29), one panel each (their scales differ)."""
+    fig, axes = _figure(2, 1, title, t, row_height=2.0)
+    for k in range(2):
+        axes[k, 0].plot(t, mu_hat[:, k], color=(SIGNAL_COLOUR, SECOND_COLOUR)[k], linewidth=1.2,
+                        label=rf"$\hat\mu_{k + 1}$")
+        _style(axes[k, 0], rf"$\hat\mu_{k + 1}$", onset)
+    return fig
+
+
+def _fit_to_error(ax: Axes, pe: np.ndarray, alpha: np.ndarray) -> None:
+    """Fit the y range to the error when the envelope is much wider, and say where the band edge is."""
+    finite = pe[np.isfinite(pe)]
+    if not finite.size:
+        return
+    half = 1.6 * max(float(np.max(np.abs(finite))), 1e-6)
+    edge = float(np.nanmin(alpha))
+    if half < 0.5 * edge:
+        ax.set_ylim(-half, half)
+        ax.text(0.99, 0.03, rf"band edges $\pm\alpha$ off scale: $\alpha \geq$ {edge:.3g} rad here",
+                transform=ax.transAxes, fontsize="x-small", color="0.3", ha="right")
+
+
+def fault_zoom_figure(t: np.ndarray, pe: np.ndarray, alpha: np.ndarray, u: np.ndarray, u_actual: np.ndarray,
+                      onset: float, window: Sequence[float] = (9.5, 12.0),
+                      title: str = "Around the fault onset") -> Figure:
+    """Zoom on [window]: p_e,i inside the band +-alpha_i (top row) and the torques (bottom row), per joint."""
+    n = pe.shape[1]
+    inside = (t >= window[0]) & (t <= window[1])
+    tz = t[inside]
+    fig, axes = _figure(2, n, title, window, width=5.0 * n, row_height=2.8)
+    for i in range(n):
+        ax = axes[0, i]
+        ax.fill_between(tz, -alpha[inside, i], alpha[inside, i], color=BAND_COLOUR, alpha=0.18, linewidth=0,
+                        label=r"envelope $\pm\alpha$")
+        ax.plot(tz, pe[inside, i], color=SIGNAL_COLOUR, linewidth=1.2, label=f"$p_{{e,{i + 1}}}$")
+        ax.set_title(f"joint {i + 1}", fontsize="medium")
+        _fit_to_error(ax, pe[inside, i], alpha[inside, i])
+        _style(ax, f"$p_{{e,{i + 1}}}$ [rad]", onset, outside=False)
+        _torque_panel(axes[1, i], tz, u[inside], u_actual[inside], i, onset, outside=False)
+    return fig
+
+
+def save_figure(fig: Figure, path: str | Path, dpi: int = 130) -> Path:
+    """Write ``fig`` to ``path`` (the format from its suffix, PNG by default) and return the path."""
+    fig.savefig(path, dpi=dpi)
+    return Path(path)

@@ -1,0 +1,123 @@
+"""Agreement of the simulator with an independent stiff integration (tests/reference_model.py, scipy LSODA at
+rtol 1e-10, restarted at the fault onset), and the numerical claims of the README."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import elppc_jax as ej
+from tests.reference_model import RefParams, solve_reference
+
+CASE_FLAGS = {"paper-a": (False, False), "paper-b": (True, False), "paper-c": (True, True)}
+
+
+def _reference(case: str, t: np.ndarray, **overrides) -> np.ndarray:
+    faults, tracking = CASE_FLAGS[case]
+    return solve_reference(RefParams(faults=faults, tracking=tracking, **overrides), t)
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    scen = ej.stack_scenarios([ej.paper_case(c) for c in ej.PAPER_CASES])
+    return ej.simulate(ej.paper_gains(), scen, ej.SimConfig())
+
+
+@pytest.fixture(scope="module")
+def references(paper_run):
+    t = np.asarray(paper_run.trajectory.t[0])
+    return {case: _reference(case, t) for case in ej.PAPER_CASES}
+
+
+@pytest.mark.parametrize("index,case", list(enumerate(ej.PAPER_CASES)))
+def test_default_dt_matches_stiff_reference(paper_run, references, index, case):
+    """At the default dt, p agrees with LSODA to <= 1e-6 rad over 20 s, costs to 1e-6 relative, and the
+    envelope holds."""
+    ref = references[case]
+    tr, m = paper_run.trajectory, paper_run.metrics
+    assert np.max(np.abs(np.asarray(tr.p[index]) - ref[:, 0:2])) <= 1e-6
+    assert np.max(np.abs(np.asarray(tr.pdot[index]) - ref[:, 2:4])) <= 1e-5
+    np.testing.assert_allclose(float(m.ise[index]), ref[-1, 12], rtol=1e-6)
+    np.testing.assert_allclose(float(m.fuel[index]), ref[-1, 14], rtol=1e-6)
+    assert float(m.margin[index]) > 0 and not bool(m.violated[index]) and bool(m.finite[index])
+    assert float(m.x2_sign_change_fraction[index]) == 0.0
+
+
+def test_dt_1e3_is_silently_wrong_on_tracking(references):
+    """The documented reason for the default: RK4 at dt = 1e-3 is off by > 1e-2 rad on paper-c, unflagged."""
+    res = ej.simulate(ej.paper_gains(), ej.paper_case("paper-c"), ej.SimConfig(dt=1e-3, sample_every=10))
+    err = np.max(np.abs(np.asarray(res.trajectory.p) - references["paper-c"][:, 0:2]))
+    assert err > 1e-2 and not bool(res.metrics.violated)
+
+
+@pytest.mark.parametrize("case", ["paper-b", "paper-c"])
+def test_onset_off_the_grid(case):
+    """An onset that is not a multiple of dt keeps the 1e-6 rad accuracy (the grid node moves onto it)."""
+    onset = 10.000371
+    scen = ej.paper_case(case)
+    scen = scen._replace(faults=scen.faults._replace(onset=np.float64(onset)))
+    res = ej.simulate(ej.paper_gains(), scen, ej.SimConfig())
+    t = np.asarray(res.trajectory.t)
+    ref = _reference(case, t, onset=onset)
+    assert np.max(np.abs(np.asarray(res.trajectory.p) - ref[:, 0:2])) <= 1e-6
+
+
+def test_float32_accuracy(paper_run):
+    """float32 stays within 1e-5 rad of float64 in p, and its costs (accumulated in float64) within 1e-5."""
+    scen = ej.stack_scenarios([ej.paper_case(c) for c in ej.PAPER_CASES])
+    r32 = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(dtype="float32"))
+    assert r32.trajectory.p.dtype == np.float32 and r32.metrics.ise.dtype == np.float64
+    assert np.max(np.abs(np.asarray(r32.trajectory.p) - np.asarray(paper_run.trajectory.p))) < 1e-5
+    for name in ("ise", "fuel"):
+        np.testing.assert_allclose(getattr(r32.metrics, name), getattr(paper_run.metrics, name), rtol=1e-5)
+    assert np.all(np.asarray(r32.metrics.margin) > 0)
+
+
+def test_sampled_mode_converges_to_continuous(paper_run):
+    """Sampled-data loop (zero-order-hold controller): first-order convergence to the continuous loop as
+    Ts -> dt, and a too-slow controller (Ts = 2 ms) shows up as violation and exploding TV of u."""
+    scen = ej.paper_case("paper-b")
+    base = dict(dt=2.5e-4, sample_every=40)
+    cont = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(**base))
+    errors = []
+    for Ts in (1e-3, 5e-4, 2.5e-4):
+        res = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(**base, time_model="sampled", controller_period=Ts))
+        errors.append(np.max(np.abs(np.asarray(res.trajectory.p) - np.asarray(cont.trajectory.p))))
+        assert not bool(res.metrics.violated)
+    assert errors[-1] < 3e-4
+    for coarse, fine in zip(errors, errors[1:]):
+        assert 1.7 < coarse / fine < 2.3
+    slow = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(**base, time_model="sampled", controller_period=2e-3),
+                       record=False)
+    assert bool(slow.metrics.violated) and float(slow.metrics.tv_total) > 10 * float(cont.metrics.tv_total)
+
+
+def test_kvaerno5_matches_reference_on_paper_b(references, paper_run):
+    res = ej.simulate(ej.paper_gains(), ej.paper_case("paper-b"), ej.SimConfig(integrator="kvaerno5"))
+    assert np.max(np.abs(np.asarray(res.trajectory.p) - references["paper-b"][:, 0:2])) <= 1e-6
+    np.testing.assert_allclose(float(res.metrics.fuel), references["paper-b"][-1, 14], rtol=1e-6)
+    assert float(res.metrics.margin) > 0
+
+
+@pytest.mark.slow
+def test_kvaerno5_where_rk4_is_wrong():
+    """At K1 = gamma = 1 RK4 is > 5 % off LSODA in fuel and its trust metric flags it; Kvaerno5 agrees with LSODA
+    to 1e-5 relative. At the paper's gains the trust metric is exactly 0 (test above)."""
+    gains = ej.paper_gains()._replace(K1=np.full(2, 1.0), gamma=np.full(2, 1.0))
+    scen = ej.stack_scenarios([ej.paper_case(c) for c in ej.PAPER_CASES])
+    fast = ej.simulate(gains, scen, ej.SimConfig(dt=2e-4, sample_every=50), record=False).metrics
+    accurate = ej.simulate(gains, scen, ej.SimConfig(integrator="kvaerno5"), record=False).metrics
+    for i, case in enumerate(ej.PAPER_CASES):
+        ref = _reference(case, np.array([0.0, 20.0]), K1=np.full(2, 1.0), gamma=np.full(2, 1.0))[-1]
+        np.testing.assert_allclose(float(accurate.fuel[i]), ref[14], rtol=1e-5)
+        np.testing.assert_allclose(float(accurate.ise[i]), ref[12], rtol=1e-5)
+        assert abs(float(fast.fuel[i]) / ref[14] - 1) > 0.05
+        assert float(fast.x2_sign_change_fraction[i]) > 0
+
+
+@pytest.mark.slow
+def test_kvaerno5_matches_reference_on_all_paper_cases(references):
+    scen = ej.stack_scenarios([ej.paper_case(c) for c in ej.PAPER_CASES])
+    res = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(integrator="kvaerno5"))
+    for i, case in enumerate(ej.PAPER_CASES):
+        assert np.max(np.abs(np.asarray(res.trajectory.p[i]) - references[case][:, 0:2])) <= 1e-6
