@@ -1,0 +1,133 @@
+"""Batching, compilation, isolation of failing scenarios, fault-schedule edge cases and input validation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import elppc_jax as ej
+
+SHORT = ej.SimConfig(horizon=2.0)
+
+
+def _paper_batch():
+    return ej.stack_scenarios([ej.paper_case(c) for c in ej.PAPER_CASES])
+
+
+def test_batch_equals_one_by_one():
+    gains = ej.paper_gains()
+    batch = ej.simulate(gains, _paper_batch(), SHORT)
+    for i, case in enumerate(ej.PAPER_CASES):
+        single = ej.simulate(gains, ej.paper_case(case), SHORT)
+        for name in ej.METRIC_NAMES:
+            np.testing.assert_allclose(np.asarray(getattr(batch.metrics, name)[i]),
+                                       np.asarray(getattr(single.metrics, name)), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(batch.trajectory.p[i]), np.asarray(single.trajectory.p), rtol=1e-12)
+
+
+def test_new_values_do_not_recompile():
+    """Gains and scenario values are traced arrays: changing them reuses the compiled program."""
+    config = ej.SimConfig(horizon=0.5)
+    scen = _paper_batch()
+    ej.simulate(ej.paper_gains(), scen, config, record=False)
+    before = ej.simulate_batch._cache_size()
+    gains = ej.paper_gains()._replace(K1=np.full(2, 0.3), K2=np.full(2, 50.0), sigma0=np.float64(0.01))
+    scen2 = scen._replace(p0=scen.p0 * 0.5, faults=scen.faults._replace(onset=np.full_like(scen.faults.onset, 0.25)))
+    ej.simulate(gains, scen2, config, record=False)
+    assert ej.simulate_batch._cache_size() == before
+
+
+def test_failing_scenario_is_flagged_and_isolated():
+    """A start at 97.5 % of the envelope crosses it at dt = 5e-4: flagged with its time, trajectory NaN after it,
+    while the other scenarios of the batch equal their solo runs."""
+    gains = ej.paper_gains()
+    good = ej.paper_case("paper-b")
+    bad = good._replace(p0=np.array([3.9, -3.9]))
+    res = ej.simulate(gains, ej.stack_scenarios([good, bad, good]), SHORT)
+    m = res.metrics
+    assert list(np.asarray(m.violated)) == [False, True, False]
+    assert np.isfinite(float(m.violation_time[1])) and float(m.margin[1]) <= 0
+    assert np.isinf(float(m.settling_time_005[1]))
+    assert np.isnan(np.asarray(res.trajectory.p[1, -1])).all()
+    solo = ej.simulate(gains, good, SHORT)
+    for i in (0, 2):
+        np.testing.assert_allclose(np.asarray(res.trajectory.p[i]), np.asarray(solo.trajectory.p), rtol=1e-12)
+        assert np.isfinite(float(m.ise[i])) and np.isfinite(float(m.margin[i]))
+    for name in ej.METRIC_NAMES:
+        assert not np.isnan(np.asarray(getattr(m, name), dtype=float)).any(), name
+
+
+def test_onset_edges():
+    """Onset <= 0 is faulted from the start, onset beyond T never switches; both match a schedule without a
+    switch."""
+    case = ej.paper_case("paper-b")
+    f = case.faults
+    after_only = f._replace(B_before=f.B_after, b_low_before=f.b_low_after, additive_before=f.additive_after)
+    before_only = f._replace(B_after=f.B_before, b_low_after=f.b_low_before, additive_after=f.additive_before)
+    runs = {name: ej.simulate(ej.paper_gains(), case._replace(faults=sched), SHORT).metrics for name, sched in {
+        "at0": f._replace(onset=np.float64(0.0)), "after_only": after_only,
+        "late": f._replace(onset=np.float64(50.0)), "inf": f._replace(onset=np.float64(np.inf)),
+        "before_only": before_only}.items()}
+    np.testing.assert_allclose(runs["at0"].fuel, runs["after_only"].fuel, rtol=1e-12)
+    np.testing.assert_allclose(runs["late"].fuel, runs["before_only"].fuel, rtol=1e-12)
+    np.testing.assert_allclose(runs["inf"].fuel, runs["before_only"].fuel, rtol=1e-12)
+
+
+def test_output_grid():
+    res = ej.simulate(ej.paper_gains(), ej.paper_case("paper-a"), ej.SimConfig(horizon=1.0))
+    t = np.asarray(res.trajectory.t)
+    np.testing.assert_allclose(t, np.arange(101) * 0.01, atol=1e-12)
+    assert res.trajectory.mu_hat.shape == (101, 2) and res.trajectory.u.shape == (101, 2)
+    np.testing.assert_allclose(np.asarray(res.trajectory.mu_hat[0]), [1.0, 1.0])
+
+
+def _bad(**changes):
+    """(gains, scenario, config) from the paper-b defaults with changes applied: keys gains.X, scenario.X, faults.X,
+    config.X."""
+    gains, scen, config = ej.paper_gains(), ej.paper_case("paper-b"), dict(horizon=1.0)
+    for key, value in changes.items():
+        group, field = key.split(".")
+        if group == "gains":
+            gains = gains._replace(**{field: value})
+        elif group == "scenario":
+            scen = scen._replace(**{field: value})
+        elif group == "faults":
+            scen = scen._replace(faults=scen.faults._replace(**{field: value}))
+        elif group == "friction":
+            scen = scen._replace(friction=scen.friction._replace(**{field: value}))
+        else:
+            config[field] = value
+    return gains, scen, ej.SimConfig(**config)
+
+
+BAD_INPUTS = [
+    ({"scenario.p0": np.array([4.5, 0.0])}, r"joint 1.*alpha0"),
+    ({"scenario.p0": np.array([0.0, -4.0])}, r"joint 2.*alpha0"),
+    ({"gains.K1": np.array([0.1, -1.0])}, r"gains\.K1.*joint 2.*> 0"),
+    ({"gains.K2": np.array([0.0, 100.0])}, r"gains\.K2"),
+    ({"gains.sigma0": np.float64(0.0)}, r"gains\.sigma0"),
+    ({"gains.c0": np.float64(-50.0)}, r"gains\.c0"),
+    ({"gains.gamma": np.array([0.3, np.nan])}, r"gains\.gamma"),
+    ({"faults.b_low_after": np.float64(0.0)}, r"b_low_after.*\(0, 1\]"),
+    ({"faults.b_low_before": np.float64(1.5)}, r"b_low_before.*\(0, 1\]"),
+    ({"faults.B_after": np.array([0.05, 0.2])}, r"B_after.*joint 1.*b_low_after"),
+    ({"faults.B_after": np.array([0.3, 1.2])}, r"B_after.*joint 2"),
+    ({"config.dt": 0.0}, r"dt.*> 0"),
+    ({"config.dt": -1e-3}, r"dt.*> 0"),
+    ({"config.horizon": 0.0}, r"horizon.*> 0"),
+    ({"config.horizon": 1.00021}, r"horizon.*whole number"),
+    ({"config.sample_every": 7}, r"sample_every"),
+    ({"config.dtype": "float16"}, r"dtype"),
+    ({"config.integrator": "euler"}, r"integrator"),
+    ({"config.time_model": "sampled", "config.controller_period": 7e-4}, r"controller_period.*multiple"),
+    ({"scenario.p0": np.array([1.0, 1.0, 1.0])}, r"scenario\.p0.*2 joints"),
+    ({"gains.K1": np.array([0.1, 0.1, 0.1])}, r"gains\.K1.*2 joints"),
+    ({"friction.ps": np.array([0.1, 0.0])}, r"friction\.ps"),
+]
+
+
+@pytest.mark.parametrize("changes,pattern", BAD_INPUTS, ids=[p for _, p in BAD_INPUTS])
+def test_bad_input_is_a_named_value_error(changes, pattern):
+    gains, scen, config = _bad(**changes)
+    with pytest.raises(ValueError, match=pattern):
+        ej.simulate(gains, scen, config)
