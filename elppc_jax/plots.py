@@ -21,6 +21,7 @@ BAND_COLOUR = "tab:green"
 SIGNAL_COLOUR = "tab:blue"
 SECOND_COLOUR = "tab:red"
 ONSET_COLOUR = "0.35"
+VIOLATION_COLOUR = "tab:red"
 
 
 def _figure(n_rows: int, n_cols: int, title: str, window: Sequence[float], width: float = 10.5,
@@ -105,31 +106,38 @@ def velocities_figure(t: np.ndarray, pdot: np.ndarray, onset: float = math.inf,
 def _torque_panel(ax: Axes, t: np.ndarray, u: np.ndarray, u_actual: np.ndarray, i: int, onset: float,
                   outside: bool = True) -> None:
     ax.plot(t, u[:, i], color=SIGNAL_COLOUR, linewidth=1.0, label=f"commanded $u_{i + 1}$ (28)")
-    ax.plot(t, u_actual[:, i], color=SECOND_COLOUR, linewidth=1.0, alpha=0.8,
+    ax.plot(t, u_actual[:, i], color=SECOND_COLOUR, linewidth=1.0, linestyle="--",
             label=f"actual $B_{i + 1} u_{i + 1} + u_{{b,{i + 1}}}$ (2)")
     _style(ax, f"$u_{i + 1}$ [N m]", onset, outside)
 
 
+def _clip_spike(ax: Axes, t: np.ndarray, signals: np.ndarray, keep: float = 1.0) -> None:
+    """Fit the y range to the central ``100 - 2 keep`` % of the samples when a short spike (the start-up
+    transient of u) would otherwise flatten the rest, and note the clipped peak beside the panel."""
+    values = signals[np.isfinite(signals)]
+    if not values.size:
+        return
+    lo, hi = (float(v) for v in np.percentile(values, [keep, 100 - keep]))
+    pad = 0.15 * max(hi - lo, 1e-6)
+    lo, hi = lo - pad, hi + pad
+    peak_at = int(np.nanargmax(np.abs(np.where(np.isfinite(signals), signals, 0.0)).max(axis=1)))
+    peak = float(np.max(np.abs(signals[peak_at])))
+    if peak > hi + (hi - lo) or -peak < lo - (hi - lo):
+        ax.set_ylim(lo, hi)
+        ax.text(1.02, 0.02, f"y range clipped:\n|u| peaks at {peak:.0f} N m\nat t = {t[peak_at]:.2f} s",
+                transform=ax.transAxes, fontsize="small", va="bottom", color="0.3")
+
+
 def torques_figure(t: np.ndarray, u: np.ndarray, u_actual: np.ndarray, onset: float = math.inf,
-                   title: str = "Joint torques", clip_after: float = 1.0) -> Figure:
+                   title: str = "Joint torques") -> Figure:
     """Commanded torque u (eq. 28) and the torque the faulty actuator delivers, B u + u_b (eq. 2).
 
-    The first ``clip_after`` seconds hold a large transient; the y range is fitted to the rest of the run (with a
-    note) so that the fault response stays readable."""
+    A start-up spike much larger than the rest of the run is clipped (with a note), so that the fault response
+    stays readable."""
     fig, axes = _figure(u.shape[1], 1, title, t)
-    late = t >= min(clip_after, float(t[-1]) / 2)
     for i in _joint_rows(u):
-        ax = axes[i, 0]
-        _torque_panel(ax, t, u, u_actual, i, onset)
-        both = np.concatenate([u[late, i], u_actual[late, i]])
-        both = both[np.isfinite(both)]
-        peak = float(np.nanmax(np.abs(u[:, i]))) if np.isfinite(u[:, i]).any() else 0.0
-        if both.size and peak > 3 * float(np.max(np.abs(both))):
-            lo, hi = float(both.min()), float(both.max())
-            pad = 0.15 * max(hi - lo, 1e-6)
-            ax.set_ylim(lo - pad, hi + pad)
-            ax.text(1.02, 0.02, f"y range clipped:\n|u| peaks at {peak:.0f} N m\nfor t < {clip_after:g} s",
-                    transform=ax.transAxes, fontsize="small", va="bottom", color="0.3")
+        _torque_panel(axes[i, 0], t, u, u_actual, i, onset)
+        _clip_spike(axes[i, 0], t, np.stack([u[:, i], u_actual[:, i]], axis=1))
     return fig
 
 
@@ -174,6 +182,20 @@ def fault_zoom_figure(t: np.ndarray, pe: np.ndarray, alpha: np.ndarray, u: np.nd
         _fit_to_error(ax, pe[inside, i], alpha[inside, i])
         _style(ax, f"$p_{{e,{i + 1}}}$ [rad]", onset, outside=False)
         _torque_panel(axes[1, i], tz, u[inside], u_actual[inside], i, onset, outside=False)
+    return fig
+
+
+def mark_violation(fig: Figure, violation_time: float, diverged: bool = False) -> Figure:
+    """Mark on every panel of ``fig`` the time at which the run left the envelope (or diverged) and stopped: the
+    simulator writes NaN for every later sample, so the curves end there."""
+    what = "diverged" if diverged else "envelope crossed"
+    for ax in fig.axes:
+        lo, hi = ax.get_xlim()
+        ax.axvline(violation_time, color=VIOLATION_COLOUR, linewidth=1.5)
+        ax.set_xlim(lo, hi)
+        ax.text(0.01, 0.97, f"{what} at t = {violation_time:.4g} s: run stopped, later samples are NaN",
+                transform=ax.transAxes, va="top", fontsize="small", color=VIOLATION_COLOUR,
+                bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": VIOLATION_COLOUR})
     return fig
 
 
