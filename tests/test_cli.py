@@ -1,0 +1,147 @@
+"""The ``elppc`` command line, run in-process on short horizons (0.5 s: every run here shares one compilation per
+batch size), plus one subprocess run for the error path of the real entry point."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from elppc_jax import METRIC_NAMES, SimConfig, Trajectory
+from tuning.cli import DEVICE_COUNT_FLAG, main, set_host_device_count
+from tuning.config import load_config
+from tuning.diagnostics import scenario_warnings
+from tuning.report import PAPER_CLAIMS
+
+ROOT = Path(__file__).resolve().parents[1]
+SHORT = ["--horizon", "0.5"]
+N_SAMPLES = 51   # 0.5 s every 0.01 s, both ends included
+
+
+@pytest.fixture(autouse=True)
+def _keep_environment(monkeypatch):
+    """main() sets XLA_FLAGS in os.environ; restore it after each test."""
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+
+
+def test_host_device_count_flag_is_appended_only_when_absent():
+    env = {}
+    set_host_device_count(env, 4)
+    assert env["XLA_FLAGS"] == f"{DEVICE_COUNT_FLAG}=4"
+    env = {"XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}
+    set_host_device_count(env, 2)
+    assert env["XLA_FLAGS"] == f"--xla_cpu_enable_fast_math=false {DEVICE_COUNT_FLAG}=2"
+    env = {"XLA_FLAGS": f"{DEVICE_COUNT_FLAG}=1"}
+    set_host_device_count(env, 8)
+    assert env["XLA_FLAGS"] == f"{DEVICE_COUNT_FLAG}=1"
+
+
+def check_outputs(out: Path) -> None:
+    """trajectories.npz with every Trajectory field on the 0.01 s grid, and the five figures."""
+    data = np.load(out / "trajectories.npz")
+    assert sorted(data.files) == sorted(Trajectory._fields)
+    assert data["t"].shape == (N_SAMPLES,)
+    for key in Trajectory._fields[1:]:
+        assert data[key].shape == (N_SAMPLES, 2), key
+    np.testing.assert_allclose(np.diff(data["t"]), 0.01, rtol=1e-9)
+    for figure in ("angles", "errors", "velocities", "torques", "adaptive"):
+        assert (out / f"{figure}.png").stat().st_size > 10_000
+
+
+def check_run_dir(out: Path, name: str) -> dict:
+    """check_outputs, and metrics.json with every metric of scenario ``name`` (returned)."""
+    check_outputs(out)
+    row = json.loads((out / "metrics.json").read_text())["scenarios"][name]
+    assert set(METRIC_NAMES) <= set(row)
+    return row
+
+
+def test_simulate_case_writes_npz_metrics_and_figures(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "--case", "paper-c", *SHORT]) == 0
+    out = tmp_path / "runs" / "simulate-paper-c"
+    row = check_run_dir(out, "paper-c")
+    assert row["finite"] is True and row["violation_time"] is None and row["margin"] > 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["simulation"]["dt"] == 5e-4 and "null" in doc["note"]
+    resolved = load_config(out / "config.toml")
+    assert resolved.sim == SimConfig(horizon=0.5)
+    printed = capsys.readouterr()
+    assert "simulating paper-c" in printed.out and "done in" in printed.out
+    assert printed.err == ""
+
+
+def test_simulate_config_with_gains_file_and_fault_zoom(tmp_path, capsys):
+    config = tmp_path / "early-fault.toml"
+    config.write_text('case = "paper-b"\n[scenario.faults]\nonset = 0.25\n')
+    gains = tmp_path / "gains.toml"
+    gains.write_text("[gains]\nK1 = 0.2\n")
+    out = tmp_path / "out"
+    assert main(["simulate", "--config", str(config), "--gains", str(gains), "--out", str(out), *SHORT]) == 0
+    row = check_run_dir(out, "early-fault")
+    assert (out / "fault_zoom.png").exists()
+    assert row["fault_onset"] == 0.25 and row["peak_error_fault_window"] is not None
+    np.testing.assert_array_equal(load_config(out / "config.toml").gains.K1, [0.2, 0.2])
+
+
+def test_violation_is_warned_with_a_smaller_dt(tmp_path, capsys):
+    out = tmp_path / "near"
+    assert main(["simulate", "--config", str(ROOT / "configs" / "example-near-envelope.toml"), "--dt", "5e-4",
+                 "--out", str(out), *SHORT]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "example-near-envelope" in err[0] and "violation_time" in err[0] and "--dt 0.0002" in err[0]
+    assert json.loads((out / "metrics.json").read_text())["scenarios"]["example-near-envelope"]["violated"]
+
+
+def test_trust_warning_names_the_scenario_and_kvaerno5():
+    row = {"violated": False, "finite": True, "violation_time": None, "x2_sign_change_fraction": 0.02}
+    (line,) = scenario_warnings("gainy", row, SimConfig())
+    assert "gainy" in line and "--integrator kvaerno5" in line
+    assert scenario_warnings("gainy", {**row, "x2_sign_change_fraction": 0.0}, SimConfig()) == []
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["simulate", "--config", "{bad}"], "did you mean 'K1'"),
+    (["simulate", "--config", "{broken}"], "line 2"),
+    (["simulate", "--case", "paper-z"], "unknown case"),
+    (["simulate", "--case", "paper-a", "--dt", "-1"], "simulation.dt"),
+    (["simulate", "--case", "paper-a", "--sample-every", "0.0007"], "sample_interval"),
+    (["simulate", "--case", "paper-a", "--gains", "{bad}"], "gains"),
+])
+def test_bad_input_is_one_error_line_and_exit_2(argv, needle, tmp_path, capsys):
+    (tmp_path / "bad.toml").write_text("[gains]\nk1 = 0.3\n")
+    (tmp_path / "broken.toml").write_text("[gains]\nK1 = = 0.3\n")
+    argv = [a.format(bad=tmp_path / "bad.toml", broken=tmp_path / "broken.toml") for a in argv]
+    assert main(argv + ["--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and needle in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_entry_point_error_has_no_traceback(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[scenario.faults]\nB_after = [0.3, 0.2, 0.1]\n")
+    proc = subprocess.run([sys.executable, "-m", "tuning.cli", "simulate", "--config", str(bad)], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120, env={"PYTHONPATH": str(ROOT),
+                                                                           "PATH": "/usr/bin:/bin"})
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: ") and proc.stderr.count("\n") == 1, proc.stderr
+    assert "scenario.faults.B_after" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_reproduce_short_run(tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert main(["reproduce", "--out", str(out), *SHORT]) == 0
+    for case in ("paper-a", "paper-b", "paper-c"):
+        check_outputs(out / case)
+    doc = json.loads((out / "metrics.json").read_text())
+    assert list(doc["scenarios"]) == ["paper-a", "paper-b", "paper-c"]
+    report = (out / "report.md").read_text()
+    assert "| paper's claim |" in report and "dt = 0.0005 s" in report
+    assert report.count("not met") + report.count("| met |") == len(PAPER_CLAIMS)
+    assert "simulating paper-a, paper-b, paper-c" in capsys.readouterr().out

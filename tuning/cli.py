@@ -1,0 +1,104 @@
+"""The ``elppc`` command line: ``elppc simulate`` and ``elppc reproduce``.
+
+Only ``main`` reads flags. Before jax is imported it sets ``XLA_FLAGS`` so that XLA exposes one host device per
+CPU core (the batch is sharded over them by ``elppc_jax.simulate``); that is why jax, elppc_jax and the modules of
+this package that import them are imported inside the functions below, never at the top of this module.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Optional, Sequence
+
+DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
+
+
+def set_host_device_count(environ=os.environ, count: Optional[int] = None) -> None:
+    """Append ``--xla_force_host_platform_device_count=<cores>`` to XLA_FLAGS unless the user set that flag."""
+    flags = environ.get("XLA_FLAGS", "")
+    if DEVICE_COUNT_FLAG not in flags:
+        environ["XLA_FLAGS"] = f"{flags} {DEVICE_COUNT_FLAG}={count or os.cpu_count() or 1}".strip()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="elppc", description="Simulate the adaptive fault-tolerant "
+                                     "prescribed-performance controller of a 2-link arm (JAX).")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    sim = commands.add_parser("simulate", help="simulate one built-in case or one TOML config",
+                              description="Simulate one scenario; writes trajectories.npz, metrics.json, "
+                                          "config.toml and PNG figures into --out.")
+    source = sim.add_mutually_exclusive_group(required=True)
+    source.add_argument("--case", metavar="NAME", help="a built-in case of the paper (elppc_jax.PAPER_CASES: "
+                        "paper-a, paper-b, paper-c)")
+    source.add_argument("--config", type=Path, metavar="FILE", help="a TOML config (see configs/)")
+    sim.add_argument("--gains", type=Path, metavar="FILE", help="a TOML file with a [gains] table, applied on top")
+    sim.add_argument("--dt", type=float, help="integration step in seconds (default 5e-4)")
+    sim.add_argument("--horizon", type=float, help="simulated time T in seconds (default 20)")
+    sim.add_argument("--sample-every", type=float, metavar="SECONDS", dest="sample_interval",
+                     help="output interval in seconds, a multiple of dt (default 0.01)")
+    sim.add_argument("--float32", action="store_const", const="float32", dest="dtype",
+                     help="simulate in float32 (default float64)")
+    sim.add_argument("--integrator", choices=("rk4", "kvaerno5"), help="fixed-step RK4 (default) or diffrax "
+                     "Kvaerno5 (implicit, adaptive, accurate)")
+    sim.add_argument("--time-model", choices=("continuous", "sampled"), dest="time_model",
+                     help="the paper's continuous loop (default) or a sampled-data controller with ZOH")
+    sim.add_argument("--out", type=Path, metavar="DIR", help="output folder (default runs/simulate-<name>)")
+
+    rep = commands.add_parser("reproduce", help="the paper's three cases, figures and report.md",
+                              description="Run paper-a, paper-b and paper-c with the paper's gains in one batch; "
+                                          "writes figures, trajectories, metrics.json and report.md.")
+    rep.add_argument("--out", type=Path, metavar="DIR", default=Path("runs/reproduce"),
+                     help="output folder (default runs/reproduce)")
+    rep.add_argument("--horizon", type=float, default=20.0, help=argparse.SUPPRESS)   # for quick tests
+    return parser
+
+
+def _progress(message: str) -> None:
+    print(message, flush=True)
+
+
+def _simulate(args: argparse.Namespace):
+    from .config import experiment_from_dict, load_config, load_gains, validate_experiment
+    from .runs import run_simulate
+
+    overrides = {key: getattr(args, key) for key in ("dt", "horizon", "sample_interval", "dtype", "integrator",
+                                                      "time_model")}
+    if args.case:
+        name, exp = args.case, experiment_from_dict({"case": args.case}, f"case {args.case}", overrides)
+    else:
+        name, exp = args.config.stem, load_config(args.config, overrides)
+    if args.gains:
+        exp = validate_experiment(exp._replace(gains=load_gains(args.gains, exp.gains)))
+    return run_simulate(exp, name, args.out or Path("runs") / f"simulate-{name}", _progress)
+
+
+def _reproduce(args: argparse.Namespace):
+    from .runs import run_reproduce
+
+    return run_reproduce(args.out, args.horizon, _progress)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of the ``elppc`` console script. Exit status 0 on success, 2 on bad input."""
+    args = build_parser().parse_args(argv)
+    set_host_device_count()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    try:
+        result = {"simulate": _simulate, "reproduce": _reproduce}[args.command](args)
+    except (ValueError, OSError) as err:   # bad input, or an output folder that cannot be written
+        print(f"error: {' '.join(str(err).split())}", file=sys.stderr)
+        return 2
+    for line in result.warnings:
+        print(line, file=sys.stderr)
+    print(f"outputs in {result.out_dir}/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,72 @@
+"""Run outputs on disk: trajectories as ``.npz``, metrics as JSON (NaN and inf written as null)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from elppc_jax import Metrics, SimConfig, Trajectory
+
+METRICS_NOTE = ("null stands for a value that is not a finite number: for violation_time it means the envelope "
+                "was never crossed; for settling and recovery times that the error did not settle within the "
+                "horizon (or the run ended early); for fault_onset that the scenario has no fault. Times are in "
+                "seconds, errors in rad, torques in N m. The metrics are those of elppc_jax.Metrics, measured at "
+                "every integration node; fault_onset and peak_error_fault_window (max_i |p_e,i| on "
+                "[t_f, t_f + 1]) are derived from the scenario and the output samples.")
+
+
+def trajectory_arrays(trajectory: Trajectory, index: int | None = None) -> dict[str, np.ndarray]:
+    """The trajectory (row ``index`` of a batch, or an unbatched one) as a dict of numpy arrays."""
+    take = (lambda x: np.asarray(x)) if index is None else (lambda x: np.asarray(x)[index])
+    return {name: take(value) for name, value in zip(Trajectory._fields, trajectory)}
+
+
+def metrics_row(metrics: Metrics, index: int | None = None) -> dict[str, Any]:
+    """One scenario's metrics as plain Python values (bools stay bools; NaN and inf become None)."""
+    row = {}
+    for name, value in zip(Metrics._fields, metrics):
+        x = np.asarray(value) if index is None else np.asarray(value)[index]
+        if x.dtype == bool:
+            row[name] = bool(x)
+        else:
+            row[name] = _finite_or_none(x)
+    return row
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(float(x)) else None
+
+
+def derived_metrics(arrays: Mapping[str, np.ndarray], onset: float) -> dict[str, Any]:
+    """The fault onset and the peak tracking error in the second after it, from the output samples."""
+    if not math.isfinite(onset):
+        return {"fault_onset": None, "peak_error_fault_window": None}
+    t = arrays["t"]
+    window = (t >= onset) & (t <= onset + 1.0)
+    err = np.abs(arrays["pe"][window])
+    peak = float(np.max(err)) if err.size and np.all(np.isfinite(err)) else math.nan
+    return {"fault_onset": float(onset), "peak_error_fault_window": _finite_or_none(peak)}
+
+
+def simulation_summary(sim: SimConfig) -> dict[str, Any]:
+    """The settings a reader needs to interpret the numbers."""
+    return {"dt": sim.dt, "horizon": sim.horizon, "sample_interval": sim.dt * sim.sample_every,
+            "dtype": sim.dtype, "integrator": sim.integrator, "time_model": sim.time_model,
+            "controller_period": sim.controller_period if sim.time_model == "sampled" else None}
+
+
+def write_trajectories(path: Path, arrays: Mapping[str, np.ndarray]) -> Path:
+    np.savez_compressed(path, **arrays)
+    return path
+
+
+def write_metrics(path: Path, rows: Mapping[str, Mapping[str, Any]], sim: SimConfig,
+                  extra: Mapping[str, Any] | None = None) -> Path:
+    """``{"note", "simulation", "scenarios": {name: metrics}, ...extra}`` as strict JSON."""
+    doc = {"note": METRICS_NOTE, "simulation": simulation_summary(sim), "scenarios": dict(rows), **(extra or {})}
+    path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    return path

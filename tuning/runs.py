@@ -1,0 +1,110 @@
+"""The work behind ``elppc simulate`` and ``elppc reproduce``: plain functions that simulate, write the outputs of a
+run directory and return what the command line prints. No argument parsing here."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable, NamedTuple, Sequence
+
+import jax
+
+from elppc_jax import PAPER_CASES, Gains, Scenario, SimConfig, SimResult, paper_case, paper_gains, simulate, \
+    stack_scenarios
+
+from .config import Experiment
+from .diagnostics import scenario_warnings
+from .figures import write_case_figures
+from .outputs import derived_metrics, metrics_row, trajectory_arrays, write_metrics, write_trajectories
+from .report import render_report
+from .toml_dump import dump_experiment
+
+Progress = Callable[[str], None]
+
+
+class RunResult(NamedTuple):
+    """Where a run wrote its files, the metrics per scenario, and its warnings (one line each)."""
+
+    out_dir: Path
+    rows: dict[str, dict]
+    warnings: list[str]
+    files: list[Path]
+
+
+def describe(sim: SimConfig) -> str:
+    step = f"dt = {sim.dt:g} s" if sim.integrator == "rk4" else f"rtol = {sim.rtol:g}"
+    return f"{sim.integrator}, {step}, horizon {sim.horizon:g} s, {sim.dtype}, {sim.time_model} time model"
+
+
+def simulate_named(names: Sequence[str], gains: Gains, scenarios: Sequence[Scenario], sim: SimConfig,
+                   progress: Progress) -> tuple[SimResult, float]:
+    """One batched ``simulate`` call over ``scenarios`` (recording trajectories); returns it and its wall time."""
+    progress(f"simulating {', '.join(names)} ({len(names)} scenario(s) on {len(jax.devices())} device(s); "
+             f"{describe(sim)}) ...")
+    start = time.perf_counter()
+    result = jax.block_until_ready(simulate(gains, stack_scenarios(list(scenarios)), sim))
+    elapsed = time.perf_counter() - start
+    progress(f"  done in {elapsed:.1f} s (compilation included)")
+    return result, elapsed
+
+
+def scenario_row(result: SimResult, index: int, scenario: Scenario) -> dict:
+    """Metrics of scenario ``index`` plus the derived fault-window numbers (see ``tuning.outputs``)."""
+    arrays = trajectory_arrays(result.trajectory, index)
+    return {**metrics_row(result.metrics, index), **derived_metrics(arrays, float(scenario.faults.onset))}
+
+
+def write_scenario(result: SimResult, index: int, exp: Experiment, out_dir: Path, label: str,
+                   row: dict) -> list[Path]:
+    """trajectories.npz, config.toml (the resolved inputs) and the figures of scenario ``index`` into out_dir."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    arrays = trajectory_arrays(result.trajectory, index)
+    config_path = out_dir / "config.toml"
+    config_path.write_text(dump_experiment(exp, f"Resolved inputs of {label} (rerun with "
+                                                f"`elppc simulate --config {config_path.name}`)."))
+    files = [write_trajectories(out_dir / "trajectories.npz", arrays), config_path]
+    return files + write_case_figures(arrays, out_dir, label, float(exp.scenario.faults.onset), row)
+
+
+def _timed_figures(progress: Progress, write: Callable[[], list[Path]]) -> list[Path]:
+    progress("writing trajectories and figures ...")
+    start = time.perf_counter()
+    files = write()
+    progress(f"  done in {time.perf_counter() - start:.1f} s")
+    return files
+
+
+def run_simulate(exp: Experiment, name: str, out_dir: Path, progress: Progress = print) -> RunResult:
+    """Simulate one experiment; write trajectories.npz, metrics.json, config.toml and figures into out_dir."""
+    result, elapsed = simulate_named([name], exp.gains, [exp.scenario], exp.sim, progress)
+    rows = {name: scenario_row(result, 0, exp.scenario)}
+    files = _timed_figures(progress, lambda: write_scenario(result, 0, exp, out_dir, name, rows[name]))
+    files.append(write_metrics(out_dir / "metrics.json", rows, exp.sim, {"elapsed_s": elapsed}))
+    return RunResult(out_dir, rows, scenario_warnings(name, rows[name], exp.sim), files)
+
+
+def run_reproduce(out_dir: Path, horizon: float = 20.0, progress: Progress = print,
+                  cases: Sequence[str] = PAPER_CASES) -> RunResult:
+    """The paper's cases with the paper's gains in one batch: per case a folder with trajectories, config and
+    figures; metrics.json and report.md (metrics beside the paper's claims) at the top."""
+    sim = SimConfig(horizon=horizon)
+    gains = paper_gains()
+    scenarios = [paper_case(case) for case in cases]
+    result, elapsed = simulate_named(cases, gains, scenarios, sim, progress)
+    rows = {case: scenario_row(result, i, scenarios[i]) for i, case in enumerate(cases)}
+    warnings = [line for case in cases for line in scenario_warnings(case, rows[case], sim)]
+
+    def write_all() -> list[Path]:
+        return [path for i, case in enumerate(cases)
+                for path in write_scenario(result, i, Experiment(gains, scenarios[i], sim), out_dir / case, case,
+                                            rows[case])]
+
+    files = _timed_figures(progress, write_all)
+    files.append(write_metrics(out_dir / "metrics.json", rows, sim, {"elapsed_s": elapsed}))
+    figures = {case: [str(p.relative_to(out_dir)) for p in files if p.suffix == ".png" and p.parent.name == case]
+               for case in cases}
+    report = out_dir / "report.md"
+    report.write_text(render_report(rows, sim, gains, elapsed, figures, warnings))
+    progress(f"wrote {report}")
+    return RunResult(out_dir, rows, warnings, files + [report])
+
