@@ -123,6 +123,16 @@ def test_bad_input_is_one_error_line_and_exit_2(argv, needle, tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("argv", [["simulate"], ["simulate", "--case", "paper-a", "--dt", "abc"], ["tune"],
+                                  ["simulate", "--case", "paper-a", "--config", "x.toml"]])
+def test_usage_error_is_one_line_and_exit_2(argv, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: elppc") and err.count("\n") == 1, err
+
+
 def test_entry_point_error_has_no_traceback(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[scenario.faults]\nB_after = [0.3, 0.2, 0.1]\n")

@@ -23,8 +23,15 @@ def set_host_device_count(environ=os.environ, count: Optional[int] = None) -> No
         environ["XLA_FLAGS"] = f"{flags} {DEVICE_COUNT_FLAG}={count or os.cpu_count() or 1}".strip()
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with usage errors as one line ``error: ...`` on stderr and exit status 2 (like bad input)."""
+
+    def error(self, message: str):
+        self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="elppc", description="Simulate the adaptive fault-tolerant "
+    parser = _Parser(prog="elppc", description="Simulate the adaptive fault-tolerant "
                                      "prescribed-performance controller of a 2-link arm (JAX).")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 

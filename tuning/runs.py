@@ -32,8 +32,11 @@ class RunResult(NamedTuple):
 
 
 def describe(sim: SimConfig) -> str:
+    """One line of settings for the progress output."""
     step = f"dt = {sim.dt:g} s" if sim.integrator == "rk4" else f"rtol = {sim.rtol:g}"
-    return f"{sim.integrator}, {step}, horizon {sim.horizon:g} s, {sim.dtype}, {sim.time_model} time model"
+    model = f"sampled time model, Ts = {sim.controller_period:g} s" if sim.time_model == "sampled" \
+        else f"{sim.time_model} time model"
+    return f"{sim.integrator}, {step}, horizon {sim.horizon:g} s, {sim.dtype}, {model}"
 
 
 def simulate_named(names: Sequence[str], gains: Gains, scenarios: Sequence[Scenario], sim: SimConfig,
