@@ -12,6 +12,7 @@ from .controller import ControllerOutput, ControllerState, paper_controller
 from .faults import actual_torque, fault_regime
 from .friction import lugre
 from .gains import Gains
+from .norms import joint_sum
 from .plant import Plant, acceleration
 from .reference import reference
 from .scenario import Scenario
@@ -69,7 +70,7 @@ def plant_rates(plant: Plant, state: PlantState, u_actual: Array, scenario: Scen
 
 def cost_rates(p_e: Array, u: Array, dtype) -> Array:
     """Integrands of ISE, IAE and fuel: (||p_e||^2, sum |p_e,i|, ||u||^2), cast to the accumulator dtype."""
-    return jnp.stack([jnp.sum(p_e ** 2), jnp.sum(jnp.abs(p_e)), jnp.sum(u ** 2)]).astype(dtype)
+    return jnp.stack([joint_sum(p_e ** 2), joint_sum(jnp.abs(p_e)), joint_sum(u ** 2)]).astype(dtype)
 
 
 def controller_signals(t: Array, plant_state: PlantState, ctrl: ControllerState, gains: Gains,

@@ -48,9 +48,10 @@ def fault_regime(t: Array, schedule: FaultSchedule, faulted: Array) -> tuple[Arr
     """
     B = jnp.where(faulted, schedule.B_after, schedule.B_before)
     b_low = jnp.where(faulted, schedule.b_low_after, schedule.b_low_before)
-    u_b = jnp.where(faulted, additive_fault(t, schedule.additive_after),
-                    additive_fault(t, schedule.additive_before))
-    return B, u_b, b_low
+    # Select the parameters, then evaluate one sinusoid (not both and select: sin is the costliest op here).
+    active = AdditiveFault(*(jnp.where(faulted, a, b) for a, b in zip(schedule.additive_after,
+                                                                      schedule.additive_before)))
+    return B, additive_fault(t, active), b_low
 
 
 def actual_torque(u: Array, B: Array, u_b: Array) -> Array:

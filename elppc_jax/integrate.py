@@ -43,15 +43,19 @@ class Trajectory(NamedTuple):
     w: Array
 
 
+_ENDED_WITH_RUN = ("p", "pdot", "pe", "u", "u_actual", "mu_hat", "z1", "z2", "w")
+
+
 def _all_finite(tree) -> Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(tree)]))
 
 
 def _snapshot(t: Array, x: LoopState, s: Signals, alive: Array) -> Trajectory:
-    """One output sample; NaN once the run has ended (envelope crossed or diverged): the metrics say why."""
+    """One output sample. Once the run has ended (envelope crossed or diverged) the closed-loop signals are NaN
+    (the metrics say why and when); t, p_d and alpha stay defined."""
     tr = Trajectory(t, x.plant.p, x.plant.pdot, s.pd, s.p_e, s.alpha, s.u, s.u_actual, x.ctrl.mu_hat,
                     x.ctrl.z1, x.ctrl.z2, x.plant.w)
-    return tr._replace(**{f: jnp.where(alive, getattr(tr, f), jnp.nan) for f in Trajectory._fields[1:]})
+    return tr._replace(**{f: jnp.where(alive, getattr(tr, f), jnp.nan) for f in _ENDED_WITH_RUN})
 
 
 def _error_at(t: Array, p: Array, gains: Gains, scenario: Scenario) -> tuple[Array, Array]:
@@ -173,7 +177,7 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
     _, s_end = rhs(t_end, x, gains, scenario, is_faulted(k_end, grid))
     if not sampled:
         m = observe_control(m, t_end, s_end.u, s_end.x2, scenario.faults.onset)
-    metrics = finalize(m, x.costs, jnp.max(jnp.abs(s_end.p_e)), scenario.faults.onset, n_steps)
+    metrics = finalize(m, x.costs, jnp.max(jnp.abs(s_end.p_e)), scenario.faults.onset, t_end, n_steps)
     trajectory = None
     if record:
         last = _snapshot(t_end, x, s_end, m.alive)

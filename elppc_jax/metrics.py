@@ -29,7 +29,7 @@ class Metrics(NamedTuple):
     tv_after_window: Array          # total variation of u on [t_f + 1, T]
     tv_total: Array                 # total variation of u on [0, T]
     peak_u: Array                   # max_{t,i} |u_i|
-    margin: Array                   # min_{t,i} (1 - |p_e,i| / alpha_i); <= 0 means the envelope was crossed
+    margin: Array                   # min_{t,i} (1 - |p_e,i| / alpha_i); <= 0: envelope crossed (clipped at -1)
     violation_time: Array           # first time |p_e,i| >= alpha_i or a state turned non-finite
     settling_time_005: Array        # last time max_i |p_e,i| > 0.05 rad
     settling_time_002: Array        # same for 0.02 rad
@@ -72,7 +72,8 @@ def init_carry(t0: Array, p_e0: Array, alpha0: Array, u0: Array, x2_0: Array, on
     exceed = jnp.stack([err > SETTLING_TOLERANCES[0], err > SETTLING_TOLERANCES[1], err > SETTLING_TOLERANCES[0]])
     return MetricsCarry(
         alive=jnp.array(True), finite=jnp.array(True), violation_time=inf, margin=node_margin(p_e0, alpha0),
-        peak_u=jnp.max(jnp.abs(u0)), tv=jnp.zeros(3, dtype), u_prev=u0, x2_prev=x2_0, flipped_prev=jnp.zeros(x2_0.shape, bool),
+        peak_u=jnp.max(jnp.abs(u0)), tv=jnp.zeros(3, dtype), u_prev=u0, x2_prev=x2_0,
+        flipped_prev=jnp.zeros(x2_0.shape, bool),
         sign_changes=zero, last_exceed=jnp.where(exceed, t0, zero), last_exceed_post=jnp.where(t0 >= onset, t0, -inf))
 
 
@@ -108,19 +109,22 @@ def observe_state(m: MetricsCarry, t: Array, p_e: Array, alpha: Array, state_fin
         last_exceed_post=jnp.where(alive & (t >= onset) & (err > SETTLING_TOLERANCES[0]), t, m.last_exceed_post))
 
 
-def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, n_steps: int) -> Metrics:
+def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, t_end: Array, n_steps: int) -> Metrics:
     """Metrics from the carry at T. A run that ended early, or whose error at T is above a tolerance, never settled."""
     dtype = m.margin.dtype
     inf = jnp.asarray(jnp.inf, dtype)
     settled = [m.alive & (final_error <= tol) for tol in SETTLING_TOLERANCES]
     recovery = jnp.where(jnp.isfinite(onset), jnp.maximum(m.last_exceed_post - onset, 0.0), 0.0)
+    settling_005 = jnp.where(settled[0], m.last_exceed[0], inf)
+    # Before the onset: a run whose horizon ends first is judged at T like the overall settling time.
+    pre_fault = jnp.where(m.alive | (m.violation_time > onset), m.last_exceed[2], inf)
     return Metrics(
         ise=costs[0], iae=costs[1], fuel=costs[2],
-        tv_fault_window=m.tv[0], tv_after_window=m.tv[1], tv_total=m.tv[2], peak_u=m.peak_u, margin=m.margin,
+        tv_fault_window=m.tv[0], tv_after_window=m.tv[1], tv_total=m.tv[2], peak_u=m.peak_u, margin=jnp.maximum(m.margin, -1.0),
         violation_time=m.violation_time,
-        settling_time_005=jnp.where(settled[0], m.last_exceed[0], inf),
+        settling_time_005=settling_005,
         settling_time_002=jnp.where(settled[1], m.last_exceed[1], inf),
-        settling_pre_fault_005=jnp.where(m.alive | (m.violation_time > onset), m.last_exceed[2], inf),
+        settling_pre_fault_005=jnp.where(onset >= t_end, settling_005, pre_fault),
         recovery_time_005=jnp.where(settled[0], recovery, inf).astype(dtype),
         x2_sign_change_fraction=m.sign_changes / n_steps,
         finite=m.finite, violated=~m.alive)

@@ -1,4 +1,9 @@
-"""Euclidean norm with a finite gradient at 0 (double-where), for ||x2||, ||p'||, ||v|| in eqs. (28)-(29)."""
+"""Sums and norms over the (few) joints, written as unrolled adds; and the Euclidean norm with a finite
+gradient at 0 (double-where), for ||x2||, ||p'||, ||v|| in eqs. (28)-(29).
+
+Why unrolled: under vmap a reduction over a length-2 axis ends an XLA fusion (24 -> 20 kernels per evaluation of
+the vector field with unrolled adds; the measured speed-up is within noise, about 0-5 %).
+"""
 
 from __future__ import annotations
 
@@ -6,8 +11,16 @@ import jax.numpy as jnp
 from jax import Array
 
 
+def joint_sum(x: Array) -> Array:
+    """sum_i x_i over the last axis (static length), as a chain of adds."""
+    total = x[..., 0]
+    for i in range(1, x.shape[-1]):
+        total = total + x[..., i]
+    return total
+
+
 def safe_norm(x: Array) -> Array:
     """||x||, whose derivative at x = 0 is 0 instead of NaN."""
-    sq = jnp.sum(x * x)
+    sq = joint_sum(x * x)
     positive = sq > 0
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)

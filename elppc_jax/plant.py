@@ -13,6 +13,8 @@ from typing import Callable, NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
+from .norms import joint_sum
+
 
 class PlantParams(NamedTuple):
     """Point masses m_i at the link ends, link lengths l_i (both (n,)) and gravity g ()."""
@@ -72,5 +74,6 @@ def solve_mass(M: Array, rhs: Array) -> Array:
 
 def acceleration(plant: Plant, p: Array, pdot: Array, tau: Array, params: PlantParams) -> Array:
     """p'' = M(p)^{-1} (tau - C(p, p') p' - G(p)), eq. (3) with tau = B u + u_b + tau_d."""
-    rhs = tau - plant.coriolis(p, pdot, params) @ pdot - plant.gravity(p, params)
+    # C p' as unrolled multiply-adds: a batched 2x2 matmul is a slow separate kernel on CPU.
+    rhs = tau - joint_sum(plant.coriolis(p, pdot, params) * pdot) - plant.gravity(p, params)
     return solve_mass(plant.mass(p, params), rhs)

@@ -31,7 +31,7 @@ def check_range(name: str, value, ok: Callable[[np.ndarray], np.ndarray], allowe
     good = np.asarray(ok(arr)) & ~np.isnan(arr)
     if not np.all(good):
         index = tuple(int(i) for i in np.argwhere(~good)[0]) if arr.ndim else ()
-        raise ValueError(f"{name} = {arr[index] if index else arr!r}{_where(index, batched)}: "
+        raise ValueError(f"{name} = {float(arr[index] if index else arr):g}{_where(index, batched)}: "
                          f"allowed range is {allowed}")
 
 

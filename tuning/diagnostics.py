@@ -7,7 +7,7 @@ from typing import Any, Mapping
 
 from elppc_jax import SimConfig
 
-TRUST_THRESHOLD = 1e-3   # fraction of steps with a sign change of x2 above which RK4 is suspect
+TRUST_THRESHOLD = 0.0    # chatter fraction above which RK4 is suspect: exactly 0 at the paper's gains
 SMALLER_DT = 2e-4        # the step that held every start near the envelope (NOTES.md, Numerics)
 
 
@@ -24,7 +24,7 @@ def scenario_warnings(name: str, row: Mapping[str, Any], sim: SimConfig) -> list
     fraction = row["x2_sign_change_fraction"]
     if sim.integrator == "rk4" and sim.time_model == "continuous" and fraction is not None \
             and fraction > TRUST_THRESHOLD:
-        lines.append(f"warning: scenario {name}: x2 changed sign at {100 * fraction:.2g} % of the steps "
+        lines.append(f"warning: scenario {name}: x2 chattered across 0 at {100 * fraction:.2g} % of the steps "
                      f"(x2_sign_change_fraction = {fraction:.3g} > {TRUST_THRESHOLD:g}); fixed-step RK4 may be "
-                     f"inaccurate for these gains; check with --integrator kvaerno5")
+                     f"inaccurate for these gains (a smaller dt does not cure it); check with --integrator kvaerno5")
     return lines
