@@ -1,8 +1,10 @@
 """elppc-jax: batched, differentiable simulator of the adaptive fault-tolerant prescribed-performance controller
 for Euler-Lagrange systems (the paper in shared/paper), applied to a 2-link arm."""
 
-from .closed_loop import LoopState, PlantState, Signals, closed_loop_rates, initial_state
-from .controller import ControllerOutput, ControllerState, control_law, paper_controller, virtual_control
+from .closed_loop import Exogenous, LoopState, PlantState, Signals, closed_loop_rates, closed_loop_rates_at, exogenous, \
+    initial_state
+from .controller import ControllerOutput, ControllerState, control_law, paper_controller, paper_controller_law, \
+    virtual_control
 from .envelope import envelope, normalised_error
 from .faults import AdditiveFault, FaultSchedule, actual_torque, additive_fault, fault_regime
 from .friction import LuGreParams, lugre, steady_state_friction, stribeck
@@ -12,14 +14,14 @@ from .lagrangian import lagrangian_plant, planar_arm
 from .metrics import METRIC_NAMES, Metrics
 from .plant import TWO_LINK, Plant, PlantParams, acceleration
 from .reference import Reference, reference
-from .rk4 import rk4_step
+from .rk4 import rk4_step, rk4_step_inputs
 from .scenario import PAPER_CASES, Scenario, batch_size, paper_case, scenario_at, stack_scenarios
 from .sim_config import DEFAULT_DT, SimConfig
 from .simulate import SimResult, simulate, simulate_batch
 from .validation import validate_inputs
 
 __all__ = [
-    "AdditiveFault", "ControllerOutput", "ControllerState", "DEFAULT_DT", "FaultSchedule", "Gains", "LoopState",
+    "AdditiveFault", "Exogenous", "closed_loop_rates_at", "exogenous", "paper_controller_law", "rk4_step_inputs", "ControllerOutput", "ControllerState", "DEFAULT_DT", "FaultSchedule", "Gains", "LoopState",
     "LuGreParams", "METRIC_NAMES", "Metrics", "PAPER_CASES", "Plant", "PlantParams", "PlantState", "Reference",
     "Scenario", "Signals", "SimConfig", "SimResult", "TUNABLE_FIELDS", "TWO_LINK", "Trajectory", "acceleration",
     "actual_torque", "additive_fault", "batch_size", "closed_loop_rates", "control_law", "envelope", "fault_regime",

@@ -1,5 +1,10 @@
 """The closed loop of section IV as one vector field: plant (3) + LuGre (49) + faults (2, 50) + controller
-(15, 28, 29) + tracking differentiator (30), plus the running cost integrands (ISE, IAE, fuel)."""
+(15, 28, 29) + tracking differentiator (30), plus the running cost integrands (ISE, IAE, fuel).
+
+The signals that depend on time only (reference, envelope, fault regime) are an explicit input, ``Exogenous``:
+the integrators compute them for many steps at once, where their sin/exp run vectorised (inside the vector field
+XLA evaluated them in several kernels each; hoisting them halved the cost of an evaluation).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
-from .controller import ControllerOutput, ControllerState, paper_controller
+from .controller import ControllerOutput, ControllerState, paper_controller, paper_controller_law
+from .envelope import envelope
 from .faults import actual_torque, fault_regime
 from .friction import lugre
 from .gains import Gains
@@ -35,6 +41,20 @@ class LoopState(NamedTuple):
     costs: Array
 
 
+class Exogenous(NamedTuple):
+    """Time-only signals at time t: reference p_d, p_d' (51), envelope alpha, alpha' (5), fault regime B, u_b,
+    b_underline (50)."""
+
+    t: Array
+    pd: Array
+    pd_dot: Array
+    alpha: Array
+    alpha_dot: Array
+    B: Array
+    u_b: Array
+    b_low: Array
+
+
 class Signals(NamedTuple):
     """Signals at one evaluation point, recorded in trajectories and metrics."""
 
@@ -47,6 +67,14 @@ class Signals(NamedTuple):
 
 
 COST_NAMES = ("ise", "iae", "fuel")
+
+
+def exogenous(t: Array, gains: Gains, scenario: Scenario, faulted: Array) -> Exogenous:
+    """Reference, envelope and the fault regime ``faulted`` at time t."""
+    pd, pd_dot = reference(t, scenario.reference)
+    alpha, alpha_dot = envelope(t, gains.alpha0, gains.alpha_inf, gains.gamma)
+    B, u_b, b_low = fault_regime(t, scenario.faults, faulted)
+    return Exogenous(t, pd, pd_dot, alpha, alpha_dot, B, u_b, b_low)
 
 
 def initial_state(gains: Gains, scenario: Scenario, cost_dtype) -> LoopState:
@@ -73,19 +101,24 @@ def cost_rates(p_e: Array, u: Array, dtype) -> Array:
     return jnp.stack([joint_sum(p_e ** 2), joint_sum(jnp.abs(p_e)), joint_sum(u ** 2)]).astype(dtype)
 
 
-def controller_signals(t: Array, plant_state: PlantState, ctrl: ControllerState, gains: Gains,
-                       scenario: Scenario, faulted: Array) -> tuple[ControllerOutput, ControllerState, Signals]:
-    """Controller output at time t for the fault regime ``faulted``, its state rates, and the recorded signals."""
-    pd, pd_dot = reference(t, scenario.reference)
-    B, u_b, b_low = fault_regime(t, scenario.faults, faulted)
-    out, rates = paper_controller(t, plant_state.p, plant_state.pdot, pd, pd_dot, b_low, ctrl, gains)
-    u_actual = actual_torque(out.u, B, u_b)
-    return out, rates, Signals(pd, out.p_e, out.alpha, out.u, u_actual, out.x2)
+def controller_signals(plant_state: PlantState, ctrl: ControllerState, ex: Exogenous,
+                       gains: Gains) -> tuple[ControllerOutput, ControllerState, Signals]:
+    """Controller output for the exogenous signals ``ex``, its state rates, and the recorded signals."""
+    out, rates = paper_controller_law(plant_state.p, plant_state.pdot, ex.pd, ex.pd_dot, ex.alpha, ex.alpha_dot,
+                                      ex.b_low, ctrl, gains)
+    u_actual = actual_torque(out.u, ex.B, ex.u_b)
+    return out, rates, Signals(ex.pd, out.p_e, out.alpha, out.u, u_actual, out.x2)
 
 
-def closed_loop_rates(plant: Plant, t: Array, x: LoopState, gains: Gains, scenario: Scenario,
-                      faulted: Array) -> tuple[LoopState, Signals]:
-    """dx/dt of the continuous-time closed loop, and the signals at (t, x)."""
-    out, ctrl_rates, signals = controller_signals(t, x.plant, x.ctrl, gains, scenario, faulted)
+def closed_loop_rates(plant: Plant, x: LoopState, ex: Exogenous, gains: Gains,
+                      scenario: Scenario) -> tuple[LoopState, Signals]:
+    """dx/dt of the continuous-time closed loop at the state x and exogenous signals ex, and the signals there."""
+    out, ctrl_rates, signals = controller_signals(x.plant, x.ctrl, ex, gains)
     return (LoopState(plant_rates(plant, x.plant, signals.u_actual, scenario), ctrl_rates,
                       cost_rates(out.p_e, out.u, x.costs.dtype)), signals)
+
+
+def closed_loop_rates_at(plant: Plant, t: Array, x: LoopState, gains: Gains, scenario: Scenario,
+                         faulted: Array) -> tuple[LoopState, Signals]:
+    """``closed_loop_rates`` at time t in the fault regime ``faulted`` (for adaptive integrators)."""
+    return closed_loop_rates(plant, x, exogenous(t, gains, scenario, faulted), gains, scenario)

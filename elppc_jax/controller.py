@@ -67,11 +67,17 @@ def adaptive_rates(mu_hat: Array, adaptive_input: Array) -> Array:
 
 def paper_controller(t: Array, p: Array, pdot: Array, pd: Array, pd_dot: Array, b_low: Array,
                      state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
-    """Commanded torque (28) and the rates of the controller's own states (29), (30).
+    """Commanded torque (28) and the rates of the controller's own states (29), (30) at time t."""
+    alpha, alpha_dot = envelope(t, gains.alpha0, gains.alpha_inf, gains.gamma)
+    return paper_controller_law(p, pdot, pd, pd_dot, alpha, alpha_dot, b_low, state, gains)
+
+
+def paper_controller_law(p: Array, pdot: Array, pd: Array, pd_dot: Array, alpha: Array, alpha_dot: Array,
+                         b_low: Array, state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
+    """Eqs. (15), (28)-(30) given the envelope alpha, alpha' of eq. (5) at the current time.
 
     theta = ||p'|| ||v|| + ||z2|| + 1, with the TD output z2 standing in for v' (section III-A).
     """
-    alpha, alpha_dot = envelope(t, gains.alpha0, gains.alpha_inf, gains.gamma)
     p_e = p - pd
     v = virtual_control(p_e, pd_dot, alpha, alpha_dot, gains.K1)
     x2 = pdot - v                                                             # eq. (12)

@@ -1,5 +1,7 @@
-"""Fixed-step integration of the closed loop: RK4 in a nested ``lax.scan`` (outer: output samples, inner: steps),
-for the continuous-time loop and for the sampled-data loop (zero-order-hold controller)."""
+"""Fixed-step integration of the closed loop: RK4 in a nested ``lax.scan`` (outer: blocks of steps, one output
+sample each; inner: steps), for the continuous-time loop and for the sampled-data loop (zero-order-hold
+controller). At the start of each block the time-only signals of all its steps are computed at once
+(``Exogenous`` at the start, midpoint and end of every step), so their transcendentals run vectorised."""
 
 from __future__ import annotations
 
@@ -10,17 +12,15 @@ import jax
 import jax.numpy as jnp
 from jax import Array, lax
 
-from .closed_loop import LoopState, PlantState, Signals, closed_loop_rates, controller_signals, cost_rates, \
-    initial_state, plant_rates
+from .closed_loop import Exogenous, LoopState, PlantState, Signals, closed_loop_rates, controller_signals, \
+    cost_rates, exogenous, initial_state, plant_rates
 from .controller import ControllerState
 from .differentiator import td_zoh_matrices
-from .envelope import envelope
-from .faults import actual_torque, fault_regime
+from .faults import actual_torque
 from .gains import Gains
 from .metrics import Metrics, MetricsCarry, finalize, init_carry, observe_control, observe_state
 from .plant import Plant
-from .reference import reference
-from .rk4 import rk4_step
+from .rk4 import rk4_step_inputs
 from .scenario import Scenario
 from .sim_config import SimConfig
 from .time_grid import OnsetGrid, is_faulted, node_time, onset_grid
@@ -46,6 +46,14 @@ class Trajectory(NamedTuple):
 _ENDED_WITH_RUN = ("p", "pdot", "pe", "u", "u_actual", "mu_hat", "z1", "z2", "w")
 
 
+class StepInputs(NamedTuple):
+    """Exogenous signals of one step (leading axis: steps) at its start, midpoint and end, in its fault regime."""
+
+    start: Exogenous
+    mid: Exogenous
+    end: Exogenous
+
+
 def _all_finite(tree) -> Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(tree)]))
 
@@ -58,83 +66,79 @@ def _snapshot(t: Array, x: LoopState, s: Signals, alive: Array) -> Trajectory:
     return tr._replace(**{f: jnp.where(alive, getattr(tr, f), jnp.nan) for f in _ENDED_WITH_RUN})
 
 
-def _error_at(t: Array, p: Array, gains: Gains, scenario: Scenario) -> tuple[Array, Array]:
-    pd, _ = reference(t, scenario.reference)
-    alpha, _ = envelope(t, gains.alpha0, gains.alpha_inf, gains.gamma)
-    return p - pd, alpha
+def _step_inputs(steps: Array, config: SimConfig, gains: Gains, scenario: Scenario, grid: OnsetGrid,
+                 dtype) -> StepInputs:
+    """StepInputs for the steps ``steps`` (k -> k + 1), vectorised over them."""
+    t0 = node_time(steps, config.dt, grid, dtype)
+    t1 = node_time(steps + 1, config.dt, grid, dtype)
+    faulted = is_faulted(steps, grid)
+    at = jax.vmap(exogenous, in_axes=(0, None, None, 0))
+    return StepInputs(at(t0, gains, scenario, faulted), at(t0 + (t1 - t0) / 2, gains, scenario, faulted),
+                      at(t1, gains, scenario, faulted))
 
 
-def _accept(m: MetricsCarry, x: LoopState, x_new: LoopState, t_new: Array, gains: Gains,
+def _accept(m: MetricsCarry, x: LoopState, x_new: LoopState, end: Exogenous,
             scenario: Scenario) -> tuple[LoopState, MetricsCarry]:
     """Observe the state after a step; keep it only if the run is still inside the envelope and finite."""
-    p_e, alpha = _error_at(t_new, x_new.plant.p, gains, scenario)
-    m = observe_state(m, t_new, p_e, alpha, _all_finite(x_new), scenario.faults.onset)
+    m = observe_state(m, end.t, x_new.plant.p - end.pd, end.alpha, _all_finite(x_new), scenario.faults.onset)
     return jax.tree.map(lambda a, b: jnp.where(m.alive, a, b), x_new, x), m
 
 
 def _block_length(config: SimConfig, record: bool) -> int:
     """Steps per outer iteration: the output decimation, or (no outputs) the largest divisor of the step count
-    that is <= 64 (short inner scans are faster)."""
+    that is <= 64 and a multiple of the controller period (short inner scans are faster)."""
     unit = config.substeps if config.time_model == "sampled" else 1
     if record:
         return config.sample_every
-    n = config.n_steps
     best = unit
     for k in range(unit, 65, unit):
-        if n % k == 0:
+        if config.n_steps % k == 0:
             best = k
     return best
 
 
-def _continuous_step(plant: Plant, config: SimConfig, gains: Gains, scenario: Scenario, grid: OnsetGrid,
-                     carry, k: Array):
-    """One RK4 step of the continuous-time loop from node k to node k + 1."""
+def _continuous_step(plant: Plant, gains: Gains, scenario: Scenario, carry, inputs: StepInputs):
+    """One RK4 step of the continuous-time loop."""
     x, m = carry
-    dtype = x.plant.p.dtype
-    t, t_next = node_time(k, config.dt, grid, dtype), node_time(k + 1, config.dt, grid, dtype)
-    x_new, s = rk4_step(partial(closed_loop_rates, plant), t, x, t_next - t, gains, scenario, is_faulted(k, grid))
-    m = observe_control(m, t, s.u, s.x2, scenario.faults.onset)
-    return _accept(m, x, x_new, t_next, gains, scenario), None
+    start, mid, end = inputs
+    x_new, s = rk4_step_inputs(partial(closed_loop_rates, plant), x, end.t - start.t, start, mid, end, gains,
+                               scenario)
+    m = observe_control(m, start.t, s.u, s.x2, scenario.faults.onset)
+    return _accept(m, x, x_new, end, scenario), None
 
 
-def _plant_rates_held(plant: Plant, t: Array, xp: tuple[PlantState, Array], u: Array, gains: Gains,
-                      scenario: Scenario, faulted: Array) -> tuple[tuple[PlantState, Array], None]:
+def _plant_rates_held(plant: Plant, xp: tuple[PlantState, Array], ex: Exogenous, u: Array,
+                      scenario: Scenario) -> tuple[tuple[PlantState, Array], None]:
     """Plant + LuGre + cost integrands with the commanded torque u held (zero-order hold)."""
     plant_state, costs = xp
-    B, u_b, _ = fault_regime(t, scenario.faults, faulted)
-    p_e, _ = _error_at(t, plant_state.p, gains, scenario)
-    return (plant_rates(plant, plant_state, actual_torque(u, B, u_b), scenario),
-            cost_rates(p_e, u, costs.dtype)), None
+    return (plant_rates(plant, plant_state, actual_torque(u, ex.B, ex.u_b), scenario),
+            cost_rates(plant_state.p - ex.pd, u, costs.dtype)), None
 
 
-def _sampled_period(plant: Plant, config: SimConfig, gains: Gains, scenario: Scenario, grid: OnsetGrid,
-                    zoh: tuple[Array, Array], carry, j: Array):
+def _sampled_period(plant: Plant, config: SimConfig, gains: Gains, scenario: Scenario, zoh: tuple[Array, Array],
+                    carry, inputs: StepInputs):
     """One controller period Ts: sample p, p'; compute u (28); update the TD (30) and adaptive laws (29) by their
     exact zero-order-hold discretisation; integrate the plant with u held over Ts / dt RK4 substeps."""
     x, m = carry
-    dtype = x.plant.p.dtype
-    n_sub = config.substeps
-    k0 = j * n_sub
-    t0 = node_time(k0, config.dt, grid, dtype)
-    out, _, s = controller_signals(t0, x.plant, x.ctrl, gains, scenario, is_faulted(k0, grid))
-    m = observe_control(m, t0, s.u, s.x2, scenario.faults.onset)
+    first = jax.tree.map(lambda leaf: leaf[0], inputs.start)
+    out, _, s = controller_signals(x.plant, x.ctrl, first, gains)
+    m = observe_control(m, first.t, s.u, s.x2, scenario.faults.onset)
     Phi, Gamma = zoh
     z1 = Phi[0, 0] * x.ctrl.z1 + Phi[0, 1] * x.ctrl.z2 + Gamma[0] * out.v
     z2 = Phi[1, 0] * x.ctrl.z1 + Phi[1, 1] * x.ctrl.z2 + Gamma[1] * out.v
-    decay = jnp.exp(-jnp.asarray(config.controller_period, dtype))
+    decay = jnp.exp(-jnp.asarray(config.controller_period, x.plant.p.dtype))
     mu_hat = decay * x.ctrl.mu_hat + (1 - decay) * out.adaptive_input
     ctrl = jax.tree.map(lambda a, b: jnp.where(m.alive, a, b), ControllerState(z1, z2, mu_hat), x.ctrl)
 
-    def substep(c, k):
+    def substep(c, step: StepInputs):
         (plant_state, costs), m = c
-        t, t_next = node_time(k, config.dt, grid, dtype), node_time(k + 1, config.dt, grid, dtype)
-        xp_new, _ = rk4_step(partial(_plant_rates_held, plant), t, (plant_state, costs), t_next - t, out.u,
-                             gains, scenario, is_faulted(k, grid))
-        x_old = LoopState(plant_state, ctrl, costs)
-        x_new, m = _accept(m, x_old, LoopState(xp_new[0], ctrl, xp_new[1]), t_next, gains, scenario)
+        xp_new, _ = rk4_step_inputs(partial(_plant_rates_held, plant), (plant_state, costs),
+                                    step.end.t - step.start.t, step.start, step.mid, step.end, out.u, scenario)
+        x_new, m = _accept(m, LoopState(plant_state, ctrl, costs), LoopState(xp_new[0], ctrl, xp_new[1]),
+                           step.end, scenario)
         return ((x_new.plant, x_new.costs), m), None
 
-    ((plant_state, costs), m), _ = lax.scan(substep, ((x.plant, x.costs), m), k0 + jnp.arange(n_sub))
+    ((plant_state, costs), m), _ = lax.scan(substep, ((x.plant, x.costs), m), inputs)
     return (LoopState(plant_state, ctrl, costs), m), None
 
 
@@ -146,40 +150,45 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
     grid = onset_grid(scenario.faults.onset, config.dt, n_steps)
     x0 = initial_state(gains, scenario, jnp.float64 if jax.config.jax_enable_x64 else dtype)
     rhs = partial(closed_loop_rates, plant)
-    zero = jnp.zeros((), jnp.int32)
-    _, s0 = rhs(node_time(zero, config.dt, grid, dtype), x0, gains, scenario, is_faulted(zero, grid))
-    m0 = init_carry(jnp.zeros((), dtype), s0.p_e, s0.alpha, s0.u, s0.x2, scenario.faults.onset)
+
+    def node_inputs(k):
+        k = jnp.asarray(k, jnp.int32)
+        return exogenous(node_time(k, config.dt, grid, dtype), gains, scenario, is_faulted(k, grid))
+
+    ex0 = node_inputs(0)
+    _, s0 = rhs(x0, ex0, gains, scenario)
+    m0 = init_carry(ex0.t, s0.p_e, s0.alpha, s0.u, s0.x2, scenario.faults.onset)
 
     sampled = config.time_model == "sampled"
-    unit = config.substeps if sampled else 1
+    block = _block_length(config, record)
     if sampled:
         zoh = td_zoh_matrices(gains.c0, gains.c1, gains.c2, config.controller_period)
-        step = partial(_sampled_period, plant, config, gains, scenario, grid, zoh)
+        n_sub = config.substeps
+        step = partial(_sampled_period, plant, config, gains, scenario, zoh)
+        shape_units = lambda tree: jax.tree.map(lambda a: a.reshape((block // n_sub, n_sub) + a.shape[1:]), tree)  # noqa: E731
     else:
-        step = partial(_continuous_step, plant, config, gains, scenario, grid)
-    block = _block_length(config, record)
-    units_per_block = block // unit
+        step = partial(_continuous_step, plant, gains, scenario)
+        shape_units = lambda tree: tree  # noqa: E731
 
     def outer(carry, b):
         x, m = carry
+        steps = b * block + jnp.arange(block)
+        inputs = _step_inputs(steps, config, gains, scenario, grid, dtype)
         sample = None
         if record:
-            k0 = b * block
-            t0 = node_time(k0, config.dt, grid, dtype)
-            _, s = rhs(t0, x, gains, scenario, is_faulted(k0, grid))
-            sample = _snapshot(t0, x, s, m.alive)
-        carry, _ = lax.scan(step, carry, b * units_per_block + jnp.arange(units_per_block))
+            start = jax.tree.map(lambda leaf: leaf[0], inputs.start)
+            sample = _snapshot(start.t, x, rhs(x, start, gains, scenario)[1], m.alive)
+        carry, _ = lax.scan(step, carry, shape_units(inputs))
         return carry, sample
 
     (x, m), samples = lax.scan(outer, (x0, m0), jnp.arange(n_steps // block))
-    k_end = jnp.asarray(n_steps, jnp.int32)
-    t_end = node_time(k_end, config.dt, grid, dtype)
-    _, s_end = rhs(t_end, x, gains, scenario, is_faulted(k_end, grid))
+    ex_end = node_inputs(n_steps)
+    _, s_end = rhs(x, ex_end, gains, scenario)
     if not sampled:
-        m = observe_control(m, t_end, s_end.u, s_end.x2, scenario.faults.onset)
-    metrics = finalize(m, x.costs, jnp.max(jnp.abs(s_end.p_e)), scenario.faults.onset, t_end, n_steps)
+        m = observe_control(m, ex_end.t, s_end.u, s_end.x2, scenario.faults.onset)
+    metrics = finalize(m, x.costs, jnp.max(jnp.abs(s_end.p_e)), scenario.faults.onset, ex_end.t, n_steps)
     trajectory = None
     if record:
-        last = _snapshot(t_end, x, s_end, m.alive)
+        last = _snapshot(ex_end.t, x, s_end, m.alive)
         trajectory = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), samples, last)
     return trajectory, metrics
