@@ -56,7 +56,7 @@ METRIC_ROWS = (
     ("tv_fault_window", "total variation of u on [t_f, t_f + 1] [N m]"),
     ("tv_after_window", "total variation of u on [t_f + 1, T] [N m]"),
     ("tv_total", "total variation of u on [0, T] [N m]"),
-    ("x2_sign_change_fraction", "trust: fraction of steps where x2 changes sign"),
+    ("x2_sign_change_fraction", "trust: fraction of steps where x2 chatters across 0 (0 = RK4 trusted)"),
     ("finite", "all states finite"),
 )
 
