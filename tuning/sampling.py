@@ -1,0 +1,345 @@
+"""Seeded random scenario distributions, for the tuner's training and held-out sets and for Monte Carlo sweeps.
+
+A ``ScenarioDistribution`` says where every sampled field of a ``Scenario`` comes from; its defaults are the
+tuner's default training distribution. In TOML it is a ``[sweep]`` or ``[tune.train]`` style table whose keys
+are the field names below (``distribution_from_table``), with sub-tables ``reference``, ``additive_before`` and
+``additive_after``::
+
+    [sweep]
+    base_case = "paper-b"        # the fields that are not sampled (B_before, g, nominal plant and LuGre values)
+    p0_fraction = 0.6            # p0_i - p_d,i(0) uniform in +-0.6 alpha0_i
+    pdot0 = [0.0, 0.0]           # a range [low, high] in rad/s; low == high fixes the field
+    onset = [5.0, 15.0]
+    B_after = [0.15, 1.0]
+    mass_spread = 0.2            # relative: m_i = nominal_i (1 + U(-0.2, 0.2))
+    [sweep.reference]
+    sinusoid_probability = 0.5
+    amplitude = [0.0, 1.0]
+    [sweep.additive_after]
+    constant = [-2.0, 2.0]
+
+Ranges are ``(low, high)`` pairs, sampled uniformly and independently per joint; relative spreads are one
+number r >= 0 (factor uniform in [1 - r, 1 + r]). Scenario k of a seed is drawn from its own generator
+``np.random.default_rng([seed, k])`` with a fixed number of draws in a fixed order, so it is the same whatever
+the number of scenarios, the chunking, the ordering or the device count, and fixing one field does not change
+the others (tests/test_sampling.py).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import jax
+import numpy as np
+
+from elppc_jax import PAPER_CASES, AdditiveFault, Gains, Reference, Scenario, paper_case
+from elppc_jax.validation import validate_scenarios
+
+from .config import _number, check_keys
+
+Range = tuple[float, float]
+
+P0_FRACTION_MAX = 0.85
+"""Starts closer to the envelope than this need a smaller dt than the default 5e-4 s (README, Numerics: paper-b
+with |p_e(0)| = f alpha0 on both joints holds at f <= 0.85, f = 0.9 needs dt = 2e-4, f >= 0.95 crosses the
+envelope at every dt down to 5e-5), so ``p0_fraction`` must stay below it."""
+
+
+def _bounded(default: Any, ok: Callable[[float], bool], allowed: str) -> Any:
+    """A dataclass field whose value (each end, for a range) must satisfy ``ok``; ``allowed`` says the rule."""
+    return field(default=default, metadata={"ok": ok, "allowed": allowed})
+
+
+def _finite_range(default: Range) -> Any:
+    return _bounded(default, math.isfinite, "finite")
+
+
+def _non_negative_range(default: Range) -> Any:
+    return _bounded(default, lambda x: 0 <= x < math.inf, ">= 0 and finite")
+
+
+def _relative_spread(default: float) -> Any:
+    return _bounded(default, lambda x: 0 <= x < 1, "0 <= spread < 1 (a relative +- range)")
+
+
+def _as_range(name: str, value: Any) -> Range:
+    """``value`` as a (low, high) pair of floats with low <= high; an infinite end needs low == high."""
+    pair = list(value) if isinstance(value, Iterable) and not isinstance(value, (str, Mapping)) else None
+    if pair is None or len(pair) != 2:
+        raise ValueError(f"{name} = {value!r}: expected a range [low, high] of 2 numbers")
+    low, high = (_number(v, name) for v in pair)
+    if not low <= high:
+        raise ValueError(f"{name} = [{low:g}, {high:g}]: low must be <= high")
+    if not math.isfinite(high - low) and low != high:
+        raise ValueError(f"{name} = [{low:g}, {high:g}]: an infinite range must have low == high")
+    return low, high
+
+
+def _check_fields(obj: Any) -> None:
+    """Normalise and check every field of a distribution dataclass against its ``_bounded`` rule."""
+    for f in fields(obj):
+        if "ok" not in f.metadata:
+            continue
+        value = getattr(obj, f.name)
+        if isinstance(f.default, tuple):
+            value = _as_range(f.name, value)
+            ends, shown = value, f"[{value[0]:g}, {value[1]:g}]"
+        else:
+            value = _number(value, f.name)
+            ends, shown = (value,), f"{value:g}"
+        if not all(f.metadata["ok"](x) for x in ends):
+            raise ValueError(f"{f.name} = {shown}: allowed range is {f.metadata['allowed']}")
+        object.__setattr__(obj, f.name, value)
+
+
+@dataclass(frozen=True)
+class ReferenceDistribution:
+    """Reference family per scenario: a sinusoid with probability ``sinusoid_probability``, else a set-point.
+
+    A set-point has its offset from ``setpoint`` (amplitude, frequency and phase 0); a sinusoid has its offset
+    from ``sinusoid_offset`` and amplitude (rad), frequency (rad/s) and phase from their ranges.
+    """
+
+    sinusoid_probability: float = _bounded(0.5, lambda x: 0 <= x <= 1, "[0, 1]")
+    setpoint: Range = _finite_range((-1.0, 1.0))
+    sinusoid_offset: Range = _finite_range((0.0, 0.0))
+    amplitude: Range = _non_negative_range((0.0, 1.0))
+    frequency: Range = _non_negative_range((0.2, 0.8))
+    phase: Range = _finite_range((0.0, 2 * math.pi))
+
+    def __post_init__(self) -> None:
+        _check_fields(self)
+
+
+@dataclass(frozen=True)
+class AdditiveFaultDistribution:
+    """u_b,i = constant + amplitude sin(frequency t + phase), each uniform per joint (Nm, Nm, rad/s, rad)."""
+
+    constant: Range = _finite_range((-2.0, 2.0))
+    amplitude: Range = _non_negative_range((0.0, 2.0))
+    frequency: Range = _non_negative_range((0.5, 2.0))
+    phase: Range = _finite_range((0.0, 2 * math.pi))
+
+    def __post_init__(self) -> None:
+        _check_fields(self)
+
+
+_NESTED = {"reference": ReferenceDistribution, "additive_before": AdditiveFaultDistribution,
+           "additive_after": AdditiveFaultDistribution}
+
+
+@dataclass(frozen=True)
+class ScenarioDistribution:
+    """Where each sampled field of a Scenario comes from (defaults: the tuner's default training distribution).
+
+    p0_fraction: p0_i = p_d,i(0) + U(-f, f) alpha0_i; 0 <= f < 0.85 (``P0_FRACTION_MAX``: closer starts need a
+    smaller dt). pdot0 (rad/s), onset (s; [inf, inf] = never) and B_after are ranges; b_low_before/after are the
+    fixed bounds the controller is told and must not exceed B (b_low_after <= B_after low, b_low_before <= the
+    base case's B_before). Masses, lengths and every LuGre parameter are the base case's times
+    (1 + U(-spread, spread)). Fields not listed (B_before, g) are the base case's.
+    """
+
+    base_case: str = "paper-b"
+    p0_fraction: float = _bounded(0.6, lambda x: 0 <= x < P0_FRACTION_MAX, f"0 <= p0_fraction < {P0_FRACTION_MAX}")
+    pdot0: Range = _finite_range((0.0, 0.0))
+    reference: ReferenceDistribution = field(default_factory=ReferenceDistribution)
+    onset: Range = _bounded((5.0, 15.0), lambda x: not math.isnan(x), "a time in seconds, or [inf, inf] for never")
+    B_after: Range = _bounded((0.15, 1.0), lambda x: 0 < x <= 1, "(0, 1]")
+    b_low_before: float = _bounded(1.0, lambda x: 0 < x <= 1, "(0, 1]")
+    b_low_after: float = _bounded(0.1, lambda x: 0 < x <= 1, "(0, 1]")
+    additive_before: AdditiveFaultDistribution = field(default_factory=AdditiveFaultDistribution)
+    additive_after: AdditiveFaultDistribution = field(default_factory=AdditiveFaultDistribution)
+    mass_spread: float = _relative_spread(0.2)
+    length_spread: float = _relative_spread(0.2)
+    friction_spread: float = _relative_spread(0.0)
+
+    def __post_init__(self) -> None:
+        if self.base_case not in PAPER_CASES:
+            raise ValueError(f"base_case = {self.base_case!r}: allowed values are {', '.join(PAPER_CASES)}")
+        for name, cls in _NESTED.items():
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"{name}: expected a {cls.__name__}, got {getattr(self, name)!r}")
+        _check_fields(self)
+        if self.b_low_after > self.B_after[0]:
+            raise ValueError(f"b_low_after = {self.b_low_after:g}: allowed range is <= the low end of B_after "
+                             f"({self.B_after[0]:g}), since the controller's bound must not exceed B")
+        B_before = float(np.min(paper_case(self.base_case).faults.B_before))
+        if self.b_low_before > B_before:
+            raise ValueError(f"b_low_before = {self.b_low_before:g}: allowed range is <= B_before of "
+                             f"{self.base_case} ({B_before:g})")
+
+
+DISTRIBUTION_KEYS = tuple(f.name for f in fields(ScenarioDistribution))
+"""The keys of a [sweep] / [tune.train] table that describe the distribution (callers split off their own)."""
+
+
+# ----------------------------------------------------------------------------------------------- TOML tables
+
+
+def _field_value(default: Any, value: Any, name: str) -> Any:
+    """A table value converted to the type of the field whose default is ``default``."""
+    if is_dataclass(default):
+        if not isinstance(value, Mapping):
+            raise ValueError(f"{name}: expected a table [{name}], got {value!r}")
+        return _from_table(type(default), value, name)
+    if isinstance(default, tuple):
+        if not isinstance(value, list):
+            raise ValueError(f"{name} = {value!r}: expected a range [low, high] of 2 numbers")
+        return _as_range(name, value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ValueError(f"{name}: expected a string, got {value!r}")
+        return value
+    return _number(value, name)
+
+
+def _from_table(cls: type, table: Mapping[str, Any], path: str) -> Any:
+    """``cls`` (a distribution dataclass) from a table; every error names ``path.field``."""
+    check_keys(table, [f.name for f in fields(cls)], path)
+    defaults = cls()
+    values = {key: _field_value(getattr(defaults, key), value, f"{path}.{key}") for key, value in table.items()}
+    try:
+        return cls(**values)
+    except ValueError as err:
+        raise ValueError(f"{path}.{err}") from None
+
+
+def distribution_from_table(table: Mapping[str, Any], path: str = "sweep") -> ScenarioDistribution:
+    """ScenarioDistribution from a parsed TOML table; missing keys keep the defaults.
+
+    Unknown keys, ranges that are not [low, high] with low <= high, and values outside a field's allowed range
+    are ValueErrors naming ``path.field`` (e.g. ``sweep.onset``), the value and the rule.
+    """
+    if not isinstance(table, Mapping):
+        raise ValueError(f"{path}: expected a table [{path}], got {table!r}")
+    return _from_table(ScenarioDistribution, table, path)
+
+
+def distribution_to_table(dist: ScenarioDistribution) -> dict[str, Any]:
+    """The inverse of ``distribution_from_table`` (ranges as lists), e.g. for a run's resolved config."""
+    def plain(value: Any) -> Any:
+        if isinstance(value, dict):
+            return {k: plain(v) for k, v in value.items()}
+        return list(value) if isinstance(value, tuple) else value
+    return plain(asdict(dist))
+
+
+# -------------------------------------------------------------------------------------------------- sampling
+
+
+class _Draws:
+    """Uniform [0, 1) numbers of a batch, (N, width), handed out column block by column block in call order."""
+
+    def __init__(self, seed: int, indices: Sequence[int], width: int):
+        self._u = np.stack([np.random.default_rng([seed, k]).random(width) for k in indices])
+        self._next = 0
+
+    def take(self, *shape: int) -> np.ndarray:
+        """The next block of draws, shaped (N, *shape)."""
+        size = int(np.prod(shape, dtype=int))
+        block = self._u[:, self._next:self._next + size]
+        if block.shape[1] != size:
+            raise RuntimeError("sampling: the draws taken exceed _n_draws (the layout)")
+        self._next += size
+        return block.reshape(-1, *shape)
+
+
+def _n_draws(n: int) -> int:
+    """Draws per scenario for n joints: p0, pdot0, family, reference (5n), onset, B_after, 2 x additive (4n),
+    masses, lengths, LuGre (6n). Changing this layout changes every sampled scenario."""
+    return 2 * n + 1 + 5 * n + 1 + n + 8 * n + 2 * n + 6 * n
+
+
+def _uniform(u: np.ndarray, bounds: Range) -> np.ndarray:
+    """low + (high - low) u; exactly low when low == high (also for an infinite fixed value)."""
+    low, high = bounds
+    if low == high:
+        return np.full(u.shape, low)
+    return low + (high - low) * u
+
+
+def _relative(u: np.ndarray, nominal: np.ndarray, spread: float) -> np.ndarray:
+    """nominal (1 + U(-spread, spread)); exactly nominal when spread = 0."""
+    return nominal * (1.0 + _uniform(u, (-spread, spread)))
+
+
+def _sample_reference(draws: _Draws, ref: ReferenceDistribution, n: int) -> Reference:
+    sinusoid = draws.take(1) < ref.sinusoid_probability
+    setpoint = _uniform(draws.take(n), ref.setpoint)
+    wave = Reference(*(_uniform(draws.take(n), bounds) for bounds in
+                       (ref.sinusoid_offset, ref.amplitude, ref.frequency, ref.phase)))
+    return Reference(np.where(sinusoid, wave.offset, setpoint),
+                     *(np.where(sinusoid, value, 0.0) for value in wave[1:]))
+
+
+def _sample_additive(draws: _Draws, dist: AdditiveFaultDistribution, n: int) -> AdditiveFault:
+    return AdditiveFault(*(_uniform(draws.take(n), bounds) for bounds in
+                           (dist.constant, dist.amplitude, dist.frequency, dist.phase)))
+
+
+def _tiled(tree: Any, count: int) -> Any:
+    """Every leaf of ``tree`` repeated along a new leading axis of length ``count``."""
+    return jax.tree.map(lambda x: np.repeat(np.asarray(x, dtype=np.float64)[None], count, axis=0), tree)
+
+
+def _check_seed_and_indices(seed: int, indices: Sequence[int]) -> list[int]:
+    for name, value in [("seed", seed), *((f"indices[{i}]", k) for i, k in enumerate(indices))]:
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise ValueError(f"{name} = {value!r}: allowed range is an integer >= 0")
+    if not len(indices):
+        raise ValueError("indices: expected at least one scenario index")
+    return [int(k) for k in indices]
+
+
+def sample_scenarios(dist: ScenarioDistribution, seed: int, indices: Sequence[int], gains: Gains) -> Scenario:
+    """The scenarios ``indices`` of the stream ``seed`` of ``dist``, as a batch (leading axis len(indices)).
+
+    Scenario k depends only on (dist, seed, k, gains.alpha0): the same whatever the other indices. ``gains``
+    gives alpha0, the envelope that p0 is drawn in. Float64 numpy leaves; the batch passes ``validate_inputs``.
+    """
+    indices = _check_seed_and_indices(seed, indices)
+    base = paper_case(dist.base_case)
+    n, count = len(base.p0), len(indices)
+    alpha0 = np.asarray(gains.alpha0, dtype=np.float64)
+    if alpha0.shape != (n,):
+        raise ValueError(f"gains.alpha0: expected one value per joint for {n} joints, got shape {alpha0.shape}")
+    draws = _Draws(seed, indices, _n_draws(n))
+    start = draws.take(n)
+    pdot0 = _uniform(draws.take(n), dist.pdot0)
+    reference = _sample_reference(draws, dist.reference, n)
+    pd0 = reference.offset + reference.amplitude * np.sin(reference.phase)
+    p0 = pd0 + _uniform(start, (-dist.p0_fraction, dist.p0_fraction)) * alpha0
+    fixed = _tiled(base, count)
+    faults = fixed.faults._replace(
+        onset=_uniform(draws.take(), dist.onset), B_after=_uniform(draws.take(n), dist.B_after),
+        b_low_before=np.full(count, dist.b_low_before), b_low_after=np.full(count, dist.b_low_after),
+        additive_before=_sample_additive(draws, dist.additive_before, n),
+        additive_after=_sample_additive(draws, dist.additive_after, n))
+    plant = fixed.plant._replace(masses=_relative(draws.take(n), fixed.plant.masses, dist.mass_spread),
+                                 lengths=_relative(draws.take(n), fixed.plant.lengths, dist.length_spread))
+    friction = type(fixed.friction)(*(_relative(draws.take(n), nominal, dist.friction_spread)
+                                      for nominal in fixed.friction))
+    batch = Scenario(p0, pdot0, reference, faults, plant, friction)
+    validate_scenarios(batch, n, gains)
+    return batch
+
+
+# ------------------------------------------------------------------------------------------------- overlaps
+
+
+def scenario_fingerprints(batch: Scenario) -> list[bytes]:
+    """One digest per scenario row (position k = row k): equal rows, and only those, have equal digests
+    (-0.0 and 0.0 count as equal). ``set(...)`` of it for set operations."""
+    leaves = [np.asarray(x, dtype=np.float64) for x in jax.tree.leaves(batch)]
+    rows = np.concatenate([x.reshape(x.shape[0], -1) for x in leaves], axis=1) + 0.0
+    return [hashlib.blake2b(row.tobytes(), digest_size=16).digest() for row in rows]
+
+
+def overlapping_rows(reference_set: Scenario, candidate: Scenario) -> list[int]:
+    """Indices of the rows of ``candidate`` identical to some row of ``reference_set``, e.g. held-out scenarios
+    that also appear in the training set (a caller refuses the held-out set when this is not empty)."""
+    seen = set(scenario_fingerprints(reference_set))
+    return [k for k, digest in enumerate(scenario_fingerprints(candidate)) if digest in seen]
