@@ -181,7 +181,8 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
         carry, _ = lax.scan(step, carry, shape_units(inputs))
         return carry, sample
 
-    (x, m), samples = lax.scan(outer, (x0, m0), jnp.arange(n_steps // block))
+    body = jax.checkpoint(outer) if config.checkpoint else outer
+    (x, m), samples = lax.scan(body, (x0, m0), jnp.arange(n_steps // block))
     ex_end = node_inputs(n_steps)
     _, s_end = rhs(x, ex_end, gains, scenario)
     if not sampled:

@@ -203,3 +203,45 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 130) -> Path:
     """Write ``fig`` to ``path`` (the format from its suffix, PNG by default) and return the path."""
     fig.savefig(path, dpi=dpi)
     return Path(path)
+
+
+def tuning_history_figure(iterations: np.ndarray, loss: np.ndarray, hard_margin: np.ndarray,
+                          rejected: np.ndarray) -> Figure:
+    """Loss and hard requirement margin per tuning iteration; iterations with rejected trial steps marked."""
+    fig = Figure(figsize=(8.5, 5.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_loss, ax_margin = fig.subplots(2, 1, sharex=True)
+    fig.suptitle("Gain tuning history", fontsize="large")
+    ax_loss.plot(iterations, loss, "o-", color=SIGNAL_COLOUR, ms=3, label="loss (cost + barrier)")
+    hit = rejected > 0
+    ax_loss.plot(iterations[hit], loss[hit], "x", color=VIOLATION_COLOUR, ms=7, label="trial step(s) rejected")
+    ax_loss.set_ylabel("loss")
+    ax_loss.legend(fontsize="small")
+    ax_margin.plot(iterations, hard_margin, "o-", color=BAND_COLOUR, ms=3)
+    ax_margin.axhline(0.0, color=VIOLATION_COLOUR, lw=1, ls="--", label="requirement boundary")
+    ax_margin.set_ylabel("hard margin")
+    ax_margin.set_xlabel("iteration")
+    ax_margin.legend(fontsize="small")
+    for ax in (ax_loss, ax_margin):
+        ax.grid(alpha=0.3)
+    return fig
+
+
+def before_after_errors_figure(t: np.ndarray, pe_before: np.ndarray, pe_after: np.ndarray, bound: np.ndarray,
+                               title: str) -> Figure:
+    """|p_e,i(t)| with the initial and the tuned gains against the requirement bound (1 - m) alpha_req(t)."""
+    fig, axes = _figure(pe_before.shape[1], 1, title, t)
+    for i in _joint_rows(pe_before):
+        ax = axes[i, 0]
+        ax.fill_between(t, 1e-8, bound[:, i], color=BAND_COLOUR, alpha=0.18, lw=0, label="allowed |p_e| (requirement)")
+        ax.plot(t, bound[:, i], color=BAND_COLOUR, lw=1.2)
+        ax.plot(t, np.abs(pe_before[:, i]), color="0.45", lw=1.1, label="initial gains")
+        ax.plot(t, np.abs(pe_after[:, i]), color=SIGNAL_COLOUR, lw=1.3, label="tuned gains")
+        ax.set_yscale("log")
+        finite = np.abs(np.concatenate([pe_before[:, i], pe_after[:, i]]))
+        finite = finite[np.isfinite(finite) & (finite > 0)]
+        ax.set_ylim(max(float(finite.min()) if finite.size else 1e-6, 1e-7), float(np.nanmax(bound[:, i])) * 1.5)
+        ax.set_ylabel(f"$|p_{{e,{i + 1}}}|$ [rad]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="small", loc="upper right")
+    return fig

@@ -17,7 +17,8 @@ class SimConfig:
     default dt). dtype: "float64" or "float32". integrator: "rk4" (fixed-step, fast) or "kvaerno5" (diffrax,
     implicit adaptive, accurate; continuous time model only). time_model: "continuous" (the paper's loop) or
     "sampled" (controller, TD and adaptive laws updated every controller_period with zero-order hold, plant
-    integrated by RK4 substeps of dt). rtol/atol: tolerances of the adaptive integrator."""
+    integrated by RK4 substeps of dt). rtol/atol: tolerances of the adaptive integrator. checkpoint: wrap each
+    block of steps in jax.checkpoint, so reverse-mode gradients store one carry per block, not every step."""
 
     dt: float = DEFAULT_DT
     horizon: float = 20.0
@@ -29,6 +30,7 @@ class SimConfig:
     rtol: float = 1e-8
     atol: float = 1e-10
     max_adaptive_steps: int = 2_000_000
+    checkpoint: bool = False
 
     @property
     def n_steps(self) -> int:

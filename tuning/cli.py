@@ -1,4 +1,4 @@
-"""The ``elppc`` command line: ``elppc simulate`` and ``elppc reproduce``.
+"""The ``elppc`` command line: ``elppc simulate``, ``elppc reproduce`` and ``elppc tune``.
 
 Only ``main`` reads flags. Before jax is imported it sets ``XLA_FLAGS`` so that XLA exposes one host device per
 CPU core (the batch is sharded over them by ``elppc_jax.simulate``); that is why jax, elppc_jax and the modules of
@@ -61,6 +61,17 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", type=Path, metavar="DIR", default=Path("runs/reproduce"),
                      help="output folder (default runs/reproduce)")
     rep.add_argument("--horizon", type=float, default=20.0, help=argparse.SUPPRESS)   # for quick tests
+
+    tun = commands.add_parser("tune", help="tune K1, K2, gamma, sigma0 by gradient descent under the envelope",
+                              description="Tune the gains on a training set (the paper's cases + seeded random "
+                                          "faults), validate on a held-out set; writes report.md, gains.toml, "
+                                          "history.csv, a checkpoint and figures into --out.")
+    tun.add_argument("--config", type=Path, metavar="FILE", help="a TOML file with a [tune] table (optional)")
+    tun.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR from its checkpoint")
+    tun.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/tune)")
+    tun.add_argument("--iterations", type=int, help="maximum iterations (default 30)")
+    for name in ("n-train-random", "n-heldout", "horizon"):     # small settings for tests and quick looks
+        tun.add_argument(f"--{name}", type=float if name == "horizon" else int, help=argparse.SUPPRESS)
     return parser
 
 
@@ -89,6 +100,41 @@ def _reproduce(args: argparse.Namespace):
     return run_reproduce(args.out, args.horizon, _progress)
 
 
+def _tune(args: argparse.Namespace):
+    import json
+
+    from .config import read_toml
+    from .runs import RunResult
+    from .tune_config import tune_run_from_table
+    from .tune_run import run_tune
+
+    if args.resume is not None:
+        if not (args.resume / "checkpoint.npz").exists():
+            raise ValueError(f"--resume {args.resume}: no checkpoint.npz there")
+        if args.out is not None and args.out != args.resume:
+            raise ValueError("--resume and --out name different folders; give one of them")
+        table = json.loads((args.resume / "tune_table.json").read_text())
+        out_dir = args.resume
+    else:
+        data = read_toml(args.config) if args.config else {}
+        unknown = [k for k in data if k != "tune"]
+        if unknown:
+            raise ValueError(f"{args.config}: unknown top-level key {unknown[0]!r} for elppc tune (expected [tune])")
+        table = dict(data.get("tune", {}))
+        out_dir = args.out or Path("runs/tune")
+        if (out_dir / "checkpoint.npz").exists():
+            raise ValueError(f"--out {out_dir}: holds a run already; use --resume {out_dir} or another --out")
+    flags = {"iterations": args.iterations, "n_train_random": args.n_train_random, "n_heldout": args.n_heldout,
+             "horizon": args.horizon}
+    run = tune_run_from_table(table, flags)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    table = {**table, **{k: v for k, v in flags.items() if v is not None}}
+    (out_dir / "tune_table.json").write_text(json.dumps(table))
+    summary = run_tune(run, out_dir, _progress)
+    warnings = [] if summary["validated"] else ["warning: tuned gains not validated by the accurate integrator"]
+    return RunResult(out_dir, {}, warnings, [])
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of the ``elppc`` console script. Exit status 0 on success, 2 on bad input."""
     args = build_parser().parse_args(argv)
@@ -97,7 +143,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     jax.config.update("jax_enable_x64", True)
     try:
-        result = {"simulate": _simulate, "reproduce": _reproduce}[args.command](args)
+        result = {"simulate": _simulate, "reproduce": _reproduce, "tune": _tune}[args.command](args)
     except (ValueError, OSError) as err:   # bad input, or an output folder that cannot be written
         print(f"error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2

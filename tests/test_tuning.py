@@ -1,0 +1,103 @@
+"""Gradient tuning: exact gradients (forward = reverse = finite differences), the optimiser loop, rejection of
+bad steps, and resume after a kill."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import elppc_jax as ej
+from tuning.objective import ObjectiveConfig, evaluate
+from tuning.parameters import ParameterSpec
+from tuning.tune import TuneConfig, cost_scale, make_value_and_grad, tune
+
+SHORT = ej.SimConfig(horizon=1.5)
+
+
+def _scenarios():
+    return ej.stack_scenarios([ej.paper_case(c) for c in ej.PAPER_CASES])
+
+
+@pytest.fixture(scope="module")
+def gradient_setup():
+    config = TuneConfig(sim=SHORT)
+    base, scen = ej.paper_gains(), _scenarios()
+    scale = cost_scale(base, scen, SHORT)
+    theta = jnp.asarray(config.spec.flatten(base))
+    return config, base, scen, scale, theta
+
+
+def test_forward_reverse_and_finite_differences_agree(gradient_setup):
+    config, base, scen, scale, theta = gradient_setup
+    g_fwd, ev = make_value_and_grad(config, base, scen, scale, "forward")(theta)
+    g_rev, _ = make_value_and_grad(config, base, scen, scale, "reverse")(theta)
+    np.testing.assert_allclose(np.asarray(g_fwd), np.asarray(g_rev), rtol=1e-8, atol=1e-12)
+
+    scen64 = ej.simulate.__globals__["cast_tree"](scen, jnp.float64)
+
+    @jax.jit
+    def loss(th):
+        tr, m = ej.simulate_batch(config.spec.unflatten(th, jax.tree.map(jnp.asarray, base)), scen64,
+                                  plant=ej.TWO_LINK, config=SHORT, record=True)
+        return evaluate(tr, m, scale, config.objective).loss
+
+    eps = 1e-5
+    fd = np.array([(loss(theta.at[i].add(eps)) - loss(theta.at[i].add(-eps))) / (2 * eps) for i in range(theta.size)])
+    assert np.all(np.isfinite(np.asarray(g_fwd)))
+    np.testing.assert_allclose(np.asarray(g_fwd), fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
+
+
+def test_gradient_finite_near_the_envelope():
+    """A start at 80 % of the envelope: the error passes close to the barrier; the gradient stays finite."""
+    config = TuneConfig(sim=ej.SimConfig(horizon=1.0, dt=2e-4, sample_every=50))
+    base = ej.paper_gains()
+    case = ej.paper_case("paper-b")
+    scen = ej.stack_scenarios([case._replace(p0=np.array([3.2, -3.2]))])
+    scale = cost_scale(base, scen, config.sim)
+    grad, ev = make_value_and_grad(config, base, scen, scale, "forward")(jnp.asarray(config.spec.flatten(base)))
+    assert bool(ev.feasible) or float(ev.hard_margin) < 0.2
+    assert np.all(np.isfinite(np.asarray(grad)))
+
+
+def test_short_run_lowers_the_loss_and_stays_feasible():
+    config = TuneConfig(sim=ej.SimConfig(horizon=3.0), iterations=6)
+    result = tune(config, _scenarios())
+    losses = [row["loss"] for row in result.history]
+    first_loss = result.history[0]["loss"]
+    assert losses[-1] < first_loss * 0.97
+    assert all(row["feasible"] for row in result.history) and all(row["trust"] == 0 for row in result.history)
+
+
+def test_bad_steps_are_rejected():
+    """A learning rate of 3 in log space (gains x 20 per step) lands infeasible or untrusted: those candidates are
+    rejected and retried with smaller steps, and every accepted iterate is feasible and trusted."""
+    config = TuneConfig(sim=ej.SimConfig(horizon=2.0), iterations=3, learning_rate=3.0, clip_norm=100.0)
+    result = tune(config, _scenarios())
+    assert sum(row["rejected"] for row in result.history) > 0
+    assert all(row["feasible"] and row["trust"] == 0 for row in result.history if row["rejected"] <= 5)
+
+
+def test_resume_equals_uninterrupted(tmp_path):
+    config = TuneConfig(sim=ej.SimConfig(horizon=0.5), iterations=3)
+    full = tune(config, _scenarios())
+    ckpt = tmp_path / "checkpoint.npz"
+    tune(replace(config, iterations=1), _scenarios(), checkpoint=ckpt)      # killed after iteration 1
+    resumed = tune(config, _scenarios(), checkpoint=ckpt)
+    for name in ("K1", "K2", "gamma", "sigma0"):
+        np.testing.assert_allclose(getattr(resumed.gains, name), getattr(full.gains, name), rtol=1e-12)
+    assert [r["iteration"] for r in resumed.history] == [1, 2, 3]
+
+
+def test_config_errors():
+    with pytest.raises(ValueError, match="objective.aggregate"):
+        ObjectiveConfig(aggregate="median")
+    with pytest.raises(ValueError, match="tune.bounds.K2"):
+        ParameterSpec(bounds={"K2": (10.0, 1.0)})
+    with pytest.raises(ValueError, match="tune.free"):
+        ParameterSpec(free=("K3",))
+    with pytest.raises(ValueError, match="gains.K2.*tune.bounds.K2"):
+        ParameterSpec(bounds={"K2": (1.0, 50.0)}).flatten(ej.paper_gains())

@@ -1,0 +1,122 @@
+"""Tuning objective: batch cost of tracking error, torque and chattering, subject to a requirement envelope.
+
+Per scenario b, relative to the paper's gains (so every scenario and every term counts in the same units):
+    c_b = w_e ISE_b / ISE0_b + w_u fuel_b / fuel0_b + w_tv TV_b / TV0_b.
+Aggregated over the batch by the mean, CVaR at level beta (mean of the worst (1 - beta) share) or a smooth max.
+
+Constraint: |p_e,i(t)| <= (1 - m) alpha_req,i(t) for all t, i, b, with alpha_req(t) = (a0 - a_inf) exp(-g t) +
+a_inf. Handled by an interior-point log barrier on a soft-min of the margin g_{b,t,i} = 1 - |p_e| / ((1 - m)
+alpha_req): loss = J - mu log(softmin g). Why a barrier: the paper's gains are strictly feasible (margin 0.25 on
+paper-c), so the iterates can start inside and the optimiser never needs to be pulled back from outside; the
+barrier also keeps them away from the controller's own singular barrier. The soft-min (-1/k logsumexp(-k g)) is
+below the true min, so the barrier is conservative. The hard margin (true min on the 0.01 s output grid, plus
+the controller's own crossing flag) decides feasibility and is what is reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from elppc_jax import Metrics, Trajectory
+
+AGGREGATES = ("mean", "cvar", "smoothmax")
+
+
+@dataclass(frozen=True)
+class ObjectiveConfig:
+    """Weights, aggregate and the requirement envelope. Defaults: the paper's envelope alpha0 = 4,
+    alpha_inf = 0.1, gamma = 0.3 with margin m = 0.05; ISE, fuel and TV weighted 1, 1, 0.2 relative to the paper's
+    gains: a tuned gain that halves ISE but doubles fuel does not pay."""
+
+    w_ise: float = 1.0
+    w_fuel: float = 1.0
+    w_tv: float = 0.2
+    aggregate: str = "mean"
+    cvar_level: float = 0.8
+    smoothmax_temperature: float = 20.0
+    requirement_alpha0: float = 4.0
+    requirement_alpha_inf: float = 0.1
+    requirement_gamma: float = 0.3
+    margin: float = 0.05
+    barrier_weight: float = 0.01
+    softmin_sharpness: float = 200.0
+
+    def __post_init__(self):
+        if self.aggregate not in AGGREGATES:
+            raise ValueError(f"objective.aggregate = {self.aggregate!r}: allowed values are {', '.join(AGGREGATES)}")
+        for name in ("w_ise", "w_fuel", "w_tv", "barrier_weight"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"objective.{name} = {getattr(self, name)}: allowed range is >= 0")
+        if not 0 <= self.margin < 1:
+            raise ValueError(f"objective.margin = {self.margin}: allowed range is [0, 1)")
+        if not 0 < self.cvar_level < 1:
+            raise ValueError(f"objective.cvar_level = {self.cvar_level}: allowed range is (0, 1)")
+        if not 0 < self.requirement_alpha_inf < self.requirement_alpha0:
+            raise ValueError("objective.requirement_alpha0/alpha_inf: need 0 < alpha_inf < alpha0")
+        for name in ("requirement_gamma", "softmin_sharpness", "smoothmax_temperature"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"objective.{name} = {getattr(self, name)}: allowed range is > 0")
+
+
+class CostScale(NamedTuple):
+    """Per-scenario ISE, fuel and TV at the reference (paper's) gains."""
+
+    ise: Array
+    fuel: Array
+    tv: Array
+
+
+class Evaluation(NamedTuple):
+    loss: Array
+    cost: Array            # aggregate J
+    ise: Array             # batch means
+    fuel: Array
+    tv: Array
+    soft_margin: Array
+    hard_margin: Array
+    feasible: Array
+    trust: Array           # x2 chatter fraction per scenario (0 = RK4 trusted)
+
+
+def requirement_envelope(t: Array, obj: ObjectiveConfig) -> Array:
+    return (obj.requirement_alpha0 - obj.requirement_alpha_inf) * jnp.exp(-obj.requirement_gamma * t) \
+        + obj.requirement_alpha_inf
+
+
+def requirement_margins(trajectory: Trajectory, obj: ObjectiveConfig) -> Array:
+    """g_{b,t,i} = 1 - |p_e| / ((1 - m) alpha_req) on the output grid; -1 where a run had ended (NaN)."""
+    bound = (1 - obj.margin) * requirement_envelope(trajectory.t, obj)[..., None]
+    g = 1 - jnp.abs(trajectory.pe) / bound
+    return jnp.where(jnp.isfinite(g), g, -1.0)
+
+
+def aggregate(costs: Array, obj: ObjectiveConfig) -> Array:
+    if obj.aggregate == "mean":
+        return jnp.mean(costs)
+    if obj.aggregate == "cvar":
+        k = max(1, int(round((1 - obj.cvar_level) * costs.shape[0])))
+        return jnp.mean(jax.lax.top_k(costs, k)[0])
+    tau = obj.smoothmax_temperature
+    return jax.nn.logsumexp(tau * costs) / tau - jnp.log(costs.shape[0]) / tau
+
+
+def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: ObjectiveConfig) -> Evaluation:
+    """Loss and its parts from a batch simulation (trajectories recorded on the output grid)."""
+    costs = (obj.w_ise * metrics.ise / scale.ise + obj.w_fuel * metrics.fuel / scale.fuel
+             + obj.w_tv * metrics.tv_total / scale.tv)
+    J = aggregate(costs, obj)
+    g = requirement_margins(trajectory, obj)
+    k = obj.softmin_sharpness
+    soft = -jax.nn.logsumexp(-k * g.ravel()) / k
+    crossed = jnp.any(metrics.violated) | ~jnp.all(metrics.finite)
+    hard = jnp.where(crossed, -1.0, jnp.min(g))
+    inside = soft > 0
+    barrier = -obj.barrier_weight * jnp.log(jnp.where(inside, soft, 1.0))
+    loss = jnp.where(inside & ~crossed, J + barrier, jnp.inf)
+    return Evaluation(loss, J, jnp.mean(metrics.ise), jnp.mean(metrics.fuel), jnp.mean(metrics.tv_total), soft,
+                      hard, (hard > 0) & ~crossed, metrics.x2_sign_change_fraction)

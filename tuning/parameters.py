@@ -1,0 +1,65 @@
+"""Which gains are tuned, and how: log-parameters theta = log(x) (positivity), projected onto log-bounds after
+every step (projected gradient descent), so that no iterate leaves the box a user accepts."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from elppc_jax import TUNABLE_FIELDS, Gains
+
+DEFAULT_BOUNDS: Mapping[str, tuple[float, float]] = {
+    "K1": (0.01, 5.0), "K2": (1.0, 1000.0), "gamma": (0.05, 3.0), "sigma0": (1e-4, 0.1)}
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """Free fields (a subset of K1, K2, gamma, sigma0; the rest stay at the base gains) and their bounds."""
+
+    free: tuple[str, ...] = TUNABLE_FIELDS
+    bounds: Mapping[str, tuple[float, float]] = field(default_factory=lambda: dict(DEFAULT_BOUNDS))
+
+    def __post_init__(self):
+        object.__setattr__(self, "bounds", {**DEFAULT_BOUNDS, **self.bounds})
+        for name in self.free:
+            if name not in TUNABLE_FIELDS:
+                raise ValueError(f"tune.free: unknown field {name!r}; allowed: {', '.join(TUNABLE_FIELDS)}")
+        for name, (lo, hi) in self.bounds.items():
+            if name not in TUNABLE_FIELDS:
+                raise ValueError(f"tune.bounds: unknown field {name!r}; allowed: {', '.join(TUNABLE_FIELDS)}")
+            if not (0 < lo < hi and np.isfinite(hi)):
+                raise ValueError(f"tune.bounds.{name} = [{lo}, {hi}]: allowed range is 0 < low < high < inf")
+
+    def sizes(self, gains: Gains) -> list[int]:
+        return [int(np.size(getattr(gains, name))) for name in self.free]
+
+    def flatten(self, gains: Gains) -> np.ndarray:
+        """theta = log of the free fields, concatenated."""
+        for name in self.free:
+            lo, hi = self.bounds[name]
+            value = np.asarray(getattr(gains, name), dtype=np.float64)
+            if np.any(value < lo) or np.any(value > hi):
+                raise ValueError(f"gains.{name} = {value.tolist()}: outside tune.bounds.{name} = [{lo}, {hi}]")
+        return np.concatenate([np.log(np.ravel(getattr(gains, name))) for name in self.free])
+
+    def unflatten(self, theta: Array, base: Gains) -> Gains:
+        """Gains with the free fields exp(theta) and the rest from ``base``."""
+        out, start = {}, 0
+        for name, size in zip(self.free, self.sizes(base)):
+            shape = np.shape(getattr(base, name))
+            out[name] = jnp.exp(theta[start:start + size]).reshape(shape)
+            start += size
+        return base._replace(**out)
+
+    def project(self, theta: np.ndarray, base: Gains) -> np.ndarray:
+        """theta clipped to the log-bounds."""
+        lo = np.concatenate([np.full(s, np.log(self.bounds[n][0])) for n, s in zip(self.free, self.sizes(base))])
+        hi = np.concatenate([np.full(s, np.log(self.bounds[n][1])) for n, s in zip(self.free, self.sizes(base))])
+        return np.clip(theta, lo, hi)
+
+    def labels(self, base: Gains) -> list[str]:
+        return [f"{n}[{i}]" if s > 1 else n for n, s in zip(self.free, self.sizes(base)) for i in range(s)]

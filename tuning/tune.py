@@ -1,0 +1,223 @@
+"""Gradient-based gain tuning through the batched simulation: ``tune(config, progress=...) -> TuneResult``.
+
+Adam (optax) on theta = log(gains), gradients clipped by global norm and the iterate projected onto the
+log-bounds; forward-mode gradients (jacfwd: one tangent per tunable number, the primal computed once) when there
+are few tunable numbers, reverse mode over checkpointed blocks otherwise. A candidate step is accepted only if its
+loss is finite, it is feasible (hard margin > 0, the controller's barrier never crossed) and RK4 is trusted on
+every training scenario (chatter fraction 0, see elppc_jax.metrics); otherwise it is retried with half the step,
+so the tuner cannot exploit discretisation artefacts. A gradient that is not finite, or whose norm jumps by more
+than ``explode_factor`` over the running median, is reported as not trusted and only its clipped direction used.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from elppc_jax import TWO_LINK, Gains, Scenario, SimConfig, paper_gains, simulate_batch
+from elppc_jax.simulate import cast_tree
+
+from .objective import CostScale, Evaluation, ObjectiveConfig, evaluate
+from .parameters import ParameterSpec
+
+GRADIENT_MODES = ("auto", "forward", "reverse")
+HISTORY_FIELDS = ("iteration", "loss", "cost", "ise", "fuel", "tv", "hard_margin", "soft_margin", "feasible",
+                  "trust", "grad_norm", "grad_trusted", "step_scale", "rejected", "seconds")
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    """Everything a tuning run needs besides the scenario sets."""
+
+    sim: SimConfig = field(default_factory=lambda: SimConfig(horizon=20.0))
+    spec: ParameterSpec = field(default_factory=ParameterSpec)
+    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+    iterations: int = 30
+    learning_rate: float = 0.08
+    clip_norm: float = 1.0
+    tolerance: float = 1e-4
+    patience: int = 3
+    max_rejections: int = 5
+    gradient_mode: str = "auto"
+    explode_factor: float = 1e3
+
+    def __post_init__(self):
+        if self.gradient_mode not in GRADIENT_MODES:
+            raise ValueError(f"tune.gradient_mode = {self.gradient_mode!r}: allowed: {', '.join(GRADIENT_MODES)}")
+        for name in ("iterations", "max_rejections", "patience"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 0):
+                raise ValueError(f"tune.{name} = {getattr(self, name)!r}: allowed range is an integer >= 0")
+        for name in ("learning_rate", "clip_norm", "explode_factor"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"tune.{name} = {getattr(self, name)}: allowed range is > 0")
+
+
+class TuneResult(NamedTuple):
+    gains: Gains
+    initial_gains: Gains
+    history: list[dict]
+    status: str             # "converged", "max_iterations", "stalled", "interrupted"
+    final: dict
+
+
+Progress = Callable[[dict], None]
+
+
+def resolve_mode(config: TuneConfig, n_params: int) -> str:
+    if config.gradient_mode != "auto":
+        return config.gradient_mode
+    return "forward" if n_params <= 16 else "reverse"
+
+
+def cost_scale(gains: Gains, scenarios: Scenario, sim: SimConfig) -> CostScale:
+    """ISE, fuel and TV per scenario at ``gains`` (the normalisation of the objective)."""
+    _, m = simulate_batch(cast_tree(gains, jnp.float64), cast_tree(scenarios, jnp.float64), plant=TWO_LINK,
+                          config=replace(sim, checkpoint=False), record=False)
+    tiny = 1e-12
+    return CostScale(jnp.maximum(m.ise, tiny), jnp.maximum(m.fuel, tiny), jnp.maximum(m.tv_total, tiny))
+
+
+def make_value_and_grad(config: TuneConfig, base: Gains, scenarios: Scenario, scale: CostScale, mode: str):
+    """jit(theta -> (grad, Evaluation)) for the chosen gradient mode."""
+    sim = replace(config.sim, checkpoint=(mode == "reverse"))
+    scen = cast_tree(scenarios, jnp.float64)
+    base = cast_tree(base, jnp.float64)
+
+    def loss(theta):
+        tr, m = simulate_batch(config.spec.unflatten(theta, base), scen, plant=TWO_LINK, config=sim, record=True)
+        ev = evaluate(tr, m, scale, config.objective)
+        return ev.loss, ev
+
+    differentiate = jax.jacfwd if mode == "forward" else jax.grad
+    return jax.jit(differentiate(loss, has_aux=True))
+
+
+def _row(iteration: int, ev: Evaluation, grad_norm: float, trusted: bool, scale: float, rejected: int,
+         seconds: float) -> dict:
+    f = lambda x: float(np.asarray(x))  # noqa: E731
+    return dict(iteration=iteration, loss=f(ev.loss), cost=f(ev.cost), ise=f(ev.ise), fuel=f(ev.fuel), tv=f(ev.tv),
+                hard_margin=f(ev.hard_margin), soft_margin=f(ev.soft_margin), feasible=bool(ev.feasible),
+                trust=float(np.max(np.asarray(ev.trust))), grad_norm=grad_norm, grad_trusted=trusted, step_scale=scale, rejected=rejected,
+                seconds=seconds)
+
+
+def _acceptable(ev: Evaluation, trust0: np.ndarray) -> bool:
+    """Finite, feasible, and RK4 no less trusted on any scenario than at the initial gains (0 on most: a
+    scenario that already chatters there for one or two steps may keep doing so, but no more)."""
+    return (bool(np.isfinite(np.asarray(ev.loss))) and bool(ev.feasible)
+            and bool(np.all(np.asarray(ev.trust) <= trust0 + 1e-12)))
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    """Write atomically (temporary file + os.replace): a kill loses at most the iteration in progress."""
+    tmp = path.with_name(path.name + ".tmp")
+    arrays = {f"opt_{i}": np.asarray(leaf) for i, leaf in enumerate(state["opt_leaves"])}
+    with open(tmp, "wb") as fh:
+        np.savez(fh, theta=state["theta"], meta=json.dumps({k: state[k] for k in ("iteration", "step_scale",
+                 "history", "status", "stable", "grad_norms")}), **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as data:
+        meta = json.loads(str(data["meta"]))
+        leaves = [data[f"opt_{i}"] for i in range(len([k for k in data.files if k.startswith("opt_")]))]
+        return dict(theta=data["theta"], opt_leaves=leaves, **meta)
+
+
+def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
+         progress: Optional[Progress] = None, checkpoint: Optional[Path] = None) -> TuneResult:
+    """Minimise the objective over ``scenarios`` (a batch) from ``base`` (default: the paper's gains).
+
+    ``progress`` receives one dict per iteration (the history row plus ``eta``). With ``checkpoint``, the state
+    is saved atomically after every iteration and, if the file exists, the run resumes from it.
+    """
+    base = base if base is not None else paper_gains()
+    scale = cost_scale(base, scenarios, config.sim)
+    theta0 = config.spec.flatten(base)
+    mode = resolve_mode(config, theta0.size)
+    value_and_grad = make_value_and_grad(config, base, scenarios, scale, mode)
+    optimiser = optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(config.learning_rate))
+
+    if checkpoint is not None and checkpoint.exists():
+        state = load_checkpoint(checkpoint)
+        template = optimiser.init(jnp.asarray(state["theta"]))
+        opt_state = jax.tree.unflatten(jax.tree.structure(template), [jnp.asarray(x) for x in state["opt_leaves"]])
+    else:
+        state = dict(theta=theta0, iteration=0, step_scale=1.0, history=[], status="running", stable=0,
+                     grad_norms=[])
+        opt_state = optimiser.init(jnp.asarray(theta0))
+
+    theta = np.asarray(state["theta"], dtype=np.float64)
+    start = time.perf_counter()
+    grad, ev = value_and_grad(jnp.asarray(theta))
+    trust0 = np.asarray(ev.trust if np.array_equal(theta, theta0) else value_and_grad(jnp.asarray(theta0))[1].trust)
+    if not _acceptable(ev, trust0):
+        raise ValueError(f"tune: the initial gains are not a valid start (loss {float(ev.loss):.4g}, hard margin "
+                         f"{float(ev.hard_margin):.4g}); start from feasible gains")
+    status = state["status"] if state["status"] != "running" else "max_iterations"
+    try:
+        while state["iteration"] < config.iterations and state["status"] == "running":
+            t0 = time.perf_counter()
+            g = np.asarray(grad, dtype=np.float64)
+            norm = float(np.linalg.norm(g))
+            median = float(np.median(state["grad_norms"])) if state["grad_norms"] else norm
+            trusted = bool(np.all(np.isfinite(g))) and norm <= config.explode_factor * max(median, 1e-300)
+            if not np.all(np.isfinite(g)):
+                g = np.zeros_like(g)
+            elif not trusted:
+                g = g / norm            # direction only; clip_by_global_norm bounds the step anyway
+            updates, new_opt_state = optimiser.update(jnp.asarray(g), opt_state, jnp.asarray(theta))
+            rejected = 0
+            while True:
+                candidate = config.spec.project(theta + state["step_scale"] * np.asarray(updates), base)
+                new_grad, new_ev = value_and_grad(jnp.asarray(candidate))
+                if _acceptable(new_ev, trust0):
+                    break
+                rejected += 1
+                state["step_scale"] *= 0.5
+                if rejected > config.max_rejections:
+                    break
+            if rejected > config.max_rejections:
+                state["status"] = "stalled"
+                row = _row(state["iteration"] + 1, ev, norm, trusted, state["step_scale"], rejected,
+                           time.perf_counter() - t0)
+            else:
+                improvement = abs(float(ev.loss) - float(new_ev.loss)) / max(abs(float(ev.loss)), 1e-12)
+                state["stable"] = state["stable"] + 1 if improvement < config.tolerance else 0
+                theta, grad, ev, opt_state = candidate, new_grad, new_ev, new_opt_state
+                state["step_scale"] = min(1.0, state["step_scale"] * (1.5 if rejected == 0 else 1.0))
+                row = _row(state["iteration"] + 1, ev, norm, trusted, state["step_scale"], rejected,
+                           time.perf_counter() - t0)
+                if state["stable"] >= config.patience:
+                    state["status"] = "converged"
+            if trusted:
+                state["grad_norms"] = (state["grad_norms"] + [norm])[-20:]
+            state["iteration"] += 1
+            state["history"].append(row)
+            state["theta"] = theta
+            if checkpoint is not None:
+                save_checkpoint(checkpoint, dict(state, opt_leaves=jax.tree.leaves(opt_state)))
+            if progress is not None:
+                per_it = (time.perf_counter() - start) / max(1, len(state["history"]))
+                progress(dict(row, eta=per_it * (config.iterations - state["iteration"])))
+        status = state["status"] if state["status"] != "running" else "max_iterations"
+    except KeyboardInterrupt:
+        status = "interrupted"
+        if checkpoint is not None:
+            save_checkpoint(checkpoint, dict(state, opt_leaves=jax.tree.leaves(opt_state)))
+    final = _row(state["iteration"], ev, math.nan, True, state["step_scale"], 0, 0.0)
+    gains = jax.tree.map(np.asarray, config.spec.unflatten(jnp.asarray(theta), cast_tree(base, jnp.float64)))
+    return TuneResult(gains, base, list(state["history"]), status, final)

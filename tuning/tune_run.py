@@ -1,0 +1,228 @@
+"""The work behind ``elppc tune``: default scenario sets, the run directory (resolved config, history.csv,
+checkpoint, gains.toml, report.md, figures), held-out validation with the fast and the accurate integrator."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from elppc_jax import PAPER_CASES, Gains, Scenario, paper_case, paper_gains, simulate, stack_scenarios
+from elppc_jax.plots import before_after_errors_figure, save_figure, tuning_history_figure
+
+from .objective import requirement_envelope, requirement_margins
+from .sampling import ScenarioDistribution, overlapping_rows, sample_scenarios
+from .tune import HISTORY_FIELDS, TuneConfig, TuneResult, tune
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class TuneRunConfig:
+    """A tuning run: the optimiser settings and the seeded training and held-out sets. The training set is the
+    paper's three cases plus ``n_train_random`` scenarios drawn with ``train_seed``; the held-out set is
+    ``n_heldout`` scenarios drawn with ``heldout_seed`` (never seen by the optimiser). ``n_accurate`` held-out
+    scenarios (the worst by tuned margin) are re-simulated with Kvaerno5; a relative change of cost or margin
+    above ``validation_tolerance`` marks the result as not validated."""
+
+    tune: TuneConfig = field(default_factory=TuneConfig)
+    distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
+    n_train_random: int = 9
+    train_seed: int = 0
+    n_heldout: int = 200
+    heldout_seed: int = 1
+    n_accurate: int = 3
+    validation_tolerance: float = 0.01
+
+    def __post_init__(self):
+        for name in ("n_train_random", "n_heldout", "n_accurate", "train_seed", "heldout_seed"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 0):
+                raise ValueError(f"tune.{name} = {value!r}: allowed range is an integer >= 0")
+        if self.n_heldout < 1:
+            raise ValueError("tune.n_heldout = 0: allowed range is >= 1")
+        if self.train_seed == self.heldout_seed:
+            raise ValueError(f"tune.heldout_seed = {self.heldout_seed}: must differ from tune.train_seed (the "
+                             f"held-out set would repeat the training set)")
+
+
+def scenario_sets(run: TuneRunConfig, gains: Gains) -> tuple[Scenario, Scenario]:
+    """(training, held-out) batches; refuses a held-out set that shares a scenario with the training set."""
+    paper = [paper_case(c) for c in PAPER_CASES]
+    random_part = [] if run.n_train_random == 0 else \
+        [jax.tree.map(lambda x, i=i: np.asarray(x)[i], sample_scenarios(run.distribution, run.train_seed,
+                                                                         range(run.n_train_random), gains))
+         for i in range(run.n_train_random)]
+    train = stack_scenarios(paper + random_part)
+    heldout = sample_scenarios(run.distribution, run.heldout_seed, range(run.n_heldout), gains)
+    overlap = overlapping_rows(train, heldout)
+    if overlap:
+        raise ValueError(f"tune: held-out scenarios {overlap[:10]} also appear in the training set; use another "
+                         f"heldout_seed")
+    return train, heldout
+
+
+def set_summary(gains: Gains, scenarios: Scenario, run: TuneRunConfig, integrator: str = "rk4") -> dict:
+    """Tracking cost, fuel, TV, peak torque, hard requirement margin and violations of ``gains`` on a set."""
+    sim = replace(run.tune.sim, integrator=integrator)
+    res = simulate(gains, scenarios, sim, record=True)
+    m = res.metrics
+    g = np.asarray(requirement_margins(res.trajectory, run.tune.objective))
+    per_margin = g.min(axis=(1, 2))
+    crossed = np.asarray(m.violated) | ~np.asarray(m.finite)
+    per_margin = np.where(crossed, -1.0, per_margin)
+    return dict(ise=float(np.mean(m.ise)), fuel=float(np.mean(m.fuel)), tv=float(np.mean(m.tv_total)),
+                peak_u=float(np.max(m.peak_u)), hard_margin=float(per_margin.min()),
+                violations=int(np.sum(per_margin <= 0)), chattering=int(np.sum(np.asarray(m.x2_sign_change_fraction) > 0)),
+                per_ise=np.asarray(m.ise), per_fuel=np.asarray(m.fuel), per_margin=per_margin,
+                trajectory=res.trajectory)
+
+
+def _gains_toml(gains: Gains) -> str:
+    lines = ["# Tuned by `elppc tune`; load with `elppc simulate --gains gains.toml`", "[gains]"]
+    for name in gains._fields:
+        value = np.asarray(getattr(gains, name), dtype=float)
+        lines.append(f"{name} = {value.tolist()!r}" if value.ndim else f"{name} = {float(value)!r}")
+    return "\n".join(lines) + "\n"
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _write_history(path: Path, history: list[dict]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=HISTORY_FIELDS)
+        writer.writeheader()
+        writer.writerows([{k: row[k] for k in HISTORY_FIELDS} for row in history])
+    os.replace(tmp, path)
+
+
+def progress_line(row: dict) -> str:
+    status = "feasible" if row["feasible"] else "INFEASIBLE"
+    grad = "" if row["grad_trusted"] else " (gradient not trusted: direction only)"
+    rej = f", {row['rejected']} trial step(s) rejected" if row["rejected"] else ""
+    return (f"it {row['iteration']:3d}  loss {row['loss']:.5g}  cost {row['cost']:.4g}  ISE {row['ise']:.4g}  "
+            f"fuel {row['fuel']:.4g}  margin {row['hard_margin']:.4f} {status}  |grad| {row['grad_norm']:.3g}"
+            f"{grad}{rej}  {row['seconds']:.1f} s/it  ETA {row['eta']:.0f} s")
+
+
+def _relative(a: float, b: float) -> float:
+    return abs(a - b) / max(abs(b), 1e-12)
+
+
+def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunConfig) -> dict:
+    """Re-simulate the ``n_accurate`` worst held-out scenarios with Kvaerno5 and compare with RK4."""
+    if run.n_accurate == 0:
+        return dict(checked=0, max_change_cost=math.nan, max_change_margin=math.nan, validated=False)
+    worst = np.argsort(after["per_margin"])[:run.n_accurate]
+    subset = jax.tree.map(lambda x: np.asarray(x)[worst], heldout)
+    accurate = set_summary(gains, subset, run, integrator="kvaerno5")
+    fast_cost = after["per_ise"][worst] + after["per_fuel"][worst]
+    slow_cost = accurate["per_ise"] + accurate["per_fuel"]
+    change_cost = float(np.max(np.abs(fast_cost - slow_cost) / np.maximum(np.abs(slow_cost), 1e-12)))
+    change_margin = float(np.max(np.abs(after["per_margin"][worst] - accurate["per_margin"])
+                                 / np.maximum(np.abs(accurate["per_margin"]), 1e-12)))
+    return dict(checked=len(worst), indices=[int(i) for i in worst], max_change_cost=change_cost,
+                max_change_margin=change_margin,
+                validated=change_cost <= run.validation_tolerance and change_margin <= run.validation_tolerance)
+
+
+def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, elapsed: float) -> str:
+    names = ("K1", "K2", "gamma", "sigma0")
+    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+    lines = ["# Gain tuning report", "",
+             f"Status: **{result.status}** after {len(result.history)} iterations ({elapsed:.0f} s). Training set: "
+             f"the paper's 3 cases + {run.n_train_random} random scenarios (seed {run.train_seed}); held-out: "
+             f"{run.n_heldout} scenarios (seed {run.heldout_seed}), never seen by the optimiser. RK4, dt = "
+             f"{run.tune.sim.dt:g} s, horizon {run.tune.sim.horizon:g} s. Hard margin: min over scenarios, joints "
+             f"and the 0.01 s grid of 1 - |p_e| / ((1 - {run.tune.objective.margin:g}) alpha_req).", "",
+             "| gain | initial | tuned |", "|---|---|---|"]
+    for name in names:
+        lines.append(f"| {name} | {np.round(np.asarray(getattr(result.initial_gains, name), float), 5).tolist()} | "
+                     f"{np.round(np.asarray(getattr(result.gains, name), float), 5).tolist()} |")
+    lines += ["", "| set | gains | ISE (mean) | fuel (mean) | TV of u (mean) | peak torque | hard margin | "
+              "violations | chattering scenarios |", "|---|---|---|---|---|---|---|---|---|"]
+    for (set_name, which), s in rows.items():
+        lines.append(f"| {set_name} | {which} | {fmt(s['ise'])} | {fmt(s['fuel'])} | {fmt(s['tv'])} | "
+                     f"{fmt(s['peak_u'])} | {fmt(s['hard_margin'])} | {s['violations']} | {s['chattering']} |")
+    before, after = rows[("held-out", "initial")], rows[("held-out", "tuned")]
+    lines += ["", f"On the held-out set the tuned gains change ISE by {100 * (after['ise'] / before['ise'] - 1):+.1f} % "
+              f"and fuel by {100 * (after['fuel'] / before['fuel'] - 1):+.1f} %, with {after['violations']} violations.",
+              "", "Accurate-integrator check (Kvaerno5) of the tuned gains on the "
+              f"{check['checked']} worst held-out scenarios: max relative change of ISE + fuel "
+              f"{check.get('max_change_cost', math.nan):.2e}, of the margin {check.get('max_change_margin', math.nan):.2e}: "
+              + ("**validated**" if check["validated"] else
+                 f"**NOT validated** (tolerance {run.validation_tolerance:g}): the fast path may be exploiting "
+                 f"discretisation artefacts; do not use these gains without checking them"), "",
+              "Figures: `history.png` (loss and margin per iteration), `worst_heldout.png` (errors of the worst "
+              "held-out scenario before and after, against the requirement)."]
+    return "\n".join(lines) + "\n"
+
+
+def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> dict:
+    """Tune, validate and write the run directory; an existing checkpoint in ``out_dir`` is resumed."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    base = paper_gains()
+    train, heldout = scenario_sets(run, base)
+    _write_atomic(out_dir / "config.json", json.dumps(asdict(run), indent=2, default=str))
+    ckpt = out_dir / "checkpoint.npz"
+    if ckpt.exists():
+        progress(f"resuming from {ckpt}")
+    progress(f"tuning {', '.join(run.tune.spec.free)} on {train.p0.shape[0]} training scenarios "
+             f"({run.tune.sim.horizon:g} s each), up to {run.tune.iterations} iterations ...")
+    history: list[dict] = []
+
+    def on_iteration(row: dict) -> None:
+        history.append(row)
+        progress(progress_line(row))
+
+    result = tune(run.tune, train, base, progress=on_iteration, checkpoint=ckpt)
+    _write_history(out_dir / "history.csv", result.history)
+    _write_atomic(out_dir / "gains.toml", _gains_toml(result.gains))
+    progress(f"tuning {result.status}; validating on {run.n_heldout} held-out scenarios ...")
+    rows = {}
+    for set_name, scen in (("training", train), ("held-out", heldout)):
+        for which, gains in (("initial", result.initial_gains), ("tuned", result.gains)):
+            rows[(set_name, which)] = set_summary(gains, scen, run)
+    check = accurate_check(result.gains, heldout, rows[("held-out", "tuned")], run)
+    elapsed = time.perf_counter() - start
+    _write_atomic(out_dir / "report.md", _report(run, result, rows, check, elapsed))
+    hist = result.history
+    if hist:
+        arr = lambda k: np.array([r[k] for r in hist], dtype=float)  # noqa: E731
+        save_figure(tuning_history_figure(arr("iteration"), arr("loss"), arr("hard_margin"), arr("rejected")),
+                    out_dir / "history.png")
+    worst = int(np.argmin(rows[("held-out", "tuned")]["per_margin"]))
+    before, after = rows[("held-out", "initial")]["trajectory"], rows[("held-out", "tuned")]["trajectory"]
+    t = np.asarray(after.t[worst])
+    bound = (1 - run.tune.objective.margin) * np.asarray(requirement_envelope(jnp.asarray(t), run.tune.objective))
+    save_figure(before_after_errors_figure(t, np.asarray(before.pe[worst]), np.asarray(after.pe[worst]),
+                                           np.repeat(bound[:, None], 2, axis=1),
+                                           f"worst held-out scenario {worst}: before and after tuning"),
+                out_dir / "worst_heldout.png")
+    b, a = rows[("held-out", "initial")], rows[("held-out", "tuned")]
+    summary = dict(status=result.status, iterations=len(hist), ise_change=a["ise"] / b["ise"] - 1,
+                   fuel_change=a["fuel"] / b["fuel"] - 1, violations=a["violations"], validated=check["validated"],
+                   seconds=elapsed)
+    progress(f"held-out: ISE {100 * summary['ise_change']:+.1f} %, fuel {100 * summary['fuel_change']:+.1f} %, "
+             f"{a['violations']} violations; accurate check: {'validated' if check['validated'] else 'NOT validated'}")
+    if not check["validated"]:
+        progress("warning: the accurate integrator disagrees with RK4 on the tuned gains beyond the tolerance; "
+                 "the result may be a discretisation artefact (see report.md)")
+    progress(f"wrote {out_dir}/report.md, gains.toml, history.csv, history.png, worst_heldout.png "
+             f"({elapsed:.0f} s)")
+    return summary
