@@ -1,16 +1,21 @@
-# Quick start: `make reproduce` (main job) and `make test`. Both create .venv if it is missing.
+# Quick start: `make tune` (main job) and `make test`; also `make reproduce`. Each creates .venv if missing.
 PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: reproduce test test-slow bench clean
+.PHONY: tune reproduce test test-slow bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
+
+# A run killed part-way (or finished) in runs/tune is resumed from its checkpoint, never overwritten.
+tune: $(STAMP)
+	if [ -f runs/tune/checkpoint.npz ]; then $(BIN)/elppc tune --resume runs/tune; \
+	else $(BIN)/elppc tune --out runs/tune; fi
 
 reproduce: $(STAMP)
 	$(BIN)/elppc reproduce --out runs/reproduce

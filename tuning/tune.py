@@ -32,7 +32,7 @@ from .parameters import ParameterSpec
 
 GRADIENT_MODES = ("auto", "forward", "reverse")
 HISTORY_FIELDS = ("iteration", "loss", "cost", "ise", "fuel", "tv", "hard_margin", "soft_margin", "feasible",
-                  "trust", "grad_norm", "grad_trusted", "step_scale", "rejected", "seconds")
+                  "trust", "grad_norm", "grad_trusted", "step_scale", "rejected", "reasons", "seconds")
 
 
 @dataclass(frozen=True)
@@ -50,6 +50,7 @@ class TuneConfig:
     max_rejections: int = 5
     gradient_mode: str = "auto"
     explode_factor: float = 1e3
+    trust_tolerance: float = 1e-4
 
     def __post_init__(self):
         if self.gradient_mode not in GRADIENT_MODES:
@@ -107,15 +108,25 @@ def _row(iteration: int, ev: Evaluation, grad_norm: float, trusted: bool, scale:
     f = lambda x: float(np.asarray(x))  # noqa: E731
     return dict(iteration=iteration, loss=f(ev.loss), cost=f(ev.cost), ise=f(ev.ise), fuel=f(ev.fuel), tv=f(ev.tv),
                 hard_margin=f(ev.hard_margin), soft_margin=f(ev.soft_margin), feasible=bool(ev.feasible),
-                trust=float(np.max(np.asarray(ev.trust))), grad_norm=grad_norm, grad_trusted=trusted, step_scale=scale, rejected=rejected,
-                seconds=seconds)
+                trust=float(np.max(np.asarray(ev.trust))), grad_norm=grad_norm, grad_trusted=trusted,
+                step_scale=scale, rejected=rejected, reasons="", seconds=seconds)
 
 
-def _acceptable(ev: Evaluation, trust0: np.ndarray) -> bool:
-    """Finite, feasible, and RK4 no less trusted on any scenario than at the initial gains (0 on most: a
-    scenario that already chatters there for one or two steps may keep doing so, but no more)."""
-    return (bool(np.isfinite(np.asarray(ev.loss))) and bool(ev.feasible)
-            and bool(np.all(np.asarray(ev.trust) <= trust0 + 1e-12)))
+def rejection_reason(ev: Evaluation, trust0: np.ndarray, tolerance: float) -> str:
+    """'' if the candidate is acceptable: finite, feasible, and on no scenario less trusted than at the initial
+    gains by more than ``tolerance`` (chatter fraction; 1e-4 = 4 of 40,000 steps). Else why not."""
+    if not bool(ev.feasible):
+        return f"infeasible (hard margin {float(ev.hard_margin):.3g})"
+    if not np.isfinite(np.asarray(ev.loss)):
+        return "loss not finite"
+    worse = np.flatnonzero(np.asarray(ev.trust) > trust0 + tolerance)
+    if worse.size:
+        return f"RK4 not trusted on training scenario(s) {worse[:5].tolist()}"
+    return ""
+
+
+def _acceptable(ev: Evaluation, trust0: np.ndarray, tolerance: float = 0.0) -> bool:
+    return rejection_reason(ev, trust0, tolerance) == ""
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
@@ -124,7 +135,7 @@ def save_checkpoint(path: Path, state: dict) -> None:
     arrays = {f"opt_{i}": np.asarray(leaf) for i, leaf in enumerate(state["opt_leaves"])}
     with open(tmp, "wb") as fh:
         np.savez(fh, theta=state["theta"], meta=json.dumps({k: state[k] for k in ("iteration", "step_scale",
-                 "history", "status", "stable", "grad_norms")}), **arrays)
+                 "history", "status", "stable", "grad_norms", "best_theta", "best_loss")}), **arrays)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
@@ -149,7 +160,10 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
     theta0 = config.spec.flatten(base)
     mode = resolve_mode(config, theta0.size)
     value_and_grad = make_value_and_grad(config, base, scenarios, scale, mode)
-    optimiser = optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(config.learning_rate))
+    # Cosine decay to 10 %: the near-sign terms of eq. (28) make the loss surface rough at small scales, so late
+    # iterations must take small steps or Adam keeps bouncing.
+    schedule = optax.cosine_decay_schedule(config.learning_rate, max(1, config.iterations), alpha=0.1)
+    optimiser = optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(schedule))
 
     if checkpoint is not None and checkpoint.exists():
         state = load_checkpoint(checkpoint)
@@ -157,16 +171,18 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
         opt_state = jax.tree.unflatten(jax.tree.structure(template), [jnp.asarray(x) for x in state["opt_leaves"]])
     else:
         state = dict(theta=theta0, iteration=0, step_scale=1.0, history=[], status="running", stable=0,
-                     grad_norms=[])
+                     grad_norms=[], best_theta=theta0.tolist(), best_loss=None)
         opt_state = optimiser.init(jnp.asarray(theta0))
 
     theta = np.asarray(state["theta"], dtype=np.float64)
     start = time.perf_counter()
     grad, ev = value_and_grad(jnp.asarray(theta))
     trust0 = np.asarray(ev.trust if np.array_equal(theta, theta0) else value_and_grad(jnp.asarray(theta0))[1].trust)
-    if not _acceptable(ev, trust0):
+    if rejection_reason(ev, trust0, np.inf):
         raise ValueError(f"tune: the initial gains are not a valid start (loss {float(ev.loss):.4g}, hard margin "
                          f"{float(ev.hard_margin):.4g}); start from feasible gains")
+    if state["best_loss"] is None:
+        state["best_loss"] = float(ev.loss)
     status = state["status"] if state["status"] != "running" else "max_iterations"
     try:
         while state["iteration"] < config.iterations and state["status"] == "running":
@@ -180,12 +196,14 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
             elif not trusted:
                 g = g / norm            # direction only; clip_by_global_norm bounds the step anyway
             updates, new_opt_state = optimiser.update(jnp.asarray(g), opt_state, jnp.asarray(theta))
-            rejected = 0
+            rejected, reasons = 0, []
             while True:
                 candidate = config.spec.project(theta + state["step_scale"] * np.asarray(updates), base)
                 new_grad, new_ev = value_and_grad(jnp.asarray(candidate))
-                if _acceptable(new_ev, trust0):
+                reason = rejection_reason(new_ev, trust0, config.trust_tolerance)
+                if not reason:
                     break
+                reasons.append(reason)
                 rejected += 1
                 state["step_scale"] *= 0.5
                 if rejected > config.max_rejections:
@@ -203,10 +221,13 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
                            time.perf_counter() - t0)
                 if state["stable"] >= config.patience:
                     state["status"] = "converged"
+            row["reasons"] = "; ".join(dict.fromkeys(reasons))
             if trusted:
                 state["grad_norms"] = (state["grad_norms"] + [norm])[-20:]
             state["iteration"] += 1
             state["history"].append(row)
+            if float(ev.loss) < state["best_loss"]:
+                state["best_loss"], state["best_theta"] = float(ev.loss), np.asarray(theta).tolist()
             state["theta"] = theta
             if checkpoint is not None:
                 save_checkpoint(checkpoint, dict(state, opt_leaves=jax.tree.leaves(opt_state)))
@@ -219,5 +240,6 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
         if checkpoint is not None:
             save_checkpoint(checkpoint, dict(state, opt_leaves=jax.tree.leaves(opt_state)))
     final = _row(state["iteration"], ev, math.nan, True, state["step_scale"], 0, 0.0)
-    gains = jax.tree.map(np.asarray, config.spec.unflatten(jnp.asarray(theta), cast_tree(base, jnp.float64)))
+    best = jnp.asarray(state["best_theta"])    # the accepted iterate with the lowest loss (all are feasible)
+    gains = jax.tree.map(np.asarray, config.spec.unflatten(best, cast_tree(base, jnp.float64)))
     return TuneResult(gains, base, list(state["history"]), status, final)

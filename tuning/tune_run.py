@@ -84,6 +84,7 @@ def set_summary(gains: Gains, scenarios: Scenario, run: TuneRunConfig, integrato
                 peak_u=float(np.max(m.peak_u)), hard_margin=float(per_margin.min()),
                 violations=int(np.sum(per_margin <= 0)), chattering=int(np.sum(np.asarray(m.x2_sign_change_fraction) > 0)),
                 per_ise=np.asarray(m.ise), per_fuel=np.asarray(m.fuel), per_margin=per_margin,
+                per_trust=np.asarray(m.x2_sign_change_fraction),
                 trajectory=res.trajectory)
 
 
@@ -113,7 +114,7 @@ def _write_history(path: Path, history: list[dict]) -> None:
 def progress_line(row: dict) -> str:
     status = "feasible" if row["feasible"] else "INFEASIBLE"
     grad = "" if row["grad_trusted"] else " (gradient not trusted: direction only)"
-    rej = f", {row['rejected']} trial step(s) rejected" if row["rejected"] else ""
+    rej = f", {row['rejected']} trial step(s) rejected: {row['reasons']}" if row["rejected"] else ""
     return (f"it {row['iteration']:3d}  loss {row['loss']:.5g}  cost {row['cost']:.4g}  ISE {row['ise']:.4g}  "
             f"fuel {row['fuel']:.4g}  margin {row['hard_margin']:.4f} {status}  |grad| {row['grad_norm']:.3g}"
             f"{grad}{rej}  {row['seconds']:.1f} s/it  ETA {row['eta']:.0f} s")
@@ -124,10 +125,11 @@ def _relative(a: float, b: float) -> float:
 
 
 def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunConfig) -> dict:
-    """Re-simulate the ``n_accurate`` worst held-out scenarios with Kvaerno5 and compare with RK4."""
+    """Re-simulate ``n_accurate`` held-out scenarios with Kvaerno5 and compare with RK4: those where RK4 is least
+    trusted (largest chatter fraction) first, then the smallest margins."""
     if run.n_accurate == 0:
         return dict(checked=0, max_change_cost=math.nan, max_change_margin=math.nan, validated=False)
-    worst = np.argsort(after["per_margin"])[:run.n_accurate]
+    worst = np.lexsort((after["per_margin"], -after["per_trust"]))[:run.n_accurate]
     subset = jax.tree.map(lambda x: np.asarray(x)[worst], heldout)
     accurate = set_summary(gains, subset, run, integrator="kvaerno5")
     fast_cost = after["per_ise"][worst] + after["per_fuel"][worst]
@@ -162,7 +164,7 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
     lines += ["", f"On the held-out set the tuned gains change ISE by {100 * (after['ise'] / before['ise'] - 1):+.1f} % "
               f"and fuel by {100 * (after['fuel'] / before['fuel'] - 1):+.1f} %, with {after['violations']} violations.",
               "", "Accurate-integrator check (Kvaerno5) of the tuned gains on the "
-              f"{check['checked']} worst held-out scenarios: max relative change of ISE + fuel "
+              f"{check['checked']} held-out scenarios where RK4 is least trusted (then smallest margin): max relative change of ISE + fuel "
               f"{check.get('max_change_cost', math.nan):.2e}, of the margin {check.get('max_change_margin', math.nan):.2e}: "
               + ("**validated**" if check["validated"] else
                  f"**NOT validated** (tolerance {run.validation_tolerance:g}): the fast path may be exploiting "

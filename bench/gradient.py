@@ -1,0 +1,79 @@
+"""Cost of exact gradients through the 20 s simulation, against the forward simulation in the same run.
+
+    python bench/gradient.py [--batches 64 512] [--horizon 20]
+
+For forward mode (jacfwd: one tangent per tunable number) and checkpointed reverse mode (jax.checkpoint per block
+of steps), prints value-and-gradient time / forward time and the compiled program's memory (XLA memory analysis:
+arguments + outputs + temporaries), at each batch size. Single host device (ratios are what matters).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import elppc_jax as ej  # noqa: E402
+from tuning.tune import TuneConfig, cost_scale, make_value_and_grad  # noqa: E402
+from tuning.objective import evaluate  # noqa: E402
+from elppc_jax.simulate import cast_tree  # noqa: E402
+
+
+def memory_bytes(compiled) -> float:
+    m = compiled.memory_analysis()
+    return float(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
+
+
+def timed(fn, arg) -> float:
+    jax.block_until_ready(fn(arg))
+    start = time.perf_counter()
+    jax.block_until_ready(fn(arg))
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batches", type=int, nargs="+", default=[64, 512])
+    ap.add_argument("--horizon", type=float, default=20.0)
+    args = ap.parse_args()
+    config = TuneConfig(sim=ej.SimConfig(horizon=args.horizon))
+    base = ej.paper_gains()
+    cases = [ej.paper_case(c) for c in ej.PAPER_CASES]
+    print(f"# gradient cost, {args.horizon:g} s horizon, dt {config.sim.dt:g}, 7 tunable numbers, 1 device")
+    print("| batch | mode | forward s | value+grad s | ratio | memory (XLA) |")
+    print("|---|---|---|---|---|---|")
+    for batch in args.batches:
+        scen = ej.stack_scenarios([cases[i % 3] for i in range(batch)])
+        scale = cost_scale(base, scen, config.sim)
+        theta = jnp.asarray(config.spec.flatten(base))
+        scen64, base64 = cast_tree(scen, jnp.float64), cast_tree(base, jnp.float64)
+
+        def loss(th):
+            tr, m = ej.simulate_batch(config.spec.unflatten(th, base64), scen64, plant=ej.TWO_LINK,
+                                      config=config.sim, record=True)
+            return evaluate(tr, m, scale, config.objective).loss
+
+        forward = jax.jit(loss)
+        t_fwd = timed(forward, theta)
+        mem_fwd = memory_bytes(forward.lower(theta).compile())
+        print(f"| {batch} | forward only | {t_fwd:.2f} | - | 1 | {mem_fwd / 2**20:.0f} MiB |", flush=True)
+        for mode in ("forward", "reverse"):
+            vg = make_value_and_grad(config, base, scen, scale, mode)
+            t = timed(vg, theta)
+            mem = memory_bytes(vg.lower(theta).compile())
+            label = "jacfwd" if mode == "forward" else "reverse, checkpointed blocks"
+            print(f"| {batch} | {label} | {t_fwd:.2f} | {t:.2f} | {t / t_fwd:.1f} | {mem / 2**20:.0f} MiB |",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,67 @@
+"""``elppc tune`` end to end on a tiny setting: the run directory, resume, loadable gains, config errors."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tuning.cli import main
+from tuning.config import load_gains
+from tuning.tune_config import tune_run_from_table
+
+TINY = ["--n-train-random", "0", "--n-heldout", "2", "--horizon", "0.5"]
+
+
+@pytest.fixture(autouse=True)
+def _keep_environment(monkeypatch):
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+
+
+def _history(run: Path) -> list[dict]:
+    with open(run / "history.csv") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_tune_writes_the_run_directory_and_resumes(tmp_path):
+    run = tmp_path / "run"
+    assert main(["tune", "--out", str(run), "--iterations", "1", *TINY]) == 0
+    for name in ("config.json", "history.csv", "checkpoint.npz", "gains.toml", "report.md", "history.png",
+                 "worst_heldout.png"):
+        assert (run / name).exists(), name
+    assert len(_history(run)) == 1
+    gains = load_gains(run / "gains.toml")
+    assert np.all(np.asarray(gains.K2) > 0)
+    assert "held-out" in (run / "report.md").read_text()
+    # resume continues to 2 iterations from the checkpoint (the killed-run path)
+    assert main(["tune", "--resume", str(run), "--iterations", "2"]) == 0
+    assert [row["iteration"] for row in _history(run)] == ["1", "2"]
+    # the tuned gains drive `elppc simulate --gains`
+    out = tmp_path / "sim"
+    assert main(["simulate", "--case", "paper-b", "--gains", str(run / "gains.toml"), "--horizon", "0.5",
+                 "--out", str(out)]) == 0
+
+
+def test_tune_refuses_to_overwrite_and_bad_resume(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["tune", "--out", str(run), "--iterations", "1", *TINY]) == 0
+    assert main(["tune", "--out", str(run), "--iterations", "1", *TINY]) == 2
+    assert main(["tune", "--resume", str(tmp_path / "nothing")]) == 2
+    assert "error:" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("table,pattern", [
+    ({"iteratons": 3}, r"unknown key 'iteratons'.*did you mean 'iterations'"),
+    ({"objective": {"w_ise": -1.0}}, r"objective.w_ise"),
+    ({"objective": {"wise": 1.0}}, r"unknown key 'wise' in table \[tune.objective\]"),
+    ({"bounds": {"K2": [100.0, 10.0]}}, r"tune.bounds.K2"),
+    ({"free": ["K1", "K9"]}, r"tune.free"),
+    ({"heldout_seed": 0, "train_seed": 0}, r"heldout_seed"),
+    ({"train": {"onset": [15.0, 5.0]}}, r"tune.train.onset"),
+    ({"learning_rate": 0.0}, r"learning_rate"),
+])
+def test_tune_config_errors(table, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        tune_run_from_table(table)
