@@ -44,6 +44,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--batches", type=int, nargs="+", default=[64, 512])
     ap.add_argument("--horizon", type=float, default=20.0)
+    ap.add_argument("--modes", nargs="+", default=["forward", "reverse"], choices=["forward", "reverse"])
     args = ap.parse_args()
     config = TuneConfig(sim=ej.SimConfig(horizon=args.horizon))
     base = ej.paper_gains()
@@ -66,7 +67,7 @@ def main() -> None:
         t_fwd = timed(forward, theta)
         mem_fwd = memory_bytes(forward.lower(theta).compile())
         print(f"| {batch} | forward only | {t_fwd:.2f} | - | 1 | {mem_fwd / 2**20:.0f} MiB |", flush=True)
-        for mode in ("forward", "reverse"):
+        for mode in args.modes:
             vg = make_value_and_grad(config, base, scen, scale, mode)
             t = timed(vg, theta)
             mem = memory_bytes(vg.lower(theta).compile())

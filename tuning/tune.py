@@ -1,8 +1,8 @@
 """Gradient-based gain tuning through the batched simulation: ``tune(config, progress=...) -> TuneResult``.
 
 Adam (optax) on theta = log(gains), gradients clipped by global norm and the iterate projected onto the
-log-bounds; forward-mode gradients (jacfwd: one tangent per tunable number, the primal computed once) when there
-are few tunable numbers, reverse mode over checkpointed blocks otherwise. A candidate step is accepted only if its
+log-bounds; reverse-mode gradients over checkpointed blocks of steps by default (see ``resolve_mode``), forward
+mode (jacfwd) on request. A candidate step is accepted only if its
 loss is finite, it is feasible (hard margin > 0, the controller's barrier never crossed) and RK4 is trusted on
 every training scenario (chatter fraction 0, see elppc_jax.metrics); otherwise it is retried with half the step,
 so the tuner cannot exploit discretisation artefacts. A gradient that is not finite, or whose norm jumps by more
@@ -75,9 +75,12 @@ Progress = Callable[[dict], None]
 
 
 def resolve_mode(config: TuneConfig, n_params: int) -> str:
+    """"auto" is reverse mode over checkpointed blocks: measured (bench/gradient.py, batch 64, 20 s) at 6.1x the
+    forward simulation against 31.6x for jacfwd with 7 tangents, whose vmapped JVP re-runs the primal per
+    tangent. Forward mode remains selectable."""
     if config.gradient_mode != "auto":
         return config.gradient_mode
-    return "forward" if n_params <= 16 else "reverse"
+    return "reverse"
 
 
 def cost_scale(gains: Gains, scenarios: Scenario, sim: SimConfig) -> CostScale:
