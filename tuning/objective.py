@@ -24,6 +24,8 @@ from jax import Array
 
 from elppc_jax import Metrics, Trajectory
 
+from .checks import require
+
 AGGREGATES = ("mean", "cvar", "smoothmax")
 
 
@@ -49,18 +51,15 @@ class ObjectiveConfig:
     def __post_init__(self):
         if self.aggregate not in AGGREGATES:
             raise ValueError(f"objective.aggregate = {self.aggregate!r}: allowed values are {', '.join(AGGREGATES)}")
-        for name in ("w_ise", "w_fuel", "w_tv", "barrier_weight"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"objective.{name} = {getattr(self, name)}: allowed range is >= 0")
+        require(self, "objective", ("w_ise", "w_fuel", "w_tv", "barrier_weight"), lambda v: v >= 0, ">= 0")
         if not 0 <= self.margin < 1:
             raise ValueError(f"objective.margin = {self.margin}: allowed range is [0, 1)")
         if not 0 < self.cvar_level < 1:
             raise ValueError(f"objective.cvar_level = {self.cvar_level}: allowed range is (0, 1)")
         if not 0 < self.requirement_alpha_inf < self.requirement_alpha0:
             raise ValueError("objective.requirement_alpha0/alpha_inf: need 0 < alpha_inf < alpha0")
-        for name in ("requirement_gamma", "softmin_sharpness", "smoothmax_temperature"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"objective.{name} = {getattr(self, name)}: allowed range is > 0")
+        require(self, "objective", ("requirement_gamma", "softmin_sharpness", "smoothmax_temperature"),
+                lambda v: v > 0, "> 0")
 
 
 class CostScale(NamedTuple):

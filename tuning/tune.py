@@ -27,6 +27,7 @@ import optax
 from elppc_jax import TWO_LINK, Gains, Scenario, SimConfig, paper_gains, simulate_batch
 from elppc_jax.simulate import cast_tree
 
+from .checks import is_count, require
 from .objective import CostScale, Evaluation, ObjectiveConfig, evaluate
 from .parameters import ParameterSpec
 
@@ -55,12 +56,9 @@ class TuneConfig:
     def __post_init__(self):
         if self.gradient_mode not in GRADIENT_MODES:
             raise ValueError(f"tune.gradient_mode = {self.gradient_mode!r}: allowed: {', '.join(GRADIENT_MODES)}")
-        for name in ("iterations", "max_rejections", "patience"):
-            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 0):
-                raise ValueError(f"tune.{name} = {getattr(self, name)!r}: allowed range is an integer >= 0")
-        for name in ("learning_rate", "clip_norm", "explode_factor"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"tune.{name} = {getattr(self, name)}: allowed range is > 0")
+        require(self, "tune", ("iterations", "max_rejections", "patience"), is_count, "an integer >= 0")
+        require(self, "tune", ("learning_rate", "clip_norm", "explode_factor"), lambda v: v > 0, "> 0")
+        require(self, "tune", ("trust_tolerance",), lambda v: v >= 0, ">= 0")
 
 
 class TuneResult(NamedTuple):

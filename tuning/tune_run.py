@@ -19,6 +19,7 @@ import numpy as np
 from elppc_jax import PAPER_CASES, Gains, Scenario, paper_case, paper_gains, simulate, stack_scenarios
 from elppc_jax.plots import before_after_errors_figure, save_figure, tuning_history_figure
 
+from .checks import is_count, require
 from .objective import requirement_envelope, requirement_margins
 from .sampling import ScenarioDistribution, overlapping_rows, sample_scenarios
 from .tune import HISTORY_FIELDS, TuneConfig, TuneResult, tune
@@ -44,10 +45,8 @@ class TuneRunConfig:
     validation_tolerance: float = 0.01
 
     def __post_init__(self):
-        for name in ("n_train_random", "n_heldout", "n_accurate", "train_seed", "heldout_seed"):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 0):
-                raise ValueError(f"tune.{name} = {value!r}: allowed range is an integer >= 0")
+        require(self, "tune", ("n_train_random", "n_heldout", "n_accurate", "train_seed", "heldout_seed"),
+                is_count, "an integer >= 0")
         if self.n_heldout < 1:
             raise ValueError("tune.n_heldout = 0: allowed range is >= 1")
         if self.train_seed == self.heldout_seed:
