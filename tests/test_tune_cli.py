@@ -61,6 +61,8 @@ def test_tune_refuses_to_overwrite_and_bad_resume(tmp_path, capsys):
     ({"heldout_seed": 0, "train_seed": 0}, r"heldout_seed"),
     ({"train": {"onset": [15.0, 5.0]}}, r"tune.train.onset"),
     ({"learning_rate": 0.0}, r"learning_rate"),
+    ({"time_model": "sampled", "controller_period": 7e-4}, r"controller_period"),
+    ({"time_model": "discrete"}, r"time_model"),
 ])
 def test_tune_config_errors(table, pattern):
     with pytest.raises(ValueError, match=pattern):

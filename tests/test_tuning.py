@@ -92,6 +92,14 @@ def test_resume_equals_uninterrupted(tmp_path):
     assert [r["iteration"] for r in resumed.history] == [1, 2, 3]
 
 
+def test_tuning_in_the_sampled_data_mode():
+    """Tuning for a controller period Ts (zero-order hold): gradients are finite and the loss goes down."""
+    sim = ej.SimConfig(horizon=1.0, time_model="sampled", controller_period=1e-3)
+    result = tune(TuneConfig(sim=sim, iterations=3), _scenarios())
+    assert result.history[-1]["loss"] < result.history[0]["loss"]
+    assert all(np.isfinite(row["grad_norm"]) for row in result.history)
+
+
 def test_config_errors():
     with pytest.raises(ValueError, match="objective.aggregate"):
         ObjectiveConfig(aggregate="median")
