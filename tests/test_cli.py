@@ -123,7 +123,7 @@ def test_bad_input_is_one_error_line_and_exit_2(argv, needle, tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("argv", [["simulate"], ["simulate", "--case", "paper-a", "--dt", "abc"], ["sweep"],
+@pytest.mark.parametrize("argv", [["simulate"], ["simulate", "--case", "paper-a", "--dt", "abc"], ["optimise"],
                                   ["simulate", "--case", "paper-a", "--config", "x.toml"]])
 def test_usage_error_is_one_line_and_exit_2(argv, capsys):
     with pytest.raises(SystemExit) as info:

@@ -72,6 +72,16 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--iterations", type=int, help="maximum iterations (default 30)")
     for name in ("n-train-random", "n-heldout", "horizon"):     # small settings for tests and quick looks
         tun.add_argument(f"--{name}", type=float if name == "horizon" else int, help=argparse.SUPPRESS)
+    swp = commands.add_parser("sweep", help="Monte Carlo fault sweep: violation rate with a confidence bound",
+                              description="Simulate N seeded random fault scenarios in chunks; writes results.csv, "
+                                          "summary.md, summary.json and the worst cases into --out.")
+    swp.add_argument("--config", type=Path, metavar="FILE", help="a TOML file with a [sweep] table (optional)")
+    swp.add_argument("--gains", type=Path, metavar="FILE", help="gains.toml (e.g. from elppc tune); default paper")
+    swp.add_argument("--n", type=int, help="number of scenarios (default 1000)")
+    swp.add_argument("--chunk", type=int, help="scenarios per chunk (default 256)")
+    swp.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the sweep in RUN_DIR")
+    swp.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/sweep)")
+    swp.add_argument("--horizon", type=float, help=argparse.SUPPRESS)
     return parser
 
 
@@ -135,6 +145,39 @@ def _tune(args: argparse.Namespace):
     return RunResult(out_dir, {}, warnings, [])
 
 
+def _sweep(args: argparse.Namespace):
+    import json
+
+    from elppc_jax import paper_gains
+
+    from .config import load_gains, read_toml
+    from .runs import RunResult
+    from .sweep import sweep, sweep_config_from_table
+
+    if args.resume is not None:
+        if not (args.resume / "sweep_table.json").exists():
+            raise ValueError(f"--resume {args.resume}: not a sweep folder (no sweep_table.json)")
+        out_dir, table = args.resume, json.loads((args.resume / "sweep_table.json").read_text())
+    else:
+        data = read_toml(args.config) if args.config else {}
+        unknown = [k for k in data if k != "sweep"]
+        if unknown:
+            raise ValueError(f"{args.config}: unknown top-level key {unknown[0]!r} for elppc sweep (expected [sweep])")
+        out_dir, table = args.out or Path("runs/sweep"), dict(data.get("sweep", {}))
+        if (out_dir / "sweep_table.json").exists():
+            raise ValueError(f"--out {out_dir}: holds a sweep already; use --resume {out_dir} or another --out")
+    flags = {"n": args.n, "chunk": args.chunk, "horizon": args.horizon}
+    table = {**table, **{k: v for k, v in flags.items() if v is not None}}
+    config = sweep_config_from_table(table)
+    gains = load_gains(args.gains) if args.gains else paper_gains()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "sweep_table.json").write_text(json.dumps(table))
+    summary = sweep(config, gains, out_dir, _progress)
+    warnings = [f"warning: {summary['violations']} of {summary['n']} scenarios left the envelope "
+                f"(indices {summary['violating_indices'][:10]})"] if summary["violations"] else []
+    return RunResult(out_dir, {}, warnings, [])
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of the ``elppc`` console script. Exit status 0 on success, 2 on bad input."""
     args = build_parser().parse_args(argv)
@@ -143,7 +186,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     jax.config.update("jax_enable_x64", True)
     try:
-        result = {"simulate": _simulate, "reproduce": _reproduce, "tune": _tune}[args.command](args)
+        result = {"simulate": _simulate, "reproduce": _reproduce, "tune": _tune, "sweep": _sweep}[args.command](args)
     except (ValueError, OSError) as err:   # bad input, or an output folder that cannot be written
         print(f"error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2

@@ -1,0 +1,224 @@
+"""Monte Carlo fault sweeps: ``sweep(config, gains, out_dir, progress) -> summary`` behind ``elppc sweep``.
+
+Scenario k is drawn from its own seeded generator (tuning.sampling), so results do not depend on N, the chunk
+size or the device count. Chunks are simulated one at a time (memory bounded for any N; the batch axis of each
+chunk is sharded over every device by elppc_jax.simulate) and each is written atomically to
+``chunks/chunk_<first index>.csv``; ``--resume`` skips the chunks already there, and ``results.csv`` is their
+concatenation in index order. The summary gives the envelope-violation rate with an exact one-sided
+Clopper-Pearson upper bound, quantiles of every metric, the non-finite and violating scenarios by index, and
+the worst scenarios by margin re-simulated at full resolution and plotted.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import jax
+import numpy as np
+
+from elppc_jax import METRIC_NAMES, Gains, Scenario, SimConfig, simulate
+from elppc_jax.plots import errors_figure, mark_violation, save_figure
+
+from .checks import is_count, require
+from .outputs import metrics_row
+from .sampling import ScenarioDistribution, sample_scenarios
+
+Progress = Callable[[str], None]
+QUANTILES = (0.5, 0.9, 0.99, 1.0)
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    n: int = 1000
+    chunk: int = 256
+    seed: int = 0
+    worst: int = 3
+    confidence: float = 0.95
+    distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+    def __post_init__(self):
+        require(self, "sweep", ("n", "chunk"), lambda v: is_count(v) and v >= 1, "an integer >= 1")
+        require(self, "sweep", ("seed", "worst"), is_count, "an integer >= 0")
+        require(self, "sweep", ("confidence",), lambda v: 0 < v < 1, "(0, 1)")
+
+
+def clopper_pearson_upper(k: int, n: int, confidence: float = 0.95) -> float:
+    """Exact one-sided upper confidence bound on a binomial rate after k events in n trials: the p with
+    P(X <= k | n, p) = 1 - confidence, i.e. the ``confidence`` quantile of Beta(k + 1, n - k) (1 if k = n)."""
+    if k >= n:
+        return 1.0
+    from jax.scipy.special import betainc
+
+    lo, hi = 0.0, 1.0
+    for _ in range(60):           # bisection on the regularised incomplete beta function
+        mid = (lo + hi) / 2
+        if float(betainc(k + 1.0, float(n - k), mid)) < confidence:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def scenario_columns(batch: Scenario) -> dict[str, np.ndarray]:
+    """The sampled parameters as flat columns (name.joint), one row per scenario."""
+    columns = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(batch)[0]:
+        name = ".".join(str(getattr(p, "name", p)) for p in path)
+        leaf = np.asarray(leaf)
+        if leaf.ndim == 1:
+            columns[name] = leaf
+        else:
+            for j in range(leaf.shape[1]):
+                columns[f"{name}.{j + 1}"] = leaf[:, j]
+    return columns
+
+
+def _chunk_csv(indices: range, batch: Scenario, metrics) -> str:
+    params = scenario_columns(batch)
+    rows = [metrics_row(metrics, i) for i in range(len(indices))]
+    out = io.StringIO()
+    writer = csv.writer(out)
+    writer.writerow(["index", *params, *METRIC_NAMES])
+    for i, k in enumerate(indices):
+        writer.writerow([k, *(repr(float(v[i])) for v in params.values()),
+                         *("" if rows[i][m] is None else rows[i][m] for m in METRIC_NAMES)])
+    return out.getvalue()
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _read_results(files: list[Path]) -> tuple[list[str], list[list[str]]]:
+    header, rows = None, []
+    for path in files:
+        with open(path) as fh:
+            reader = csv.reader(fh)
+            header = next(reader)
+            rows.extend(reader)
+    return header, rows
+
+
+def _column(header: list[str], rows: list[list[str]], name: str) -> np.ndarray:
+    j = header.index(name)
+    values = [row[j] for row in rows]
+    if values and values[0] in ("True", "False"):
+        return np.array([v == "True" for v in values])
+    return np.array([float(v) if v != "" else np.nan for v in values])
+
+
+SWEEP_KEYS = ("n", "chunk", "seed", "worst", "confidence", "horizon", "dt")
+
+
+def sweep_config_from_table(table: dict, overrides: dict | None = None) -> SweepConfig:
+    """A ``[sweep]`` table: its own keys (SWEEP_KEYS) plus the scenario distribution (tuning.sampling)."""
+    from dataclasses import replace
+
+    from elppc_jax.validation import validate_config
+
+    from .config import check_keys
+    from .sampling import DISTRIBUTION_KEYS, distribution_from_table
+
+    table = {**table, **{k: v for k, v in (overrides or {}).items() if v is not None}}
+    check_keys(table, SWEEP_KEYS + DISTRIBUTION_KEYS, "sweep")
+    own = {k: table[k] for k in ("n", "chunk", "seed", "worst", "confidence") if k in table}
+    sim = SimConfig(**{k: float(table[k]) for k in ("horizon", "dt") if k in table})
+    sim = replace(sim, sample_every=max(1, int(round(0.01 / sim.dt))))
+    validate_config(sim)
+    dist = distribution_from_table({k: v for k, v in table.items() if k in DISTRIBUTION_KEYS}, path="sweep")
+    return SweepConfig(**own, distribution=dist, sim=sim)
+
+
+def summarise(header: list[str], rows: list[list[str]], config: SweepConfig) -> dict:
+    n = len(rows)
+    index = _column(header, rows, "index").astype(int)
+    violated = _column(header, rows, "violated")
+    finite = _column(header, rows, "finite")
+    k = int(np.sum(violated))
+    quantiles = {}
+    for name in METRIC_NAMES:
+        values = _column(header, rows, name).astype(float)
+        values = values[np.isfinite(values)]
+        quantiles[name] = {f"q{int(q * 100)}": (float(np.quantile(values, q)) if values.size else None)
+                           for q in QUANTILES}
+    margin = _column(header, rows, "margin").astype(float)
+    worst = index[np.argsort(np.where(np.isfinite(margin), margin, -np.inf))[:config.worst]].tolist()
+    return dict(n=n, violations=k, violation_rate=k / n if n else math.nan,
+                violation_rate_upper=clopper_pearson_upper(k, n, config.confidence), confidence=config.confidence,
+                violating_indices=index[violated].tolist(), non_finite_indices=index[~finite].tolist(),
+                worst_by_margin=worst, quantiles=quantiles)
+
+
+def _summary_md(s: dict) -> str:
+    lines = ["# Monte Carlo sweep", "",
+             f"{s['n']} scenarios; envelope violations: {s['violations']} (rate {s['violation_rate']:.4g}, "
+             f"exact one-sided {100 * s['confidence']:.0f} % Clopper-Pearson upper bound "
+             f"{s['violation_rate_upper']:.4g}).",
+             f"Non-finite (diverged) scenarios: {len(s['non_finite_indices'])} {s['non_finite_indices'][:20]}; "
+             f"violating: {s['violating_indices'][:20]}; worst by margin: {s['worst_by_margin']}.", "",
+             "| metric | 50 % | 90 % | 99 % | max |", "|---|---|---|---|---|"]
+    for name, q in s["quantiles"].items():
+        cells = ["-" if v is None else f"{v:.4g}" for v in q.values()]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress = print) -> dict:
+    """Run (or resume) the sweep in ``out_dir``; returns the summary."""
+    chunks_dir = out_dir / "chunks"
+    chunks_dir.mkdir(parents=True, exist_ok=True)
+    starts = list(range(0, config.n, config.chunk))
+    done = [s for s in starts if (chunks_dir / f"chunk_{s:09d}.csv").exists()]
+    if done:
+        progress(f"resuming: {len(done)} of {len(starts)} chunks already written")
+    t0, simulated = time.perf_counter(), 0
+    for start in starts:
+        path = chunks_dir / f"chunk_{start:09d}.csv"
+        if path.exists():
+            continue
+        indices = range(start, min(start + config.chunk, config.n))
+        batch = sample_scenarios(config.distribution, config.seed, indices, gains)
+        # pad the last chunk to the chunk size (repeating its last row) so that no chunk recompiles
+        pad = config.chunk - len(indices)
+        padded = jax.tree.map(lambda x: np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]), batch) if pad else batch
+        metrics = jax.tree.map(lambda x: np.asarray(x)[:len(indices)],
+                               simulate(gains, padded, config.sim, record=False).metrics)
+        _write_atomic(path, _chunk_csv(indices, batch, metrics))
+        simulated += len(indices)
+        rate = simulated / (time.perf_counter() - t0)
+        remaining = config.n - indices[-1] - 1
+        progress(f"  {indices[-1] + 1}/{config.n} scenarios  {rate:.1f} scenarios/s  ETA {remaining / rate:.0f} s")
+    files = [chunks_dir / f"chunk_{s:09d}.csv" for s in starts]
+    header, rows = _read_results(files)
+    _write_atomic(out_dir / "results.csv", "".join(open(f).read() if i == 0 else "".join(open(f).readlines()[1:])
+                                                    for i, f in enumerate(files)))
+    summary = summarise(header, rows, config)
+    _write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
+    _write_atomic(out_dir / "summary.md", _summary_md(summary))
+    if summary["worst_by_margin"]:
+        worst = summary["worst_by_margin"]
+        res = simulate(gains, sample_scenarios(config.distribution, config.seed, worst, gains), config.sim)
+        for i, k in enumerate(worst):
+            t = np.asarray(res.trajectory.t[i])
+            fig = errors_figure(t, np.asarray(res.trajectory.pe[i]), np.asarray(res.trajectory.alpha[i]),
+                                title=f"sweep scenario {k}: margin {float(res.metrics.margin[i]):.3g}")
+            if bool(res.metrics.violated[i]):
+                mark_violation(fig, float(res.metrics.violation_time[i]), not bool(res.metrics.finite[i]))
+            save_figure(fig, out_dir / f"worst_{k}.png")
+    progress(f"violations {summary['violations']}/{summary['n']} (upper bound {summary['violation_rate_upper']:.3g}"
+             f" at {100 * config.confidence:.0f} %); wrote {out_dir}/summary.md, summary.json, results.csv")
+    return summary
