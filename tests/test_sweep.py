@@ -25,9 +25,19 @@ def _run(tmp: Path, chunk: int, n: int = 5) -> str:
     return (tmp / "results.csv").read_text()
 
 
+def _numbers(text: str) -> np.ndarray:
+    rows = [line.split(",") for line in text.strip().splitlines()[1:]]
+    return np.array([[float(v) if v not in ("", "True", "False") else (np.nan if v == "" else float(v == "True"))
+                      for v in row] for row in rows])
+
+
 def test_chunk_size_invariance_and_resume(tmp_path):
+    """Same scenarios and metrics whatever the chunk size (to 1e-12: XLA compiles each batch size separately, so
+    the last bits may differ), and bit-for-bit the same results after a resume."""
     by_two = _run(tmp_path / "a", chunk=2)
-    assert by_two == _run(tmp_path / "b", chunk=5)
+    by_five = _run(tmp_path / "b", chunk=5)
+    assert by_two.splitlines()[0] == by_five.splitlines()[0]
+    np.testing.assert_allclose(_numbers(by_two), _numbers(by_five), rtol=1e-12, atol=1e-300, equal_nan=True)
     assert len(by_two.strip().splitlines()) == 6
     # a sweep killed before its last chunk: resume writes the same results as the uninterrupted run
     (tmp_path / "a" / "chunks" / "chunk_000000004.csv").unlink()
