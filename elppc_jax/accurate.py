@@ -5,7 +5,6 @@ interpolation error). It is the reference the fast RK4 scan is checked against w
 
 from __future__ import annotations
 
-from functools import partial
 from typing import Optional
 
 import diffrax

@@ -66,9 +66,6 @@ class Signals(NamedTuple):
     x2: Array
 
 
-COST_NAMES = ("ise", "iae", "fuel")
-
-
 def exogenous(t: Array, gains: Gains, scenario: Scenario, faulted: Array) -> Exogenous:
     """Reference, envelope and the fault regime ``faulted`` at time t."""
     pd, pd_dot = reference(t, scenario.reference)

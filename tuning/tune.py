@@ -126,10 +126,6 @@ def rejection_reason(ev: Evaluation, trust0: np.ndarray, tolerance: float) -> st
     return ""
 
 
-def _acceptable(ev: Evaluation, trust0: np.ndarray, tolerance: float = 0.0) -> bool:
-    return rejection_reason(ev, trust0, tolerance) == ""
-
-
 def save_checkpoint(path: Path, state: dict) -> None:
     """Write atomically (temporary file + os.replace): a kill loses at most the iteration in progress."""
     tmp = path.with_name(path.name + ".tmp")
