@@ -204,8 +204,9 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
         progress(f"  {indices[-1] + 1}/{config.n} scenarios  {rate:.1f} scenarios/s  ETA {remaining / rate:.0f} s")
     files = [chunks_dir / f"chunk_{s:09d}.csv" for s in starts]
     header, rows = _read_results(files)
-    _write_atomic(out_dir / "results.csv", "".join(open(f).read() if i == 0 else "".join(open(f).readlines()[1:])
-                                                    for i, f in enumerate(files)))
+    table = io.StringIO()
+    csv.writer(table).writerows([header, *rows])
+    _write_atomic(out_dir / "results.csv", table.getvalue())
     summary = summarise(header, rows, config)
     _write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
     _write_atomic(out_dir / "summary.md", _summary_md(summary))

@@ -57,11 +57,10 @@ class TuneRunConfig:
 def scenario_sets(run: TuneRunConfig, gains: Gains) -> tuple[Scenario, Scenario]:
     """(training, held-out) batches; refuses a held-out set that shares a scenario with the training set."""
     paper = [paper_case(c) for c in PAPER_CASES]
-    random_part = [] if run.n_train_random == 0 else \
-        [jax.tree.map(lambda x, i=i: np.asarray(x)[i], sample_scenarios(run.distribution, run.train_seed,
-                                                                         range(run.n_train_random), gains))
-         for i in range(run.n_train_random)]
-    train = stack_scenarios(paper + random_part)
+    train = stack_scenarios(paper)
+    if run.n_train_random:
+        sampled = sample_scenarios(run.distribution, run.train_seed, range(run.n_train_random), gains)
+        train = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]), train, sampled)
     heldout = sample_scenarios(run.distribution, run.heldout_seed, range(run.n_heldout), gains)
     overlap = overlapping_rows(train, heldout)
     if overlap:
