@@ -13,6 +13,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from .closed_loop import closed_loop_rates_at, initial_state
+from .controllers import controller_law
 from .gains import Gains
 from .integrate import Trajectory, _all_finite, _snapshot
 from .metrics import Metrics, finalize, init_carry, observe_control, observe_state
@@ -27,10 +28,11 @@ def integrate_adaptive(plant: Plant, config: SimConfig, gains: Gains, scenario: 
     dtype = jnp.dtype(config.dtype)
     onset = scenario.faults.onset
     T = jnp.asarray(config.horizon, dtype)
-    x0 = initial_state(gains, scenario, jnp.float64 if jax.config.jax_enable_x64 else dtype)
+    law = controller_law(config.controller)
+    x0 = initial_state(gains, scenario, jnp.float64 if jax.config.jax_enable_x64 else dtype, law)
 
     def field(t, x, args):
-        return closed_loop_rates_at(plant, t, x, gains, scenario, t >= onset)[0]
+        return closed_loop_rates_at(plant, t, x, gains, scenario, t >= onset, law)[0]
 
     ts = jnp.arange(config.n_samples, dtype=dtype) * jnp.asarray(config.sample_every * config.dt, dtype)
     jump = jnp.where((onset > 0) & (onset < T), onset, 2 * T)
@@ -43,7 +45,7 @@ def integrate_adaptive(plant: Plant, config: SimConfig, gains: Gains, scenario: 
     ok = sol.result == diffrax.RESULTS.successful
 
     def signals(t, x):
-        return closed_loop_rates_at(plant, t, x, gains, scenario, t >= onset)[1]
+        return closed_loop_rates_at(plant, t, x, gains, scenario, t >= onset, law)[1]
 
     sig = jax.vmap(signals)(ts, sol.ys)
     m0 = init_carry(ts[0], sig.p_e[0], sig.alpha[0], sig.u[0], sig.x2[0], onset)

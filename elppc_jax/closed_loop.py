@@ -13,7 +13,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
-from .controller import ControllerOutput, ControllerState, paper_controller, paper_controller_law
+from .controller import ControllerLaw, ControllerOutput, ControllerState, paper_controller_law
 from .envelope import envelope
 from .faults import actual_torque, fault_regime
 from .friction import lugre
@@ -74,13 +74,15 @@ def exogenous(t: Array, gains: Gains, scenario: Scenario, faulted: Array) -> Exo
     return Exogenous(t, pd, pd_dot, alpha, alpha_dot, B, u_b, b_low)
 
 
-def initial_state(gains: Gains, scenario: Scenario, cost_dtype) -> LoopState:
-    """p(0), p'(0) from the scenario; w(0) = 0; z1(0) = v(0), z2(0) = 0 (NOTES.md); mu_hat(0) from the gains."""
+def initial_state(gains: Gains, scenario: Scenario, cost_dtype, law: ControllerLaw = paper_controller_law) -> LoopState:
+    """p(0), p'(0) from the scenario; w(0) = 0; z1(0) = v(0), z2(0) = 0 (NOTES.md); mu_hat(0) from the gains.
+    (v does not depend on the gravity input of the law, which is passed as zeros here.)"""
     p, pdot = scenario.p0, scenario.pdot0
-    pd, pd_dot = reference(jnp.zeros_like(p[0]), scenario.reference)
-    b_low = scenario.faults.b_low_before
-    out, _ = paper_controller(jnp.zeros_like(p[0]), p, pdot, pd, pd_dot, b_low,
-                              ControllerState(jnp.zeros_like(p), jnp.zeros_like(p), gains.mu_hat0), gains)
+    t0 = jnp.zeros_like(p[0])
+    pd, pd_dot = reference(t0, scenario.reference)
+    alpha, alpha_dot = envelope(t0, gains.alpha0, gains.alpha_inf, gains.gamma)
+    out, _ = law(p, pdot, pd, pd_dot, alpha, alpha_dot, scenario.faults.b_low_before, jnp.zeros_like(p),
+                 ControllerState(jnp.zeros_like(p), jnp.zeros_like(p), gains.mu_hat0), gains)
     return LoopState(PlantState(p, pdot, jnp.zeros_like(p)),
                      ControllerState(out.v, jnp.zeros_like(p), gains.mu_hat0.astype(p.dtype)),
                      jnp.zeros(3, dtype=cost_dtype))
@@ -98,24 +100,27 @@ def cost_rates(p_e: Array, u: Array, dtype) -> Array:
     return jnp.stack([joint_sum(p_e ** 2), joint_sum(jnp.abs(p_e)), joint_sum(u ** 2)]).astype(dtype)
 
 
-def controller_signals(plant_state: PlantState, ctrl: ControllerState, ex: Exogenous,
-                       gains: Gains) -> tuple[ControllerOutput, ControllerState, Signals]:
-    """Controller output for the exogenous signals ``ex``, its state rates, and the recorded signals."""
-    out, rates = paper_controller_law(plant_state.p, plant_state.pdot, ex.pd, ex.pd_dot, ex.alpha, ex.alpha_dot,
-                                      ex.b_low, ctrl, gains)
+def controller_signals(plant: Plant, plant_state: PlantState, ctrl: ControllerState, ex: Exogenous, gains: Gains,
+                       scenario: Scenario, law: ControllerLaw = paper_controller_law,
+                       ) -> tuple[ControllerOutput, ControllerState, Signals]:
+    """Output of the controller ``law`` for the exogenous signals ``ex``, its state rates, and the recorded
+    signals. The law is given the gravity G(p) of the scenario's own plant (XLA drops it for laws that ignore it)."""
+    gravity = plant.gravity(plant_state.p, scenario.plant)
+    out, rates = law(plant_state.p, plant_state.pdot, ex.pd, ex.pd_dot, ex.alpha, ex.alpha_dot, ex.b_low, gravity,
+                     ctrl, gains)
     u_actual = actual_torque(out.u, ex.B, ex.u_b)
     return out, rates, Signals(ex.pd, out.p_e, out.alpha, out.u, u_actual, out.x2)
 
 
-def closed_loop_rates(plant: Plant, x: LoopState, ex: Exogenous, gains: Gains,
-                      scenario: Scenario) -> tuple[LoopState, Signals]:
+def closed_loop_rates(plant: Plant, x: LoopState, ex: Exogenous, gains: Gains, scenario: Scenario,
+                      law: ControllerLaw = paper_controller_law) -> tuple[LoopState, Signals]:
     """dx/dt of the continuous-time closed loop at the state x and exogenous signals ex, and the signals there."""
-    out, ctrl_rates, signals = controller_signals(x.plant, x.ctrl, ex, gains)
+    out, ctrl_rates, signals = controller_signals(plant, x.plant, x.ctrl, ex, gains, scenario, law)
     return (LoopState(plant_rates(plant, x.plant, signals.u_actual, scenario), ctrl_rates,
                       cost_rates(out.p_e, out.u, x.costs.dtype)), signals)
 
 
 def closed_loop_rates_at(plant: Plant, t: Array, x: LoopState, gains: Gains, scenario: Scenario,
-                         faulted: Array) -> tuple[LoopState, Signals]:
+                         faulted: Array, law: ControllerLaw = paper_controller_law) -> tuple[LoopState, Signals]:
     """``closed_loop_rates`` at time t in the fault regime ``faulted`` (for adaptive integrators)."""
-    return closed_loop_rates(plant, x, exogenous(t, gains, scenario, faulted), gains, scenario)
+    return closed_loop_rates(plant, x, exogenous(t, gains, scenario, faulted), gains, scenario, law)

@@ -3,7 +3,7 @@ with theta built from the tracking-differentiator output z2 in place of v' (eq. 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
 from jax import Array
@@ -69,14 +69,16 @@ def paper_controller(t: Array, p: Array, pdot: Array, pd: Array, pd_dot: Array, 
                      state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
     """Commanded torque (28) and the rates of the controller's own states (29), (30) at time t."""
     alpha, alpha_dot = envelope(t, gains.alpha0, gains.alpha_inf, gains.gamma)
-    return paper_controller_law(p, pdot, pd, pd_dot, alpha, alpha_dot, b_low, state, gains)
+    return paper_controller_law(p, pdot, pd, pd_dot, alpha, alpha_dot, b_low, jnp.zeros_like(p), state, gains)
 
 
 def paper_controller_law(p: Array, pdot: Array, pd: Array, pd_dot: Array, alpha: Array, alpha_dot: Array,
-                         b_low: Array, state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
+                         b_low: Array, gravity: Array, state: ControllerState,
+                         gains: Gains) -> tuple[ControllerOutput, ControllerState]:
     """Eqs. (15), (28)-(30) given the envelope alpha, alpha' of eq. (5) at the current time.
 
-    theta = ||p'|| ||v|| + ||z2|| + 1, with the TD output z2 standing in for v' (section III-A).
+    theta = ||p'|| ||v|| + ||z2|| + 1, with the TD output z2 standing in for v' (section III-A). ``gravity``
+    (the model's G(p)) is part of the common controller signature (``ControllerLaw``); this law does not use it.
     """
     p_e = p - pd
     v = virtual_control(p_e, pd_dot, alpha, alpha_dot, gains.K1)
@@ -86,3 +88,8 @@ def paper_controller_law(p: Array, pdot: Array, pd: Array, pd_dot: Array, alpha:
     z1_dot, z2_dot = td_rates(state.z1, state.z2, v, gains.c0, gains.c1, gains.c2)
     rates = ControllerState(z1_dot, z2_dot, adaptive_rates(state.mu_hat, drive))
     return ControllerOutput(u, v, x2, alpha, p_e, theta, drive), rates
+
+
+ControllerLaw = Callable[..., tuple[ControllerOutput, ControllerState]]
+"""The common signature of every controller in the harness (paper_controller_law, log_ppc_law, pd_gravity_law):
+law(p, p', p_d, p_d', alpha, alpha', b_underline, G(p), state, gains) -> (ControllerOutput, state rates)."""

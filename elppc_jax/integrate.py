@@ -14,7 +14,8 @@ from jax import Array, lax
 
 from .closed_loop import Exogenous, LoopState, PlantState, Signals, closed_loop_rates, controller_signals, \
     cost_rates, exogenous, initial_state, plant_rates
-from .controller import ControllerState
+from .controller import ControllerLaw, ControllerState
+from .controllers import controller_law
 from .differentiator import td_zoh_matrices
 from .faults import actual_torque
 from .gains import Gains
@@ -97,11 +98,11 @@ def _block_length(config: SimConfig, record: bool) -> int:
     return best
 
 
-def _continuous_step(plant: Plant, gains: Gains, scenario: Scenario, carry, inputs: StepInputs):
-    """One RK4 step of the continuous-time loop."""
+def _continuous_step(rhs, gains: Gains, scenario: Scenario, carry, inputs: StepInputs):
+    """One RK4 step of the continuous-time loop with the vector field ``rhs`` (closed_loop_rates, bound)."""
     x, m = carry
     start, mid, end = inputs
-    x_new, s = rk4_step_inputs(partial(closed_loop_rates, plant), x, end.t - start.t, start, mid, end, gains,
+    x_new, s = rk4_step_inputs(rhs, x, end.t - start.t, start, mid, end, gains,
                                scenario)
     m = observe_control(m, start.t, s.u, s.x2, scenario.faults.onset)
     return _accept(m, x, x_new, end, scenario), None
@@ -115,13 +116,13 @@ def _plant_rates_held(plant: Plant, xp: tuple[PlantState, Array], ex: Exogenous,
             cost_rates(plant_state.p - ex.pd, u, costs.dtype)), None
 
 
-def _sampled_period(plant: Plant, config: SimConfig, gains: Gains, scenario: Scenario, zoh: tuple[Array, Array],
-                    carry, inputs: StepInputs):
+def _sampled_period(plant: Plant, law: ControllerLaw, config: SimConfig, gains: Gains, scenario: Scenario,
+                    zoh: tuple[Array, Array], carry, inputs: StepInputs):
     """One controller period Ts: sample p, p'; compute u (28); update the TD (30) and adaptive laws (29) by their
     exact zero-order-hold discretisation; integrate the plant with u held over Ts / dt RK4 substeps."""
     x, m = carry
     first = jax.tree.map(lambda leaf: leaf[0], inputs.start)
-    out, _, s = controller_signals(x.plant, x.ctrl, first, gains)
+    out, _, s = controller_signals(plant, x.plant, x.ctrl, first, gains, scenario, law)
     m = observe_control(m, first.t, s.u, s.x2, scenario.faults.onset)
     Phi, Gamma = zoh
     z1 = Phi[0, 0] * x.ctrl.z1 + Phi[0, 1] * x.ctrl.z2 + Gamma[0] * out.v
@@ -148,8 +149,9 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
     dtype = jnp.dtype(config.dtype)
     n_steps = config.n_steps
     grid = onset_grid(scenario.faults.onset, config.dt, n_steps)
-    x0 = initial_state(gains, scenario, jnp.float64 if jax.config.jax_enable_x64 else dtype)
-    rhs = partial(closed_loop_rates, plant)
+    law = controller_law(config.controller)
+    x0 = initial_state(gains, scenario, jnp.float64 if jax.config.jax_enable_x64 else dtype, law)
+    rhs = partial(closed_loop_rates, plant, law=law)
 
     def node_inputs(k):
         k = jnp.asarray(k, jnp.int32)
@@ -164,10 +166,10 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
     if sampled:
         zoh = td_zoh_matrices(gains.c0, gains.c1, gains.c2, config.controller_period)
         n_sub = config.substeps
-        step = partial(_sampled_period, plant, config, gains, scenario, zoh)
+        step = partial(_sampled_period, plant, law, config, gains, scenario, zoh)
         shape_units = lambda tree: jax.tree.map(lambda a: a.reshape((block // n_sub, n_sub) + a.shape[1:]), tree)  # noqa: E731
     else:
-        step = partial(_continuous_step, plant, gains, scenario)
+        step = partial(_continuous_step, rhs, gains, scenario)
         shape_units = lambda tree: tree  # noqa: E731
 
     def outer(carry, b):

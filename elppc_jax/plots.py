@@ -16,6 +16,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullFormatter
 
 BAND_COLOUR = "tab:green"
 SIGNAL_COLOUR = "tab:blue"
@@ -227,21 +228,77 @@ def tuning_history_figure(iterations: np.ndarray, loss: np.ndarray, hard_margin:
     return fig
 
 
-def before_after_errors_figure(t: np.ndarray, pe_before: np.ndarray, pe_after: np.ndarray, bound: np.ndarray,
-                               title: str) -> Figure:
-    """|p_e,i(t)| with the initial and the tuned gains against the requirement bound (1 - m) alpha_req(t)."""
-    fig, axes = _figure(pe_before.shape[1], 1, title, t)
-    for i in _joint_rows(pe_before):
+COMPARISON_COLOURS = ("0.45", SIGNAL_COLOUR, "tab:orange", "tab:purple", "tab:brown")
+
+
+def compared_errors_figure(t: np.ndarray, errors: dict[str, np.ndarray], bound: np.ndarray, title: str,
+                           bound_label: str = r"inside the envelope $|p_e| < \alpha$") -> Figure:
+    """|p_e,i(t)| of several runs (``errors``: label -> (N, n)) against one bound (N, n), on a log axis."""
+    first = next(iter(errors.values()))
+    fig, axes = _figure(first.shape[1], 1, title, t)
+    for i in _joint_rows(first):
         ax = axes[i, 0]
-        ax.fill_between(t, 1e-8, bound[:, i], color=BAND_COLOUR, alpha=0.18, lw=0, label="allowed |p_e| (requirement)")
+        ax.fill_between(t, 1e-8, bound[:, i], color=BAND_COLOUR, alpha=0.18, lw=0, label=bound_label)
         ax.plot(t, bound[:, i], color=BAND_COLOUR, lw=1.2)
-        ax.plot(t, np.abs(pe_before[:, i]), color="0.45", lw=1.1, label="initial gains")
-        ax.plot(t, np.abs(pe_after[:, i]), color=SIGNAL_COLOUR, lw=1.3, label="tuned gains")
-        ax.set_yscale("log")
-        finite = np.abs(np.concatenate([pe_before[:, i], pe_after[:, i]]))
+        for (label, pe), colour in zip(errors.items(), COMPARISON_COLOURS):
+            ax.plot(t, np.abs(pe[:, i]), color=colour, lw=1.2, label=label)
+        finite = np.abs(np.concatenate([pe[:, i] for pe in errors.values()]))
         finite = finite[np.isfinite(finite) & (finite > 0)]
+        ax.set_yscale("log")
         ax.set_ylim(max(float(finite.min()) if finite.size else 1e-6, 1e-7), float(np.nanmax(bound[:, i])) * 1.5)
         ax.set_ylabel(f"$|p_{{e,{i + 1}}}|$ [rad]")
         ax.grid(alpha=0.3)
         ax.legend(fontsize="small", loc="upper right")
+    return fig
+
+
+def compared_torques_figure(t: np.ndarray, torques: dict[str, np.ndarray], onset: float = math.inf,
+                            title: str = "Commanded torques") -> Figure:
+    """u_i(t) of several runs (``torques``: label -> (N, n)); the start-up spike is clipped off the axis."""
+    first = next(iter(torques.values()))
+    fig, axes = _figure(first.shape[1], 1, title, t)
+    for i in _joint_rows(first):
+        ax = axes[i, 0]
+        for (label, u), colour in zip(torques.items(), COMPARISON_COLOURS):
+            ax.plot(t, u[:, i], color=colour, lw=1.0, label=label)
+        _clip_spike(ax, t, np.stack([u[:, i] for u in torques.values()], axis=1))
+        _style(ax, f"$u_{i + 1}$ [N m]", onset)
+    return fig
+
+
+def before_after_errors_figure(t: np.ndarray, pe_before: np.ndarray, pe_after: np.ndarray, bound: np.ndarray,
+                               title: str) -> Figure:
+    """|p_e,i(t)| with the initial and the tuned gains against the requirement bound (1 - m) alpha_req(t)."""
+    return compared_errors_figure(t, {"initial gains": pe_before, "tuned gains": pe_after}, bound, title,
+                                  "allowed |p_e| (requirement)")
+
+
+def paired_metrics_figure(a: dict[str, np.ndarray], b: dict[str, np.ndarray], label_a: str, label_b: str,
+                          metrics: Sequence[tuple[str, str, bool]] = (("ise", "ISE [rad$^2$ s]", True),
+                                                                      ("fuel", r"fuel [N$^2$ m$^2$ s]", True),
+                                                                      ("margin", "envelope margin", False))) -> Figure:
+    """Scenario-by-scenario scatter of metrics under two candidates (columns keyed by metric name, rows
+    matched by ``index``), with the diagonal: points below it favour B for costs, above it for the margin."""
+    common, ia, ib = np.intersect1d(a["index"], b["index"], return_indices=True)
+    fig = Figure(figsize=(4.2 * len(metrics), 4.4), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(metrics), squeeze=False)[0]
+    fig.suptitle(f"{label_a} vs {label_b}: {common.size} paired scenarios (below the diagonal: lower under "
+                 f"{label_b})", fontsize="large")
+    for ax, (name, axis_label, log) in zip(axes, metrics):
+        x, y = np.asarray(a[name], float)[ia], np.asarray(b[name], float)[ib]
+        ok = np.isfinite(x) & np.isfinite(y) & ((x > 0) & (y > 0) if log else True)
+        ax.scatter(x[ok], y[ok], s=6, alpha=0.5, color=SIGNAL_COLOUR, linewidths=0)
+        if ok.any():
+            lo, hi = float(min(x[ok].min(), y[ok].min())), float(max(x[ok].max(), y[ok].max()))
+            ax.plot([lo, hi], [lo, hi], color="0.3", lw=1, ls="--", label="equal")
+        if log:
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            for axis in (ax.xaxis, ax.yaxis):
+                axis.set_minor_formatter(NullFormatter())
+        ax.set_xlabel(f"{axis_label}, {label_a}")
+        ax.set_ylabel(f"{axis_label}, {label_b}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="small", loc="upper left")
     return fig

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 INTEGRATORS = ("rk4", "kvaerno5")
 TIME_MODELS = ("continuous", "sampled")
+CONTROLLER_NAMES = ("paper", "log-ppc", "pd")   # elppc_jax.controllers.CONTROLLERS
 
 DEFAULT_DT = 5e-4
 
@@ -18,7 +19,9 @@ class SimConfig:
     implicit adaptive, accurate; continuous time model only). time_model: "continuous" (the paper's loop) or
     "sampled" (controller, TD and adaptive laws updated every controller_period with zero-order hold, plant
     integrated by RK4 substeps of dt). rtol/atol: tolerances of the adaptive integrator. checkpoint: wrap each
-    block of steps in jax.checkpoint, so reverse-mode gradients store one carry per block, not every step."""
+    block of steps in jax.checkpoint, so reverse-mode gradients store one carry per block, not every step.
+    controller: the control law (CONTROLLER_NAMES): "paper" (the paper's, default), "log-ppc" (Bechlioulis-
+    Rovithakis log-transformation PPC) or "pd" (PD + gravity compensation)."""
 
     dt: float = DEFAULT_DT
     horizon: float = 20.0
@@ -31,6 +34,7 @@ class SimConfig:
     atol: float = 1e-10
     max_adaptive_steps: int = 2_000_000
     checkpoint: bool = False
+    controller: str = "paper"
 
     @property
     def n_steps(self) -> int:

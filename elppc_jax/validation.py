@@ -10,7 +10,7 @@ import numpy as np
 from .gains import Gains
 from .plant import Plant
 from .scenario import Scenario
-from .sim_config import INTEGRATORS, TIME_MODELS, SimConfig
+from .sim_config import INTEGRATORS, TIME_MODELS, CONTROLLER_NAMES, SimConfig
 
 _DTYPES = ("float64", "float32")
 
@@ -53,7 +53,8 @@ def validate_config(config: SimConfig) -> None:
         raise ValueError(f"sample_every = {config.sample_every} steps: must divide the {config.n_steps} steps "
                          f"of the horizon")
     for name, value, allowed in (("dtype", config.dtype, _DTYPES), ("integrator", config.integrator, INTEGRATORS),
-                                 ("time_model", config.time_model, TIME_MODELS)):
+                                 ("time_model", config.time_model, TIME_MODELS),
+                                 ("controller", config.controller, CONTROLLER_NAMES)):
         if value not in allowed:
             raise ValueError(f"{name} = {value!r}: allowed values are {', '.join(allowed)}")
     if config.time_model == "sampled":

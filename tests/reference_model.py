@@ -39,6 +39,7 @@ class RefParams:
     tracking: bool = False
     onset: float = 10.0
     p0: np.ndarray = field(default_factory=lambda: np.array([2.0, -2.0]))
+    controller: str = "paper"          # or "log-ppc", "pd" (the comparison baselines; no internal states)
 
 
 def _fault(t: float, after: bool, P: RefParams):
@@ -73,6 +74,9 @@ def rhs(t: float, x: np.ndarray, P: RefParams, after: bool) -> np.ndarray:
                        -mu[1] + nx2 ** 2 / (nx2 + P.sigma0)])                                 # (29)
     z1_dot = z2
     z2_dot = -P.c0 ** 2 * (P.c1 * (z1 - v) + P.c2 * z2 / P.c0)                                  # (30)
+    if P.controller != "paper":
+        mu_dot, z1_dot, z2_dot = np.zeros(2), np.zeros(2), np.zeros(2)
+        u = _baseline_torque(p, pd_, ref, ref_dot, alpha, alpha_dot, P)
     rho = P.Fc + (P.Fs - P.Fc) * np.exp(-np.abs(pd_) / P.ps)
     w_dot = pd_ - P.chi0 * np.abs(pd_) * w / rho
     tau_d = -P.chi0 * w - P.chi1 * w_dot - P.chi2 * pd_                                        # (49)
@@ -87,6 +91,22 @@ def rhs(t: float, x: np.ndarray, P: RefParams, after: bool) -> np.ndarray:
     pdd = np.linalg.solve(M, B * u + ub + tau_d - C @ pd_ - G)
     costs = [np.sum(e ** 2), np.sum(np.abs(e)), np.sum(u ** 2)]
     return np.concatenate([pd_, pdd, w_dot, z1_dot, z2_dot, mu_dot, costs])
+
+
+def _gravity(p: np.ndarray, P: RefParams) -> np.ndarray:
+    return np.array([(P.m1 + P.m2) * P.g * P.l1 * math.sin(p[0]) + P.m2 * P.g * P.l2 * math.sin(p[0] + p[1]),
+                     P.m2 * P.g * P.l2 * math.sin(p[0] + p[1])])
+
+
+def _baseline_torque(p, pdot, ref, ref_dot, alpha, alpha_dot, P: RefParams) -> np.ndarray:
+    """Log-transformation PPC (Bechlioulis-Rovithakis, backstepping on eps = artanh(e / alpha)) or PD + gravity."""
+    e = p - ref
+    if P.controller == "pd":
+        return _gravity(p, P) - P.K2 * (pdot - ref_dot + P.K1 * e)
+    x1 = e / alpha
+    eps = 0.5 * np.log((1 + x1) / (1 - x1))
+    v = ref_dot + alpha_dot / alpha * e - P.K1 * alpha * eps * (1 - x1 ** 2)
+    return -P.K2 * (pdot - v) - eps / ((1 - x1 ** 2) * alpha)
 
 
 def initial_state(P: RefParams) -> np.ndarray:

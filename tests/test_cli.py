@@ -155,3 +155,37 @@ def test_reproduce_short_run(tmp_path, capsys):
     assert "| paper's claim |" in report and "dt = 0.0005 s" in report
     assert report.count("not met") + report.count("| met |") == len(PAPER_CLAIMS)
     assert "simulating paper-a, paper-b, paper-c" in capsys.readouterr().out
+    # the comparison controllers on the same cases: figures, metrics and a report section per case
+    compared = json.loads((out / "comparison" / "metrics.json").read_text())["scenarios"]
+    assert set(compared) == {f"{c}/{n}" for c in ("paper-a", "paper-b", "paper-c") for n in ("paper", "log-ppc", "pd")}
+    assert compared["paper-a/paper"] == doc["scenarios"]["paper-a"]
+    for case in ("paper-a", "paper-b", "paper-c"):
+        assert (out / "comparison" / f"{case}_errors.png").stat().st_size > 10_000
+        assert (out / "comparison" / f"{case}_torques.png").stat().st_size > 10_000
+        assert f"### {case}" in report
+    assert "log-PPC (Bechlioulis-Rovithakis)" in report and "PD + gravity" in report
+
+
+def test_sweep_cli_compares_gains_and_controllers(tmp_path, capsys):
+    """Two --gains under one controller, then two controllers: a folder per candidate, comparison files, a
+    resume that refuses new candidates or settings."""
+    fast = tmp_path / "fast.toml"
+    fast.write_text("[gains]\nK1 = [0.5, 0.5]\n")
+    out = tmp_path / "sw"
+    paper = tmp_path / "paper.toml"
+    paper.write_text("[gains]\n")
+    assert main(["sweep", "--gains", str(paper), "--gains", str(fast), "--n", "4", "--chunk", "2",
+                 "--horizon", "0.5", "--out", str(out)]) == 0
+    assert (out / "paper" / "results.csv").exists() and (out / "fast" / "summary.md").exists()
+    assert "## paper vs fast (4 scenarios)" in (out / "comparison.md").read_text()
+    printed = capsys.readouterr().out
+    assert "4/4 (100 %)" in printed and "scenarios/s" in printed and "ETA" in printed
+    assert main(["sweep", "--resume", str(out), "--controller", "pd"]) == 2
+    assert main(["sweep", "--resume", str(out), "--n", "5"]) == 2
+    assert "differs from the run's n = 4" in capsys.readouterr().err
+    assert main(["sweep", "--resume", str(out)]) == 0
+    both = tmp_path / "both"
+    assert main(["sweep", "--controller", "paper", "--controller", "log-ppc", "--n", "2", "--horizon", "0.5",
+                 "--out", str(both)]) == 0
+    summary = json.loads((both / "log-ppc" / "summary.json").read_text())
+    assert summary["controller"] == "log-ppc" and summary["n"] == 2

@@ -69,3 +69,92 @@ def test_failures_are_counted_and_listed():
 def test_config_errors(table, pattern):
     with pytest.raises(ValueError, match=pattern):
         sweep_config_from_table(table)
+
+
+def _csv_columns(path: Path) -> dict[str, np.ndarray]:
+    from tuning.sweep import read_results_csv, results_column
+
+    header, rows = read_results_csv([path])
+    return {name: results_column(header, rows, name) for name in header}
+
+
+def test_candidates_see_the_same_scenarios_and_are_compared_pairwise(tmp_path):
+    """Two gains and the log-PPC on the same seeded scenarios: identical sampled-parameter columns, and the
+    paired statistics of comparison.json equal a direct computation from the three results.csv files."""
+    from tuning.compare import Candidate, sweep_candidates
+
+    fast = ej.paper_gains()._replace(K1=np.full(2, 0.5))
+    candidates = [Candidate("paper", ej.paper_gains()), Candidate("fast", fast),
+                  Candidate("ppc", ej.paper_gains(), "log-ppc")]
+    out = sweep_candidates(SweepConfig(n=6, chunk=4, seed=5, worst=1, sim=SIM), candidates, tmp_path,
+                           progress=lambda _: None)
+    cols = {c.label: _csv_columns(tmp_path / c.label / "results.csv") for c in candidates}
+    params = [k for k in cols["paper"] if k.startswith(("p0", "faults", "plant", "reference", "friction"))]
+    assert len(params) > 10
+    for label in ("fast", "ppc"):
+        for k in params:
+            np.testing.assert_array_equal(cols[label][k], cols["paper"][k])
+    assert not np.array_equal(cols["fast"]["ise"], cols["paper"]["ise"])
+    assert set(out["pairs"]) == {"paper vs fast", "paper vs ppc", "fast vs ppc"}
+    pair = out["pairs"]["paper vs fast"]["metrics"]
+    d = cols["paper"]["ise"] - cols["fast"]["ise"]
+    assert pair["ise"]["mean_difference"] == pytest.approx(np.mean(d), rel=1e-12)
+    assert pair["ise"]["wins_a"] == int(np.sum(d < 0)) and pair["ise"]["wins_b"] == int(np.sum(d > 0))
+    m = cols["paper"]["margin"] - cols["fast"]["margin"]
+    assert pair["margin"]["wins_a"] == int(np.sum(m > 0))        # a larger margin wins
+    assert (tmp_path / "comparison.md").read_text().count("## ") == 3
+    assert (tmp_path / "compare_paper_vs_fast.png").exists() and (tmp_path / "fast" / "gains.toml").exists()
+
+
+def test_paired_comparison_counts_ties_and_leaves_out_nan():
+    from tuning.compare import COMPARED_METRICS, paired_comparison
+
+    base = {name: np.array([1.0, 2.0, 3.0, 4.0]) for name in COMPARED_METRICS}
+    a = dict(base, index=np.arange(4), violated=np.array([0, 1, 0, 0]))
+    b = dict(base, index=np.array([1, 2, 3, 9]), violated=np.array([1, 1, 1, 0]),
+             ise=np.array([2.0, 1.0, np.nan, 0.0]))    # scenario 1: tie, 2: b wins, 3: NaN under b
+    out = paired_comparison(a, b)
+    assert out["n"] == 3
+    ise = out["metrics"]["ise"]
+    assert (ise["wins_a"], ise["wins_b"], ise["ties"], ise["left_out"]) == (0, 1, 1, 1)
+    assert ise["mean_difference"] == pytest.approx(1.0)
+    assert out["violations"] == {"a": 1, "b": 3, "only_a": 0, "only_b": 2, "both": 1}
+
+
+def test_candidates_must_share_alpha0():
+    from tuning.compare import Candidate, check_candidates
+
+    wide = ej.paper_gains()._replace(alpha0=np.full(2, 5.0))
+    with pytest.raises(ValueError, match=r"gains.alpha0 of 'wide'"):
+        check_candidates([Candidate("paper", ej.paper_gains()), Candidate("wide", wide)])
+    with pytest.raises(ValueError, match=r"labels must be distinct"):
+        check_candidates([Candidate("x", ej.paper_gains()), Candidate("x", ej.paper_gains())])
+
+
+def test_diverging_scenarios_are_counted_and_the_others_unaffected(tmp_path):
+    """Actuators at 0.1-2 % effectiveness after an early fault with a large additive torque: some scenarios leave
+    the envelope. They are counted and listed; every other scenario has the metrics it has when simulated alone."""
+    table = {"n": 8, "chunk": 8, "seed": 2, "horizon": 3.0, "onset": [0.5, 1.0], "B_after": [0.001, 0.02], "b_low_after": 0.001,
+             "additive_after": {"constant": [-40.0, 40.0]}}
+    config = sweep_config_from_table(table)
+    s = sweep(config, ej.paper_gains(), tmp_path, progress=lambda _: None)
+    cols = _csv_columns(tmp_path / "results.csv")
+    violated = cols["violated"].astype(bool)
+    assert 0 < s["violations"] < 8 and s["violating_indices"] == np.flatnonzero(violated).tolist()
+    assert np.all(cols["margin"][violated] <= 0)
+    from tuning.sampling import sample_scenarios
+
+    ok = int(np.flatnonzero(~violated)[0])
+    alone = ej.simulate(ej.paper_gains(), sample_scenarios(config.distribution, config.seed, [ok], ej.paper_gains()),
+                        config.sim, record=False).metrics
+    np.testing.assert_allclose(cols["ise"][ok], float(alone.ise[0]), rtol=1e-12)
+    np.testing.assert_allclose(cols["margin"][ok], float(alone.margin[0]), rtol=1e-12)
+
+
+def test_progress_bar():
+    from tuning.progress import duration, progress_bar
+
+    line = progress_bar(250, 1000, 10.0, counted=50)
+    assert line.startswith("[######" + "." * 18 + "]") and "250/1000 (25 %)" in line
+    assert "5.0 scenarios/s" in line and "ETA 2 min 30 s" in line
+    assert duration(7300) == "2 h 01 min"

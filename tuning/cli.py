@@ -76,7 +76,13 @@ def build_parser() -> argparse.ArgumentParser:
                               description="Simulate N seeded random fault scenarios in chunks; writes results.csv, "
                                           "summary.md, summary.json and the worst cases into --out.")
     swp.add_argument("--config", type=Path, metavar="FILE", help="a TOML file with a [sweep] table (optional)")
-    swp.add_argument("--gains", type=Path, metavar="FILE", help="gains.toml (e.g. from elppc tune); default paper")
+    swp.add_argument("--gains", type=Path, metavar="FILE", action="append",
+                     help="gains.toml (e.g. from elppc tune); default the paper's. Repeat to compare several on "
+                          "the same scenarios (pairwise comparison in comparison.md)")
+    swp.add_argument("--controller", action="append", metavar="NAME",
+                     help="paper (default), log-ppc or pd; repeat to compare controllers")
+    swp.add_argument("--float32", action="store_const", const="float32", dest="dtype",
+                     help="simulate in float32 (default float64; accuracy in the README)")
     swp.add_argument("--n", type=int, help="number of scenarios (default 1000)")
     swp.add_argument("--chunk", type=int, help="scenarios per chunk (default 256)")
     swp.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the sweep in RUN_DIR")
@@ -145,11 +151,35 @@ def _tune(args: argparse.Namespace):
     return RunResult(out_dir, {}, warnings, [])
 
 
+def _candidate_label(path: Optional[Path]) -> str:
+    """``paper-gains`` for the default, else the file's stem (its folder's name for a ``gains.toml``)."""
+    if path is None:
+        return "paper-gains"
+    return path.parent.name if path.stem == "gains" and path.parent.name else path.stem
+
+
+def _sweep_candidates(args: argparse.Namespace, table: dict) -> list[dict]:
+    """The (label, gains file, controller) triples of the flags: every gains file under every controller."""
+    files = args.gains or [None]
+    controllers = args.controller or [table.get("controller", "paper")]
+    out = []
+    for path, controller in ((f, c) for f in files for c in controllers):
+        parts = ([_candidate_label(path)] if len(files) > 1 else []) + ([controller] if len(controllers) > 1 else [])
+        out.append({"label": "+".join(parts) or "sweep", "gains": None if path is None else str(path),
+                    "controller": controller})
+    labels = [c["label"] for c in out]
+    for i, c in enumerate(out):
+        if labels.count(c["label"]) > 1:
+            c["label"] = f"{c['label']}-{i + 1}"
+    return out
+
+
 def _sweep(args: argparse.Namespace):
     import json
 
     from elppc_jax import paper_gains
 
+    from .compare import Candidate, sweep_candidates
     from .config import load_gains, read_toml
     from .runs import RunResult
     from .sweep import sweep, sweep_config_from_table
@@ -157,7 +187,14 @@ def _sweep(args: argparse.Namespace):
     if args.resume is not None:
         if not (args.resume / "sweep_table.json").exists():
             raise ValueError(f"--resume {args.resume}: not a sweep folder (no sweep_table.json)")
-        out_dir, table = args.resume, json.loads((args.resume / "sweep_table.json").read_text())
+        if args.gains or args.controller:
+            raise ValueError("--resume: the gains and controllers are those of the run; do not give --gains or "
+                             "--controller")
+        out_dir = args.resume
+        saved = json.loads((out_dir / "sweep_table.json").read_text())
+        table, candidates = saved["table"], saved["candidates"]
+        gains_files = {c["label"]: out_dir / "gains.toml" if len(candidates) == 1 else out_dir / c["label"] /
+                       "gains.toml" for c in candidates}
     else:
         data = read_toml(args.config) if args.config else {}
         unknown = [k for k in data if k != "sweep"]
@@ -166,15 +203,33 @@ def _sweep(args: argparse.Namespace):
         out_dir, table = args.out or Path("runs/sweep"), dict(data.get("sweep", {}))
         if (out_dir / "sweep_table.json").exists():
             raise ValueError(f"--out {out_dir}: holds a sweep already; use --resume {out_dir} or another --out")
-    flags = {"n": args.n, "chunk": args.chunk, "horizon": args.horizon}
-    table = {**table, **{k: v for k, v in flags.items() if v is not None}}
+        candidates = _sweep_candidates(args, table)
+        gains_files = {c["label"]: None if c["gains"] is None else Path(c["gains"]) for c in candidates}
+    flags = {k: v for k, v in {"n": args.n, "chunk": args.chunk, "horizon": args.horizon,
+                                "dtype": args.dtype}.items() if v is not None}
+    changed = [k for k, v in flags.items() if args.resume is not None and table.get(k) != v]
+    if changed:
+        raise ValueError(f"--resume: --{changed[0]} differs from the run's {changed[0]} = {table.get(changed[0])!r}; "
+                         f"a resumed sweep keeps its settings")
+    table = {**table, **flags}
     config = sweep_config_from_table(table)
-    gains = load_gains(args.gains) if args.gains else paper_gains()
+    loaded = [Candidate(c["label"], load_gains(gains_files[c["label"]]) if gains_files[c["label"]] else paper_gains(),
+                        c["controller"]) for c in candidates]
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "sweep_table.json").write_text(json.dumps(table))
-    summary = sweep(config, gains, out_dir, _progress)
-    warnings = [f"warning: {summary['violations']} of {summary['n']} scenarios left the envelope "
-                f"(indices {summary['violating_indices'][:10]})"] if summary["violations"] else []
+    (out_dir / "sweep_table.json").write_text(json.dumps({"table": table, "candidates": candidates}))
+    if len(loaded) == 1:
+        from dataclasses import replace
+
+        from .outputs import write_atomic
+        from .toml_dump import gains_toml
+
+        write_atomic(out_dir / "gains.toml", gains_toml(loaded[0].gains, "Gains of this sweep"))
+        summaries = {"sweep": sweep(replace(config, sim=replace(config.sim, controller=loaded[0].controller)),
+                                    loaded[0].gains, out_dir, _progress)}
+    else:
+        summaries = sweep_candidates(config, loaded, out_dir, _progress)["summaries"]
+    warnings = [f"warning: {label}: {s['violations']} of {s['n']} scenarios left the envelope "
+                f"(indices {s['violating_indices'][:10]})" for label, s in summaries.items() if s["violations"]]
     return RunResult(out_dir, {}, warnings, [])
 
 

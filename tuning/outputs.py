@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -69,4 +70,16 @@ def write_metrics(path: Path, rows: Mapping[str, Mapping[str, Any]], sim: SimCon
     """``{"note", "simulation", "scenarios": {name: metrics}, ...extra}`` as strict JSON."""
     doc = {"note": METRICS_NOTE, "simulation": simulation_summary(sim), "scenarios": dict(rows), **(extra or {})}
     path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def write_atomic(path: Path, text: str) -> Path:
+    """Write ``text`` to ``path`` so that a reader (or a resumed run after a kill) sees the old file or the whole
+    new one, never a part: a temporary file, flushed to disk, then renamed over ``path``."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
     return path

@@ -125,9 +125,32 @@ def how_computed(sim: SimConfig, gains: Gains, elapsed: float) -> str:
             f"{ABOUT:g} X s.")
 
 
+COMPARISON_ROWS = ("margin", "violation_time", "settling_time_005", "ise", "fuel", "peak_u", "tv_total")
+CONTROLLER_TITLES = {"paper": "paper (adaptive BLF)", "log-ppc": "log-PPC (Bechlioulis-Rovithakis)",
+                     "pd": "PD + gravity"}
+
+
+def comparison_section(comparison: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[str]:
+    """Per case, a table of the key metrics of every controller, and links to the comparison figures."""
+    labels = dict(METRIC_ROWS)
+    lines = ["## Controller comparison (same cases, same gains K1, K2, same envelope)", "",
+             "The log-transformation prescribed-performance controller of Bechlioulis and Rovithakis (2008) "
+             "(`elppc_jax/log_ppc.py`) and PD with gravity compensation, u = G(p) - K2 (p_e' + K1 p_e) "
+             "(`elppc_jax/pd_gravity.py`), run in the same harness as the paper's controller.", ""]
+    for case in next(iter(comparison.values())):
+        body = [(labels[m], *(format_value(m, comparison[c][case].get(m), comparison[c][case]) for c in comparison))
+                for m in COMPARISON_ROWS]
+        lines += [f"### {case}", "", *_table(("metric", *(CONTROLLER_TITLES.get(c, c) for c in comparison)), body),
+                  "", f"Figures: [errors](comparison/{case}_errors.png), [torques](comparison/{case}_torques.png)",
+                  ""]
+    return lines
+
+
 def render_report(rows: Mapping[str, Mapping[str, Any]], sim: SimConfig, gains: Gains, elapsed: float,
-                  figures: Mapping[str, Sequence[str]], warnings: Sequence[str] = ()) -> str:
-    """The markdown text of report.md; ``figures`` maps a case to its figure paths relative to the report."""
+                  figures: Mapping[str, Sequence[str]], warnings: Sequence[str] = (),
+                  comparison: Mapping[str, Mapping[str, Mapping[str, Any]]] | None = None) -> str:
+    """The markdown text of report.md; ``figures`` maps a case to its figure paths relative to the report;
+    ``comparison`` (controller -> case -> metrics) adds the controller comparison."""
     lines = ["# Reproduction of the paper's simulations (section IV)", "", how_computed(sim, gains, elapsed), "",
              "## The paper's claims", "", *claims_table(rows), "", "## Metrics per case", "", *metrics_table(rows)]
     if warnings:
@@ -136,4 +159,6 @@ def render_report(rows: Mapping[str, Mapping[str, Any]], sim: SimConfig, gains: 
     for case, paths in figures.items():
         lines.append(f"- {case}: " + ", ".join(f"[{p.rsplit('/', 1)[-1].removesuffix('.png')}]({p})"
                                                for p in paths))
+    if comparison:
+        lines += ["", *comparison_section(comparison)]
     return "\n".join(lines) + "\n"

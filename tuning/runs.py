@@ -86,10 +86,48 @@ def run_simulate(exp: Experiment, name: str, out_dir: Path, progress: Progress =
     return RunResult(out_dir, rows, scenario_warnings(name, rows[name], exp.sim), files)
 
 
+def _run_label(name: str, row: dict) -> str:
+    """The controller's name, with the time it left the envelope if it did."""
+    return name if row["violation_time"] is None else f"{name} (left the envelope at t = {row['violation_time']:.2f} s)"
+
+
+def compare_controllers(cases: Sequence[str], scenarios: Sequence[Scenario], gains: Gains, sim: SimConfig,
+                        paper: SimResult, out_dir: Path, progress: Progress) -> dict[str, dict[str, dict]]:
+    """The comparison controllers (log-PPC, PD + gravity) on the same cases and gains as the paper's run
+    ``paper``: rows[controller][case] of metrics, and per case figures of the errors and torques of all three in
+    out_dir/comparison/. Returns the rows."""
+    from dataclasses import replace
+
+    from elppc_jax import CONTROLLER_NAMES
+    from elppc_jax.plots import compared_errors_figure, compared_torques_figure, save_figure
+
+    results = {"paper": paper}
+    for name in CONTROLLER_NAMES[1:]:
+        results[name], _ = simulate_named([f"{c} ({name})" for c in cases], gains, scenarios,
+                                          replace(sim, controller=name), progress)
+    rows = {name: {c: scenario_row(res, i, scenarios[i]) for i, c in enumerate(cases)}
+            for name, res in results.items()}
+    folder = out_dir / "comparison"
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, case in enumerate(cases):
+        tr = {_run_label(name, rows[name][case]): trajectory_arrays(res.trajectory, i)
+              for name, res in results.items()}
+        first = next(iter(tr.values()))
+        t, alpha, onset = first["t"], first["alpha"], float(scenarios[i].faults.onset)
+        save_figure(compared_errors_figure(t, {n: a["pe"] for n, a in tr.items()}, alpha,
+                                           f"{case}: tracking errors of the three controllers"),
+                    folder / f"{case}_errors.png")
+        save_figure(compared_torques_figure(t, {n: a["u"] for n, a in tr.items()}, onset,
+                                            f"{case}: commanded torques of the three controllers"),
+                    folder / f"{case}_torques.png")
+    return rows
+
+
 def run_reproduce(out_dir: Path, horizon: float = 20.0, progress: Progress = print,
                   cases: Sequence[str] = PAPER_CASES) -> RunResult:
     """The paper's cases with the paper's gains in one batch: per case a folder with trajectories, config and
-    figures; metrics.json and report.md (metrics beside the paper's claims) at the top."""
+    figures; metrics.json and report.md (metrics beside the paper's claims) at the top; the same cases under
+    the log-PPC and PD controllers, compared in comparison/ and in the report."""
     sim = SimConfig(horizon=horizon)
     gains = paper_gains()
     scenarios = [paper_case(case) for case in cases]
@@ -104,10 +142,14 @@ def run_reproduce(out_dir: Path, horizon: float = 20.0, progress: Progress = pri
 
     files = _timed_figures(progress, write_all)
     files.append(write_metrics(out_dir / "metrics.json", rows, sim, {"elapsed_s": elapsed}))
+    comparison = compare_controllers(cases, scenarios, gains, sim, result, out_dir, progress)
+    files.append(write_metrics(out_dir / "comparison" / "metrics.json",
+                               {f"{case}/{name}": comparison[name][case] for name in comparison for case in cases},
+                               sim, {}))
     figures = {case: [str(p.relative_to(out_dir)) for p in files if p.suffix == ".png" and p.parent.name == case]
                for case in cases}
     report = out_dir / "report.md"
-    report.write_text(render_report(rows, sim, gains, elapsed, figures, warnings))
+    report.write_text(render_report(rows, sim, gains, elapsed, figures, warnings, comparison))
     progress(f"wrote {report}")
     return RunResult(out_dir, rows, warnings, files + [report])
 

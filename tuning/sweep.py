@@ -15,7 +15,6 @@ import csv
 import io
 import json
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +27,10 @@ from elppc_jax import METRIC_NAMES, Gains, Scenario, SimConfig, simulate
 from elppc_jax.plots import errors_figure, mark_violation, save_figure
 
 from .checks import is_count, require
-from .outputs import metrics_row
+from .outputs import metrics_row, write_atomic
+from .progress import progress_bar
+from .report import gains_summary
+from .runs import describe
 from .sampling import ScenarioDistribution, sample_scenarios
 
 Progress = Callable[[str], None]
@@ -94,16 +96,7 @@ def _chunk_csv(indices: range, batch: Scenario, metrics) -> str:
     return out.getvalue()
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def _read_results(files: list[Path]) -> tuple[list[str], list[list[str]]]:
+def read_results_csv(files: list[Path]) -> tuple[list[str], list[list[str]]]:
     header, rows = None, []
     for path in files:
         with open(path) as fh:
@@ -113,7 +106,7 @@ def _read_results(files: list[Path]) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
-def _column(header: list[str], rows: list[list[str]], name: str) -> np.ndarray:
+def results_column(header: list[str], rows: list[list[str]], name: str) -> np.ndarray:
     j = header.index(name)
     values = [row[j] for row in rows]
     if values and values[0] in ("True", "False"):
@@ -121,7 +114,7 @@ def _column(header: list[str], rows: list[list[str]], name: str) -> np.ndarray:
     return np.array([float(v) if v != "" else np.nan for v in values])
 
 
-SWEEP_KEYS = ("n", "chunk", "seed", "worst", "confidence", "horizon", "dt")
+SWEEP_KEYS = ("n", "chunk", "seed", "worst", "confidence", "horizon", "dt", "dtype", "controller")
 
 
 def sweep_config_from_table(table: dict, overrides: dict | None = None) -> SweepConfig:
@@ -136,7 +129,8 @@ def sweep_config_from_table(table: dict, overrides: dict | None = None) -> Sweep
     table = {**table, **{k: v for k, v in (overrides or {}).items() if v is not None}}
     check_keys(table, SWEEP_KEYS + DISTRIBUTION_KEYS, "sweep")
     own = {k: table[k] for k in ("n", "chunk", "seed", "worst", "confidence") if k in table}
-    sim = SimConfig(**{k: float(table[k]) for k in ("horizon", "dt") if k in table})
+    sim = SimConfig(**{k: float(table[k]) for k in ("horizon", "dt") if k in table},
+                    **{k: str(table[k]) for k in ("dtype", "controller") if k in table})
     sim = replace(sim, sample_every=max(1, int(round(0.01 / sim.dt))))
     validate_config(sim)
     dist = distribution_from_table({k: v for k, v in table.items() if k in DISTRIBUTION_KEYS}, path="sweep")
@@ -145,17 +139,17 @@ def sweep_config_from_table(table: dict, overrides: dict | None = None) -> Sweep
 
 def summarise(header: list[str], rows: list[list[str]], config: SweepConfig) -> dict:
     n = len(rows)
-    index = _column(header, rows, "index").astype(int)
-    violated = _column(header, rows, "violated")
-    finite = _column(header, rows, "finite")
+    index = results_column(header, rows, "index").astype(int)
+    violated = results_column(header, rows, "violated")
+    finite = results_column(header, rows, "finite")
     k = int(np.sum(violated))
     quantiles = {}
     for name in METRIC_NAMES:
-        values = _column(header, rows, name).astype(float)
+        values = results_column(header, rows, name).astype(float)
         values = values[np.isfinite(values)]
         quantiles[name] = {f"q{int(q * 100)}": (float(np.quantile(values, q)) if values.size else None)
                            for q in QUANTILES}
-    margin = _column(header, rows, "margin").astype(float)
+    margin = results_column(header, rows, "margin").astype(float)
     worst = index[np.argsort(np.where(np.isfinite(margin), margin, -np.inf))[:config.worst]].tolist()
     return dict(n=n, violations=k, violation_rate=k / n if n else math.nan,
                 violation_rate_upper=clopper_pearson_upper(k, n, config.confidence), confidence=config.confidence,
@@ -165,6 +159,7 @@ def summarise(header: list[str], rows: list[list[str]], config: SweepConfig) -> 
 
 def _summary_md(s: dict) -> str:
     lines = ["# Monte Carlo sweep", "",
+             f"Controller {s['controller']}, gains {s['gains']}; {s['simulation']}.", "",
              f"{s['n']} scenarios; envelope violations: {s['violations']} (rate {s['violation_rate']:.4g}, "
              f"exact one-sided {100 * s['confidence']:.0f} % Clopper-Pearson upper bound "
              f"{s['violation_rate_upper']:.4g}).",
@@ -177,39 +172,53 @@ def _summary_md(s: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _dispatch(config: SweepConfig, gains: Gains, indices: range):
+    """Sample the scenarios ``indices`` and start simulating them (JAX dispatches asynchronously: the work runs
+    while the caller writes the previous chunk). The chunk is padded to the chunk size (repeating its last row)
+    so that no chunk recompiles."""
+    batch = sample_scenarios(config.distribution, config.seed, indices, gains)
+    pad = config.chunk - len(indices)
+    padded = jax.tree.map(lambda x: np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]), batch) if pad else batch
+    return indices, batch, simulate(gains, padded, config.sim, record=False).metrics
+
+
+def _write_chunk(path: Path, pending) -> int:
+    """Wait for a dispatched chunk, write its rows atomically; returns its scenario count."""
+    indices, batch, metrics = pending
+    metrics = jax.tree.map(lambda x: np.asarray(x)[:len(indices)], metrics)
+    write_atomic(path, _chunk_csv(indices, batch, metrics))
+    return len(indices)
+
+
 def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress = print) -> dict:
-    """Run (or resume) the sweep in ``out_dir``; returns the summary."""
+    """Run (or resume) the sweep in ``out_dir`` with the controller ``config.sim.controller``; returns the
+    summary. Chunk k + 1 is sampled and dispatched before chunk k is written, so that sampling and writing
+    overlap the simulation."""
     chunks_dir = out_dir / "chunks"
     chunks_dir.mkdir(parents=True, exist_ok=True)
     starts = list(range(0, config.n, config.chunk))
-    done = [s for s in starts if (chunks_dir / f"chunk_{s:09d}.csv").exists()]
-    if done:
-        progress(f"resuming: {len(done)} of {len(starts)} chunks already written")
-    t0, simulated = time.perf_counter(), 0
-    for start in starts:
-        path = chunks_dir / f"chunk_{start:09d}.csv"
-        if path.exists():
-            continue
-        indices = range(start, min(start + config.chunk, config.n))
-        batch = sample_scenarios(config.distribution, config.seed, indices, gains)
-        # pad the last chunk to the chunk size (repeating its last row) so that no chunk recompiles
-        pad = config.chunk - len(indices)
-        padded = jax.tree.map(lambda x: np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]), batch) if pad else batch
-        metrics = jax.tree.map(lambda x: np.asarray(x)[:len(indices)],
-                               simulate(gains, padded, config.sim, record=False).metrics)
-        _write_atomic(path, _chunk_csv(indices, batch, metrics))
-        simulated += len(indices)
-        rate = simulated / (time.perf_counter() - t0)
-        remaining = config.n - indices[-1] - 1
-        progress(f"  {indices[-1] + 1}/{config.n} scenarios  {rate:.1f} scenarios/s  ETA {remaining / rate:.0f} s")
+    chunk_path = lambda start: chunks_dir / f"chunk_{start:09d}.csv"  # noqa: E731
+    todo = [s for s in starts if not chunk_path(s).exists()]
+    done = config.n - sum(len(range(s, min(s + config.chunk, config.n))) for s in todo)
+    if len(todo) < len(starts):
+        progress(f"resuming: {len(starts) - len(todo)} of {len(starts)} chunks already written")
+    t0, simulated, pending = time.perf_counter(), 0, None
+    for start in todo + [None]:
+        nxt = None if start is None else _dispatch(config, gains, range(start, min(start + config.chunk, config.n)))
+        if pending is not None:
+            count = _write_chunk(chunk_path(pending[0].start), pending)
+            simulated, done = simulated + count, done + count
+            progress("  " + progress_bar(done, config.n, time.perf_counter() - t0, counted=simulated))
+        pending = nxt
     files = [chunks_dir / f"chunk_{s:09d}.csv" for s in starts]
-    header, rows = _read_results(files)
+    header, rows = read_results_csv(files)
     table = io.StringIO()
     csv.writer(table).writerows([header, *rows])
-    _write_atomic(out_dir / "results.csv", table.getvalue())
-    summary = summarise(header, rows, config)
-    _write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
-    _write_atomic(out_dir / "summary.md", _summary_md(summary))
+    write_atomic(out_dir / "results.csv", table.getvalue())
+    summary = {**summarise(header, rows, config), "controller": config.sim.controller,
+               "gains": gains_summary(gains), "simulation": describe(config.sim)}
+    write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
+    write_atomic(out_dir / "summary.md", _summary_md(summary))
     if summary["worst_by_margin"]:
         worst = summary["worst_by_margin"]
         res = simulate(gains, sample_scenarios(config.distribution, config.seed, worst, gains), config.sim)

@@ -10,7 +10,7 @@ from typing import Any, Iterator, NamedTuple
 
 import numpy as np
 
-from elppc_jax import SimConfig
+from elppc_jax import Gains, SimConfig
 
 from .config import SIMULATION_KEYS, Experiment
 
@@ -53,3 +53,10 @@ def dump_experiment(exp: Experiment, header: str = "") -> str:
     lines += _tables(exp.gains, "gains")
     lines += _tables(exp.scenario, "scenario")
     return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def gains_toml(gains: Gains, header: str) -> str:
+    """A gains file (only a [gains] table, every field) that ``tuning.config.load_gains`` reads back exactly."""
+    lines = [f"# {line}" for line in header.splitlines()] + ["[gains]"]
+    lines += [f"{name} = {_value(value)}" for name, value in zip(gains._fields, gains)]
+    return "\n".join(lines) + "\n"

@@ -21,7 +21,9 @@ from elppc_jax.plots import before_after_errors_figure, save_figure, tuning_hist
 
 from .checks import is_count, require
 from .objective import requirement_envelope, requirement_margins
+from .outputs import write_atomic
 from .sampling import ScenarioDistribution, overlapping_rows, sample_scenarios
+from .toml_dump import gains_toml
 from .tune import HISTORY_FIELDS, TuneConfig, TuneResult, tune
 
 Progress = Callable[[str], None]
@@ -84,20 +86,6 @@ def set_summary(gains: Gains, scenarios: Scenario, run: TuneRunConfig, integrato
                 per_ise=np.asarray(m.ise), per_fuel=np.asarray(m.fuel), per_margin=per_margin,
                 per_trust=np.asarray(m.x2_sign_change_fraction),
                 trajectory=res.trajectory)
-
-
-def _gains_toml(gains: Gains) -> str:
-    lines = ["# Tuned by `elppc tune`; load with `elppc simulate --gains gains.toml`", "[gains]"]
-    for name in gains._fields:
-        value = np.asarray(getattr(gains, name), dtype=float)
-        lines.append(f"{name} = {value.tolist()!r}" if value.ndim else f"{name} = {float(value)!r}")
-    return "\n".join(lines) + "\n"
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _write_history(path: Path, history: list[dict]) -> None:
@@ -178,7 +166,7 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
     start = time.perf_counter()
     base = paper_gains()
     train, heldout = scenario_sets(run, base)
-    _write_atomic(out_dir / "config.json", json.dumps(asdict(run), indent=2, default=str))
+    write_atomic(out_dir / "config.json", json.dumps(asdict(run), indent=2, default=str))
     ckpt = out_dir / "checkpoint.npz"
     if ckpt.exists():
         progress(f"resuming from {ckpt}")
@@ -192,7 +180,7 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
 
     result = tune(run.tune, train, base, progress=on_iteration, checkpoint=ckpt)
     _write_history(out_dir / "history.csv", result.history)
-    _write_atomic(out_dir / "gains.toml", _gains_toml(result.gains))
+    write_atomic(out_dir / "gains.toml", gains_toml(result.gains, "Tuned by `elppc tune`; load with `elppc simulate --gains gains.toml`"))
     progress(f"tuning {result.status}; validating on {run.n_heldout} held-out scenarios ...")
     rows = {}
     for set_name, scen in (("training", train), ("held-out", heldout)):
@@ -200,7 +188,7 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
             rows[(set_name, which)] = set_summary(gains, scen, run)
     check = accurate_check(result.gains, heldout, rows[("held-out", "tuned")], run)
     elapsed = time.perf_counter() - start
-    _write_atomic(out_dir / "report.md", _report(run, result, rows, check, elapsed))
+    write_atomic(out_dir / "report.md", _report(run, result, rows, check, elapsed))
     hist = result.history
     if hist:
         arr = lambda k: np.array([r[k] for r in hist], dtype=float)  # noqa: E731

@@ -1,0 +1,144 @@
+"""Several candidates (gains file x controller) swept over the same scenarios and compared pair by pair.
+
+Each candidate is a full sweep in ``out_dir/<label>/`` (results.csv, summary, worst cases, its gains.toml), so
+it resumes like a single sweep. Scenario k is the same for every candidate: sampling depends on the seed, the
+distribution and alpha0 only, and the candidates must share alpha0 (checked). ``comparison.json`` and
+``comparison.md`` give, for every pair (A, B), the paired differences A - B of each metric (mean with a 95 %
+normal-approximation interval, median) and how many scenarios each wins; ``compare_<A>_vs_<B>.png`` plots them.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable, NamedTuple, Sequence
+
+import numpy as np
+
+from elppc_jax import Gains
+from elppc_jax.plots import paired_metrics_figure, save_figure
+
+from .outputs import write_atomic
+from .sweep import SweepConfig, read_results_csv, results_column, sweep
+from .toml_dump import gains_toml
+
+Progress = Callable[[str], None]
+
+# metric -> True when larger is better
+COMPARED_METRICS = {"ise": False, "iae": False, "fuel": False, "tv_total": False, "peak_u": False, "margin": True}
+Z95 = 1.959963984540054
+
+
+class Candidate(NamedTuple):
+    """A labelled controller configuration: gains and the controller name (elppc_jax.CONTROLLERS)."""
+
+    label: str
+    gains: Gains
+    controller: str = "paper"
+
+
+def check_candidates(candidates: Sequence[Candidate]) -> None:
+    """Distinct labels, and one alpha0 for all (so that every candidate sees the same scenarios)."""
+    labels = [c.label for c in candidates]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"candidates: labels must be distinct, got {labels}")
+    first = np.asarray(candidates[0].gains.alpha0, dtype=float)
+    for c in candidates[1:]:
+        if not np.array_equal(np.asarray(c.gains.alpha0, dtype=float), first):
+            raise ValueError(f"gains.alpha0 of {c.label!r} = {np.asarray(c.gains.alpha0).tolist()} differs from "
+                             f"{candidates[0].label!r} = {first.tolist()}: initial angles are drawn within alpha0, "
+                             f"so compared gains must share it")
+
+
+def paired_comparison(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict:
+    """Paired differences A - B and win counts over the scenarios both have (by index); NaN metrics (a run
+    that ended early) are left out of that metric and counted."""
+    common, ia, ib = np.intersect1d(a["index"], b["index"], return_indices=True)
+    out = {"n": int(common.size), "metrics": {}}
+    for name, larger_is_better in COMPARED_METRICS.items():
+        x, y = a[name][ia], b[name][ib]
+        ok = np.isfinite(x) & np.isfinite(y)
+        d = x[ok] - y[ok]
+        better_a = (x[ok] > y[ok]) if larger_is_better else (x[ok] < y[ok])
+        better_b = (y[ok] > x[ok]) if larger_is_better else (y[ok] < x[ok])
+        se = float(np.std(d, ddof=1) / math.sqrt(d.size)) if d.size > 1 else math.nan
+        mean = float(np.mean(d)) if d.size else math.nan
+        out["metrics"][name] = dict(
+            mean_difference=mean, ci95=[mean - Z95 * se, mean + Z95 * se], median_difference=float(np.median(d))
+            if d.size else math.nan, wins_a=int(better_a.sum()), wins_b=int(better_b.sum()),
+            ties=int(d.size - better_a.sum() - better_b.sum()), left_out=int((~ok).sum()),
+            larger_is_better=larger_is_better)
+    va, vb = a["violated"][ia].astype(bool), b["violated"][ib].astype(bool)
+    out["violations"] = dict(a=int(va.sum()), b=int(vb.sum()), only_a=int((va & ~vb).sum()),
+                             only_b=int((vb & ~va).sum()), both=int((va & vb).sum()))
+    return out
+
+
+def _columns(path: Path) -> dict[str, np.ndarray]:
+    header, rows = read_results_csv([path])
+    return {name: results_column(header, rows, name) for name in ("index", "violated", *COMPARED_METRICS)}
+
+
+def comparison_md(pairs: dict[str, dict]) -> str:
+    lines = ["# Paired comparison of the candidates", "",
+             "Each pair (A, B) on the same scenarios: mean paired difference A - B with a 95 % normal-approximation "
+             "interval, the median difference, and the scenarios each one wins (lower is better except for the "
+             "margin).", ""]
+    for key, pair in pairs.items():
+        a, b = pair["a"], pair["b"]
+        v = pair["violations"]
+        lines += [f"## {a} vs {b} ({pair['n']} scenarios)", "",
+                  f"Envelope violations: {a} {v['a']}, {b} {v['b']} (only {a}: {v['only_a']}, only {b}: "
+                  f"{v['only_b']}, both: {v['both']}).", "",
+                  f"| metric | mean {a} - {b} | 95 % interval | median | {a} wins | {b} wins | ties |",
+                  "|---|---|---|---|---|---|---|"]
+        for name, m in pair["metrics"].items():
+            lo, hi = m["ci95"]
+            lines.append(f"| {name} | {m['mean_difference']:.4g} | [{lo:.4g}, {hi:.4g}] | "
+                         f"{m['median_difference']:.4g} | {m['wins_a']} | {m['wins_b']} | {m['ties']} |")
+        lines += ["", f"![{key}](compare_{a}_vs_{b}.png)", ""]
+    return "\n".join(lines)
+
+
+def _finite_json(value):
+    """NaN/inf -> None, recursively (strict JSON)."""
+    if isinstance(value, dict):
+        return {k: _finite_json(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite_json(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def sweep_candidates(config: SweepConfig, candidates: Sequence[Candidate], out_dir: Path,
+                     progress: Progress = print) -> dict:
+    """Sweep every candidate over the same scenarios (each in out_dir/<label>), then compare them pairwise.
+    Returns {"summaries": {label: summary}, "pairs": {"A vs B": comparison}}."""
+    check_candidates(candidates)
+    summaries = {}
+    for c in candidates:
+        folder = out_dir / c.label
+        folder.mkdir(parents=True, exist_ok=True)
+        write_atomic(folder / "gains.toml", gains_toml(c.gains, f"Gains of sweep candidate {c.label} "
+                                                                f"(controller {c.controller})"))
+        progress(f"candidate {c.label} (controller {c.controller}):")
+        summaries[c.label] = sweep(replace(config, sim=replace(config.sim, controller=c.controller)), c.gains,
+                                   folder, progress)
+    columns = {c.label: _columns(out_dir / c.label / "results.csv") for c in candidates}
+    pairs = {}
+    for a, b in itertools.combinations([c.label for c in candidates], 2):
+        pair = {"a": a, "b": b, **paired_comparison(columns[a], columns[b])}
+        pairs[f"{a} vs {b}"] = pair
+        save_figure(paired_metrics_figure(columns[a], columns[b], a, b), out_dir / f"compare_{a}_vs_{b}.png")
+    write_atomic(out_dir / "comparison.json", json.dumps(_finite_json(pairs), indent=2))
+    write_atomic(out_dir / "comparison.md", comparison_md(pairs))
+    for key, pair in pairs.items():
+        ise = pair["metrics"]["ise"]
+        progress(f"{key}: ISE wins {ise['wins_a']}:{ise['wins_b']}, violations {pair['violations']['a']}:"
+                 f"{pair['violations']['b']}")
+    progress(f"wrote {out_dir}/comparison.md, comparison.json")
+    return {"summaries": summaries, "pairs": pairs}
