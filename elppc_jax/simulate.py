@@ -83,3 +83,33 @@ def simulate(gains: Gains, scenarios: Scenario, config: SimConfig = SimConfig(),
     if single:
         trajectory, metrics = jax.tree.map(lambda x: x[0], (trajectory, metrics))
     return SimResult(trajectory, metrics)
+
+
+@partial(jax.jit, static_argnames=("plant", "config"))
+def _simulate_gain_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: SimConfig) -> Metrics:
+    """Metrics (G, B) of every gains row (leading axis G) on every scenario: vmap over gains of the batch run."""
+    one = partial(_simulate_one, plant, config, False)
+    return jax.vmap(lambda g: jax.vmap(one, in_axes=(None, 0))(g, scenarios)[1])(gains)
+
+
+def simulate_gains(gains: Gains, scenarios: Scenario, config: SimConfig = SimConfig(), plant: Plant = TWO_LINK,
+                   validate: bool = True) -> Metrics:
+    """Metrics of G gain settings (every leaf of ``gains`` with a leading axis G) on the same B scenarios, in one
+    compiled program: leaves of shape (G, B). For gain grids and sensitivity studies (one compile for the grid;
+    the scenario axis is sharded over the devices as in ``simulate``). Each gains row is validated."""
+    n_gains = int(np.shape(gains.K1)[0])
+    if np.ndim(scenarios.p0) == 1:
+        scenarios = jax.tree.map(lambda x: np.asarray(x)[None], scenarios)
+    if validate:
+        for g in range(n_gains):
+            validate_inputs(jax.tree.map(lambda x: np.asarray(x)[g], gains), scenarios, config, plant)
+    dtype = jnp.dtype(config.dtype)
+    n_batch = int(np.shape(scenarios.p0)[0])
+    scen, _ = _shard_batch(cast_tree(scenarios, dtype), n_batch)
+    metrics = _simulate_gain_batch(cast_tree(gains, dtype), scen, plant=plant, config=config)
+    return jax.tree.map(lambda x: x[:, :n_batch], metrics)
+
+
+def stack_gains(settings: list[Gains]) -> Gains:
+    """G gain settings as one Gains with a leading axis G (for ``simulate_gains``)."""
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x, dtype=np.float64) for x in xs]), *settings)

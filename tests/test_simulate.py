@@ -131,3 +131,22 @@ def test_bad_input_is_a_named_value_error(changes, pattern):
     gains, scen, config = _bad(**changes)
     with pytest.raises(ValueError, match=pattern):
         ej.simulate(gains, scen, config)
+
+
+def test_simulate_gains_equals_one_call_per_setting():
+    """A grid of gains in one program gives the metrics of one simulate call per setting (to 1e-12), and a bad
+    row is named like any bad gains."""
+    scen = ej.stack_scenarios([ej.paper_case("paper-b"), ej.paper_case("paper-c")])
+    config = ej.SimConfig(horizon=1.0)
+    settings = [ej.paper_gains()._replace(K1=np.full(2, k), gamma=np.full(2, g)) for k, g in ((0.1, 0.3), (0.4, 0.5),
+                                                                                           (1.0, 0.2))]
+    grid = ej.simulate_gains(ej.stack_gains(settings), scen, config)
+    assert grid.ise.shape == (3, 2)
+    for i, g in enumerate(settings):
+        one = ej.simulate(g, scen, config, record=False).metrics
+        for name in ("ise", "fuel", "margin", "tv_total", "x2_sign_change_fraction"):
+            np.testing.assert_allclose(np.asarray(getattr(grid, name))[i], np.asarray(getattr(one, name)),
+                                       rtol=1e-12, err_msg=name)
+    bad = ej.stack_gains([settings[0], settings[1]._replace(K2=np.full(2, -1.0))])
+    with pytest.raises(ValueError, match="K2"):
+        ej.simulate_gains(bad, scen, config)

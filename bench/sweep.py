@@ -1,0 +1,101 @@
+"""End-to-end throughput of a Monte Carlo sweep against the raw batched simulator, in the same run.
+
+    python bench/sweep.py [--n 4096] [--chunk 512] [--horizon 20] [--devices N]
+
+Raw: the same chunks, sampled beforehand (not timed), each simulated by elppc_jax.simulate (metrics only) and
+copied to numpy. End-to-end: tuning.sweep.sweep, i.e. what `elppc sweep` does: sampling, simulation, metrics,
+per-chunk CSV written atomically, results.csv, summary and the worst cases re-simulated at full resolution and
+plotted. Both run after one warm-up chunk (the chunk compile is shared); the worst-case re-simulation compiles a
+recorded batch inside the end-to-end time, as it does in a real sweep. Order: raw, sweep, raw (the raw figure is
+the mean of its two runs, to cancel drift on a shared machine). Prints scenarios/s and the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _parse() -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=4096, help="scenarios (default 4096)")
+    ap.add_argument("--chunk", type=int, default=512, help="scenarios per chunk (default 512)")
+    ap.add_argument("--horizon", type=float, default=20.0, help="simulated seconds (default 20)")
+    ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices to shard over")
+    return ap.parse_args()
+
+
+ARGS = _parse()
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                           f" --xla_force_host_platform_device_count={ARGS.devices}").strip()
+sys.path.insert(0, ROOT)
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import elppc_jax as ej  # noqa: E402
+from tuning.sampling import sample_scenarios  # noqa: E402
+from tuning.sweep import SweepConfig, sweep  # noqa: E402
+
+
+def raw(config: SweepConfig, chunks) -> float:
+    start = time.perf_counter()
+    for batch in chunks:
+        metrics = ej.simulate(ej.paper_gains(), batch, config.sim, record=False).metrics
+        jax.tree.map(np.asarray, metrics)
+    return time.perf_counter() - start
+
+
+def end_to_end(config: SweepConfig) -> tuple[float, float]:
+    """Wall time of the whole sweep, and of its chunk phase (up to the last chunk written)."""
+    stamps = []
+
+    def progress(line: str) -> None:
+        if f"{config.n}/{config.n}" in line:
+            stamps.append(time.perf_counter())
+
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        sweep(config, ej.paper_gains(), Path(tmp), progress=progress)
+        return time.perf_counter() - start, stamps[-1] - start
+
+
+def main() -> None:
+    config = SweepConfig(n=ARGS.n, chunk=ARGS.chunk, sim=ej.SimConfig(horizon=ARGS.horizon))
+    gains = ej.paper_gains()
+    starts = range(0, config.n, config.chunk)
+    chunks = []
+    for s in starts:
+        batch = sample_scenarios(config.distribution, config.seed, range(s, min(s + config.chunk, config.n)), gains)
+        pad = config.chunk - ej.batch_size(batch)
+        chunks.append(jax.tree.map(lambda x: np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]), batch)
+                      if pad else batch)
+    raw(config, chunks[:1])                                   # warm-up: compile the chunk once
+    t_raw1 = raw(config, chunks)
+    t_sweep, t_chunks = end_to_end(config)
+    t_raw2 = raw(config, chunks)
+    t_raw = (t_raw1 + t_raw2) / 2
+    steps = config.sim.n_steps
+    print(f"# Sweep throughput: {config.n} scenarios x {config.sim.horizon:g} s (dt {config.sim.dt:g} s, "
+          f"{steps} steps), chunk {config.chunk}, {len(jax.devices())} device(s)\n")
+    print("| path | wall [s] | scenarios/s | scenario-steps/s |")
+    print("|---|---|---|---|")
+    for name, t in (("raw simulate (mean of 2)", t_raw), ("elppc sweep end-to-end", t_sweep),
+                    ("  of which sampling + simulation + CSV of all chunks", t_chunks)):
+        print(f"| {name} | {t:.1f} | {config.n / t:.1f} | {config.n * steps / t:.3g} |")
+    print(f"\nend-to-end / raw throughput: {t_raw / t_sweep:.3f} (target >= 0.90); chunk phase / raw: "
+          f"{t_raw / t_chunks:.3f}; the rest ({t_sweep - t_chunks:.1f} s, once per sweep whatever N) is results.csv, "
+          f"the summary and the {config.worst} worst cases re-simulated at full resolution (a recorded batch, "
+          f"compiled here) and plotted. Raw runs {t_raw1:.1f} s and {t_raw2:.1f} s.")
+
+
+if __name__ == "__main__":
+    main()
