@@ -46,7 +46,8 @@ def cast_tree(tree, dtype):
 
 
 def _shard_batch(tree, n_batch: int):
-    """Put the batch axis over every device JAX sees (a 1-D mesh); pads to a multiple of the device count."""
+    """Put the batch axis over every device JAX sees (a 1-D mesh; with jax.distributed, the devices of every
+    process: each process passes the same full batch); pads to a multiple of the device count."""
     devices = jax.devices()
     n_dev = len(devices)
     if n_dev == 1:
@@ -57,6 +58,16 @@ def _shard_batch(tree, n_batch: int):
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
     sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
     return jax.device_put(tree, sharding), n_batch
+
+
+def _local(tree):
+    """With several JAX processes (jax.distributed), the batch is sharded over the devices of all of them: gather
+    the results so that every process holds all rows (numpy). A no-op for one process."""
+    if jax.process_count() == 1:
+        return tree
+    from jax.experimental import multihost_utils
+
+    return multihost_utils.process_allgather(tree, tiled=True)
 
 
 def simulate(gains: Gains, scenarios: Scenario, config: SimConfig = SimConfig(), plant: Plant = TWO_LINK,
@@ -77,7 +88,8 @@ def simulate(gains: Gains, scenarios: Scenario, config: SimConfig = SimConfig(),
                          "at program start, or use dtype='float32'")
     n_batch = int(np.shape(scenarios.p0)[0])
     scen, _ = _shard_batch(cast_tree(scenarios, dtype), n_batch)
-    trajectory, metrics = simulate_batch(cast_tree(gains, dtype), scen, plant=plant, config=config, record=record)
+    trajectory, metrics = _local(simulate_batch(cast_tree(gains, dtype), scen, plant=plant, config=config,
+                                                record=record))
     trim = lambda tree: jax.tree.map(lambda x: x[:n_batch], tree)  # noqa: E731
     trajectory, metrics = trim(trajectory), trim(metrics)
     if single:
@@ -106,7 +118,7 @@ def simulate_gains(gains: Gains, scenarios: Scenario, config: SimConfig = SimCon
     dtype = jnp.dtype(config.dtype)
     n_batch = int(np.shape(scenarios.p0)[0])
     scen, _ = _shard_batch(cast_tree(scenarios, dtype), n_batch)
-    metrics = _simulate_gain_batch(cast_tree(gains, dtype), scen, plant=plant, config=config)
+    metrics = _local(_simulate_gain_batch(cast_tree(gains, dtype), scen, plant=plant, config=config))
     return jax.tree.map(lambda x: x[:, :n_batch], metrics)
 
 

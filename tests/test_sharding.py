@@ -39,3 +39,32 @@ def test_two_devices_equal_one():
     sharded, single = _run(2), _run(1)
     for name in ("ise", "fuel", "margin"):
         np.testing.assert_allclose(sharded[name], single[name], rtol=1e-12)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def test_sweep_over_two_processes_equals_one(tmp_path):
+    """`elppc sweep --coordinator ...` in two JAX processes (jax.distributed, one CPU device each, the batch of
+    each chunk sharded over both): process 0 writes a results.csv identical to a single-process sweep's, and
+    the other process writes nothing."""
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1", PYTHONPATH=str(ROOT))
+    common = [sys.executable, "-m", "tuning.cli", "sweep", "--n", "6", "--chunk", "4", "--horizon", "0.5"]
+    port = _free_port()
+    procs = [subprocess.Popen(common + ["--out", str(tmp_path / "multi"), "--coordinator", f"localhost:{port}",
+                                        "--num-processes", "2", "--process-id", str(k)],
+                              env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for k in (1, 0)]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err[-2000:]
+    single = subprocess.run(common + ["--out", str(tmp_path / "single")], env=env, cwd=tmp_path,
+                            capture_output=True, text=True, timeout=300)
+    assert single.returncode == 0, single.stderr[-2000:]
+    assert (tmp_path / "multi" / "results.csv").read_text() == (tmp_path / "single" / "results.csv").read_text()
+    assert sorted(p.name for p in (tmp_path / "multi").iterdir()) == sorted(p.name for p in (tmp_path / "single").iterdir())

@@ -88,6 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the sweep in RUN_DIR")
     swp.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/sweep)")
     swp.add_argument("--horizon", type=float, help=argparse.SUPPRESS)
+    multi = swp.add_argument_group("several hosts (jax.distributed; run the same command on every host)")
+    multi.add_argument("--distributed", action="store_true",
+                       help="call jax.distributed.initialize() (auto-detects SLURM, Open MPI, TPU pods)")
+    multi.add_argument("--coordinator", metavar="HOST:PORT", help="address of process 0 (implies --distributed)")
+    multi.add_argument("--num-processes", type=int, metavar="N", help="number of processes (with --coordinator)")
+    multi.add_argument("--process-id", type=int, metavar="K", help="this process, 0..N-1 (with --coordinator)")
     return parser
 
 
@@ -181,8 +187,15 @@ def _sweep(args: argparse.Namespace):
 
     from .compare import Candidate, sweep_candidates
     from .config import load_gains, read_toml
+    from .hosts import initialize, is_writer
     from .runs import RunResult
     from .sweep import sweep, sweep_config_from_table
+
+    if args.distributed or args.coordinator:
+        given = [args.coordinator, args.num_processes, args.process_id]
+        if args.coordinator and None in given:
+            raise ValueError("--coordinator needs --num-processes and --process-id")
+        initialize(*given)
 
     if args.resume is not None:
         if not (args.resume / "sweep_table.json").exists():
@@ -215,21 +228,24 @@ def _sweep(args: argparse.Namespace):
     config = sweep_config_from_table(table)
     loaded = [Candidate(c["label"], load_gains(gains_files[c["label"]]) if gains_files[c["label"]] else paper_gains(),
                         c["controller"]) for c in candidates]
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "sweep_table.json").write_text(json.dumps({"table": table, "candidates": candidates}))
-    if len(loaded) == 1:
-        from dataclasses import replace
-
+    if is_writer():
         from .outputs import write_atomic
         from .toml_dump import gains_toml
 
-        write_atomic(out_dir / "gains.toml", gains_toml(loaded[0].gains, "Gains of this sweep"))
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_atomic(out_dir / "sweep_table.json", json.dumps({"table": table, "candidates": candidates}))
+        if len(loaded) == 1:
+            write_atomic(out_dir / "gains.toml", gains_toml(loaded[0].gains, "Gains of this sweep"))
+    progress = _progress if is_writer() else (lambda _: None)     # one process reports
+    if len(loaded) == 1:
+        from dataclasses import replace
+
         summaries = {"sweep": sweep(replace(config, sim=replace(config.sim, controller=loaded[0].controller)),
-                                    loaded[0].gains, out_dir, _progress)}
+                                    loaded[0].gains, out_dir, progress)}
     else:
-        summaries = sweep_candidates(config, loaded, out_dir, _progress)["summaries"]
+        summaries = sweep_candidates(config, loaded, out_dir, progress)["summaries"]
     warnings = [f"warning: {label}: {s['violations']} of {s['n']} scenarios left the envelope "
-                f"(indices {s['violating_indices'][:10]})" for label, s in summaries.items() if s["violations"]]
+                f"(indices {s['violating_indices'][:10]})" for label, s in summaries.items() if s.get("violations")]
     return RunResult(out_dir, {}, warnings, [])
 
 

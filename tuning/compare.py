@@ -21,6 +21,7 @@ import numpy as np
 from elppc_jax import Gains
 from elppc_jax.plots import paired_metrics_figure, save_figure
 
+from .hosts import is_writer
 from .outputs import write_atomic
 from .sweep import SweepConfig, read_results_csv, results_column, sweep
 from .toml_dump import gains_toml
@@ -120,14 +121,18 @@ def sweep_candidates(config: SweepConfig, candidates: Sequence[Candidate], out_d
     Returns {"summaries": {label: summary}, "pairs": {"A vs B": comparison}}."""
     check_candidates(candidates)
     summaries = {}
+    writer = is_writer()
     for c in candidates:
         folder = out_dir / c.label
-        folder.mkdir(parents=True, exist_ok=True)
-        write_atomic(folder / "gains.toml", gains_toml(c.gains, f"Gains of sweep candidate {c.label} "
-                                                                f"(controller {c.controller})"))
+        if writer:
+            folder.mkdir(parents=True, exist_ok=True)
+            write_atomic(folder / "gains.toml", gains_toml(c.gains, f"Gains of sweep candidate {c.label} "
+                                                                    f"(controller {c.controller})"))
         progress(f"candidate {c.label} (controller {c.controller}):")
         summaries[c.label] = sweep(replace(config, sim=replace(config.sim, controller=c.controller)), c.gains,
                                    folder, progress)
+    if not writer:          # the other processes of a multi-host run only compute
+        return {"summaries": summaries, "pairs": {}}
     columns = {c.label: _columns(out_dir / c.label / "results.csv") for c in candidates}
     pairs = {}
     for a, b in itertools.combinations([c.label for c in candidates], 2):

@@ -27,6 +27,7 @@ from elppc_jax import METRIC_NAMES, Gains, Scenario, SimConfig, simulate
 from elppc_jax.plots import errors_figure, mark_violation, save_figure
 
 from .checks import is_count, require
+from .hosts import from_writer, is_writer
 from .outputs import metrics_row, write_atomic
 from .progress import progress_bar
 from .report import gains_summary
@@ -182,23 +183,27 @@ def _dispatch(config: SweepConfig, gains: Gains, indices: range):
     return indices, batch, simulate(gains, padded, config.sim, record=False).metrics
 
 
-def _write_chunk(path: Path, pending) -> int:
-    """Wait for a dispatched chunk, write its rows atomically; returns its scenario count."""
+def _write_chunk(path: Path, pending, writer: bool = True) -> int:
+    """Wait for a dispatched chunk, write its rows atomically (on the writing process); returns its count."""
     indices, batch, metrics = pending
     metrics = jax.tree.map(lambda x: np.asarray(x)[:len(indices)], metrics)
-    write_atomic(path, _chunk_csv(indices, batch, metrics))
+    if writer:
+        write_atomic(path, _chunk_csv(indices, batch, metrics))
     return len(indices)
 
 
 def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress = print) -> dict:
     """Run (or resume) the sweep in ``out_dir`` with the controller ``config.sim.controller``; returns the
     summary. Chunk k + 1 is sampled and dispatched before chunk k is written, so that sampling and writing
-    overlap the simulation."""
+    overlap the simulation. With several JAX processes (tuning.hosts) all of them compute and process 0 writes."""
+    writer = is_writer()
     chunks_dir = out_dir / "chunks"
-    chunks_dir.mkdir(parents=True, exist_ok=True)
+    if writer:
+        chunks_dir.mkdir(parents=True, exist_ok=True)
     starts = list(range(0, config.n, config.chunk))
     chunk_path = lambda start: chunks_dir / f"chunk_{start:09d}.csv"  # noqa: E731
-    todo = [s for s in starts if not chunk_path(s).exists()]
+    missing = from_writer(np.array([not chunk_path(s).exists() for s in starts]))
+    todo = [s for s, m in zip(starts, missing) if m]
     done = config.n - sum(len(range(s, min(s + config.chunk, config.n))) for s in todo)
     if len(todo) < len(starts):
         progress(f"resuming: {len(starts) - len(todo)} of {len(starts)} chunks already written")
@@ -206,11 +211,26 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
     for start in todo + [None]:
         nxt = None if start is None else _dispatch(config, gains, range(start, min(start + config.chunk, config.n)))
         if pending is not None:
-            count = _write_chunk(chunk_path(pending[0].start), pending)
+            count = _write_chunk(chunk_path(pending[0].start), pending, writer)
             simulated, done = simulated + count, done + count
             progress("  " + progress_bar(done, config.n, time.perf_counter() - t0, counted=simulated))
         pending = nxt
-    files = [chunks_dir / f"chunk_{s:09d}.csv" for s in starts]
+    summary = _summarise_run(config, gains, out_dir, [chunk_path(s) for s in starts]) if writer else {}
+    worst = [int(k) for k in from_writer(np.array((summary.get("worst_by_margin", []) + [-1] * config.worst)
+                                                  [:config.worst], dtype=np.int64)) if k >= 0]
+    if worst:
+        res = simulate(gains, sample_scenarios(config.distribution, config.seed, worst, gains), config.sim)
+        if writer:
+            _plot_worst(res, worst, out_dir)
+    if writer:
+        progress(f"violations {summary['violations']}/{summary['n']} (upper bound "
+                 f"{summary['violation_rate_upper']:.3g} at {100 * config.confidence:.0f} %); wrote "
+                 f"{out_dir}/summary.md, summary.json, results.csv")
+    return summary
+
+
+def _summarise_run(config: SweepConfig, gains: Gains, out_dir: Path, files: list[Path]) -> dict:
+    """results.csv (the chunks in index order), summary.json and summary.md; returns the summary."""
     header, rows = read_results_csv(files)
     table = io.StringIO()
     csv.writer(table).writerows([header, *rows])
@@ -219,16 +239,14 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
                "gains": gains_summary(gains), "simulation": describe(config.sim)}
     write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
     write_atomic(out_dir / "summary.md", _summary_md(summary))
-    if summary["worst_by_margin"]:
-        worst = summary["worst_by_margin"]
-        res = simulate(gains, sample_scenarios(config.distribution, config.seed, worst, gains), config.sim)
-        for i, k in enumerate(worst):
-            t = np.asarray(res.trajectory.t[i])
-            fig = errors_figure(t, np.asarray(res.trajectory.pe[i]), np.asarray(res.trajectory.alpha[i]),
-                                title=f"sweep scenario {k}: margin {float(res.metrics.margin[i]):.3g}")
-            if bool(res.metrics.violated[i]):
-                mark_violation(fig, float(res.metrics.violation_time[i]), not bool(res.metrics.finite[i]))
-            save_figure(fig, out_dir / f"worst_{k}.png")
-    progress(f"violations {summary['violations']}/{summary['n']} (upper bound {summary['violation_rate_upper']:.3g}"
-             f" at {100 * config.confidence:.0f} %); wrote {out_dir}/summary.md, summary.json, results.csv")
     return summary
+
+
+def _plot_worst(res, worst: list[int], out_dir: Path) -> None:
+    for i, k in enumerate(worst):
+        t = np.asarray(res.trajectory.t[i])
+        fig = errors_figure(t, np.asarray(res.trajectory.pe[i]), np.asarray(res.trajectory.alpha[i]),
+                            title=f"sweep scenario {k}: margin {float(res.metrics.margin[i]):.3g}")
+        if bool(res.metrics.violated[i]):
+            mark_violation(fig, float(res.metrics.violation_time[i]), not bool(res.metrics.finite[i]))
+        save_figure(fig, out_dir / f"worst_{k}.png")
