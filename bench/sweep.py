@@ -7,7 +7,8 @@ copied to numpy. End-to-end: tuning.sweep.sweep, i.e. what `elppc sweep` does: s
 per-chunk CSV written atomically, results.csv, summary and the worst cases re-simulated at full resolution and
 plotted. Both run after one warm-up chunk (the chunk compile is shared); the worst-case re-simulation compiles a
 recorded batch inside the end-to-end time, as it does in a real sweep. Order: raw, sweep, raw (the raw figure is
-the mean of its two runs, to cancel drift on a shared machine). Prints scenarios/s and the ratio.
+the mean of its two runs, to cancel drift on a shared machine). Prints scenarios/s and the ratio; then the raw
+run in float32 on the same scenarios: its throughput and its accuracy against float64.
 """
 
 from __future__ import annotations
@@ -46,12 +47,24 @@ from tuning.sampling import sample_scenarios  # noqa: E402
 from tuning.sweep import SweepConfig, sweep  # noqa: E402
 
 
-def raw(config: SweepConfig, chunks) -> float:
+def raw(config: SweepConfig, chunks) -> tuple[float, ej.Metrics]:
+    """Wall time of simulating the chunks one after the other, and their metrics (numpy, concatenated)."""
     start = time.perf_counter()
+    out = []
     for batch in chunks:
-        metrics = ej.simulate(ej.paper_gains(), batch, config.sim, record=False).metrics
-        jax.tree.map(np.asarray, metrics)
-    return time.perf_counter() - start
+        out.append(jax.tree.map(np.asarray, ej.simulate(ej.paper_gains(), batch, config.sim, record=False).metrics))
+    return time.perf_counter() - start, jax.tree.map(lambda *xs: np.concatenate(xs), *out)
+
+
+def float32_accuracy(m32: ej.Metrics, m64: ej.Metrics) -> str:
+    """How far float32 sweep results are from float64 ones on the same scenarios."""
+    rel = lambda a, b: float(np.nanmax(np.abs(a - b) / np.maximum(np.abs(b), 1e-300)))  # noqa: E731
+    flags = int(np.sum(np.asarray(m32.violated) != np.asarray(m64.violated)))
+    return (f"max |margin32 - margin64| {float(np.nanmax(np.abs(m32.margin - m64.margin))):.2g}, max relative "
+            f"difference of ISE {rel(m32.ise, m64.ise):.2g}, fuel {rel(m32.fuel, m64.fuel):.2g}, TV "
+            f"{rel(m32.tv_total, m64.tv_total):.2g}; violation flags that differ: {flags} of {m64.ise.size}; "
+            f"chattering flags that differ: "
+            f"{int(np.sum((m32.x2_sign_change_fraction > 0) != (m64.x2_sign_change_fraction > 0)))}")
 
 
 def end_to_end(config: SweepConfig) -> tuple[float, float]:
@@ -79,9 +92,14 @@ def main() -> None:
         chunks.append(jax.tree.map(lambda x: np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]), batch)
                       if pad else batch)
     raw(config, chunks[:1])                                   # warm-up: compile the chunk once
-    t_raw1 = raw(config, chunks)
+    t_raw1, m64 = raw(config, chunks)
     t_sweep, t_chunks = end_to_end(config)
-    t_raw2 = raw(config, chunks)
+    t_raw2, _ = raw(config, chunks)
+    from dataclasses import replace
+
+    config32 = replace(config, sim=replace(config.sim, dtype="float32"))
+    raw(config32, chunks[:1])
+    t_raw32, m32 = raw(config32, chunks)
     t_raw = (t_raw1 + t_raw2) / 2
     steps = config.sim.n_steps
     print(f"# Sweep throughput: {config.n} scenarios x {config.sim.horizon:g} s (dt {config.sim.dt:g} s, "
@@ -89,12 +107,15 @@ def main() -> None:
     print("| path | wall [s] | scenarios/s | scenario-steps/s |")
     print("|---|---|---|---|")
     for name, t in (("raw simulate (mean of 2)", t_raw), ("elppc sweep end-to-end", t_sweep),
-                    ("  of which sampling + simulation + CSV of all chunks", t_chunks)):
+                    ("  of which sampling + simulation + CSV of all chunks", t_chunks),
+                    ("raw simulate, float32", t_raw32)):
         print(f"| {name} | {t:.1f} | {config.n / t:.1f} | {config.n * steps / t:.3g} |")
     print(f"\nend-to-end / raw throughput: {t_raw / t_sweep:.3f} (target >= 0.90); chunk phase / raw: "
           f"{t_raw / t_chunks:.3f}; the rest ({t_sweep - t_chunks:.1f} s, once per sweep whatever N) is results.csv, "
           f"the summary and the {config.worst} worst cases re-simulated at full resolution (a recorded batch, "
           f"compiled here) and plotted. Raw runs {t_raw1:.1f} s and {t_raw2:.1f} s.")
+    print(f"\nfloat32 / float64 raw throughput: {t_raw / t_raw32:.2f}; float32 accuracy on these {config.n} "
+          f"scenarios: {float32_accuracy(m32, m64)}")
 
 
 if __name__ == "__main__":

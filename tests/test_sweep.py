@@ -47,13 +47,11 @@ def test_chunk_size_invariance_and_resume(tmp_path):
 
 
 def test_failures_are_counted_and_listed():
-    header = ["index", *ej.METRIC_NAMES]
-    row = {name: "1.0" for name in ej.METRIC_NAMES}
-    rows = []
-    for k, (violated, finite) in enumerate([(False, True), (True, True), (True, False), (False, True)]):
-        r = dict(row, violated=str(violated), finite=str(finite), margin="-1.0" if violated else "0.5")
-        rows.append([str(k), *(r[name] for name in ej.METRIC_NAMES)])
-    s = summarise(header, rows, SweepConfig(n=4, worst=2))
+    flags = [(False, True), (True, True), (True, False), (False, True)]
+    columns = {name: np.ones(4) for name in ej.METRIC_NAMES}
+    columns.update(index=np.arange(4.0), violated=np.array([v for v, _ in flags]),
+                   finite=np.array([f for _, f in flags]), margin=np.array([0.5, -1.0, -1.0, 0.5]))
+    s = summarise(columns, SweepConfig(n=4, worst=2))
     assert s["violations"] == 2 and s["violating_indices"] == [1, 2] and s["non_finite_indices"] == [2]
     assert s["violation_rate"] == 0.5 and s["violation_rate_upper"] == pytest.approx(beta.ppf(0.95, 3, 2))
     assert sorted(s["worst_by_margin"]) == [1, 2]
@@ -72,10 +70,9 @@ def test_config_errors(table, pattern):
 
 
 def _csv_columns(path: Path) -> dict[str, np.ndarray]:
-    from tuning.sweep import read_results_csv, results_column
+    from tuning.sweep import read_columns
 
-    header, rows = read_results_csv([path])
-    return {name: results_column(header, rows, name) for name in header}
+    return read_columns([path])
 
 
 def test_candidates_see_the_same_scenarios_and_are_compared_pairwise(tmp_path):

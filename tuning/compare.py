@@ -23,7 +23,7 @@ from elppc_jax.plots import paired_metrics_figure, save_figure
 
 from .hosts import is_writer
 from .outputs import write_atomic
-from .sweep import SweepConfig, read_results_csv, results_column, sweep
+from .sweep import SweepConfig, read_columns, sweep
 from .toml_dump import gains_toml
 
 Progress = Callable[[str], None]
@@ -79,8 +79,7 @@ def paired_comparison(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dic
 
 
 def _columns(path: Path) -> dict[str, np.ndarray]:
-    header, rows = read_results_csv([path])
-    return {name: results_column(header, rows, name) for name in ("index", "violated", *COMPARED_METRICS)}
+    return read_columns([path], ("index", "violated", *COMPARED_METRICS))
 
 
 def comparison_md(pairs: dict[str, dict]) -> str:

@@ -15,10 +15,11 @@ import csv
 import io
 import json
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import jax
 import numpy as np
@@ -97,22 +98,48 @@ def _chunk_csv(indices: range, batch: Scenario, metrics) -> str:
     return out.getvalue()
 
 
-def read_results_csv(files: list[Path]) -> tuple[list[str], list[list[str]]]:
-    header, rows = None, []
+def _as_array(cells: list[str]) -> np.ndarray:
+    if cells and cells[0] in ("True", "False"):
+        return np.array([v == "True" for v in cells])
+    return np.array([float(v) if v != "" else np.nan for v in cells])
+
+
+def read_columns(files: list[Path], names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """Columns of results files (one or more CSVs with the same header) as arrays: booleans for True/False
+    columns, floats otherwise (NaN for an empty cell: a metric that is not a finite number). Converted file by
+    file, so that only the requested columns of all rows are held, as 8-byte numbers (the chunk files of a sweep
+    keep this bounded per file whatever N). ``names`` None: every column."""
+    parts: dict[str, list[np.ndarray]] = {}
     for path in files:
-        with open(path) as fh:
+        with open(path, newline="") as fh:
             reader = csv.reader(fh)
             header = next(reader)
-            rows.extend(reader)
-    return header, rows
+            wanted = list(names or header)
+            positions = [header.index(name) for name in wanted]
+            cells = [[] for _ in wanted]
+            for row in reader:
+                for column, j in zip(cells, positions):
+                    column.append(row[j])
+        for name, column in zip(wanted, cells):
+            parts.setdefault(name, []).append(_as_array(column))
+    return {name: np.concatenate(arrays) for name, arrays in parts.items()}
 
 
-def results_column(header: list[str], rows: list[list[str]], name: str) -> np.ndarray:
-    j = header.index(name)
-    values = [row[j] for row in rows]
-    if values and values[0] in ("True", "False"):
-        return np.array([v == "True" for v in values])
-    return np.array([float(v) if v != "" else np.nan for v in values])
+def concatenate_chunks(files: list[Path], path: Path) -> None:
+    """results.csv: the chunk files in index order under one header, streamed (memory independent of N), written
+    to a temporary file and renamed."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as out:
+        for i, chunk in enumerate(files):
+            with open(chunk, newline="") as fh:
+                header = fh.readline()
+                if i == 0:
+                    out.write(header)
+                for line in fh:
+                    out.write(line)
+        out.flush()
+        os.fsync(out.fileno())
+    os.replace(tmp, path)
 
 
 SWEEP_KEYS = ("n", "chunk", "seed", "worst", "confidence", "horizon", "dt", "dtype", "controller")
@@ -138,20 +165,24 @@ def sweep_config_from_table(table: dict, overrides: dict | None = None) -> Sweep
     return SweepConfig(**own, distribution=dist, sim=sim)
 
 
-def summarise(header: list[str], rows: list[list[str]], config: SweepConfig) -> dict:
-    n = len(rows)
-    index = results_column(header, rows, "index").astype(int)
-    violated = results_column(header, rows, "violated")
-    finite = results_column(header, rows, "finite")
+SUMMARY_COLUMNS = ("index", *METRIC_NAMES)
+
+
+def summarise(columns: dict[str, np.ndarray], config: SweepConfig) -> dict:
+    """Violation rate with its exact bound, quantiles of every metric, failing and worst scenarios, from the
+    columns ``SUMMARY_COLUMNS`` of the results (memory: a few floats per scenario)."""
+    index = columns["index"].astype(int)
+    n = index.size
+    violated, finite = columns["violated"].astype(bool), columns["finite"].astype(bool)
     k = int(np.sum(violated))
     quantiles = {}
     for name in METRIC_NAMES:
-        values = results_column(header, rows, name).astype(float)
+        values = columns[name].astype(float)
         values = values[np.isfinite(values)]
         quantiles[name] = {f"q{int(q * 100)}": (float(np.quantile(values, q)) if values.size else None)
                            for q in QUANTILES}
-    margin = results_column(header, rows, "margin").astype(float)
-    worst = index[np.argsort(np.where(np.isfinite(margin), margin, -np.inf))[:config.worst]].tolist()
+    margin = columns["margin"].astype(float)
+    worst = index[np.argsort(np.where(np.isfinite(margin), margin, -np.inf), kind="stable")[:config.worst]].tolist()
     return dict(n=n, violations=k, violation_rate=k / n if n else math.nan,
                 violation_rate_upper=clopper_pearson_upper(k, n, config.confidence), confidence=config.confidence,
                 violating_indices=index[violated].tolist(), non_finite_indices=index[~finite].tolist(),
@@ -231,11 +262,8 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
 
 def _summarise_run(config: SweepConfig, gains: Gains, out_dir: Path, files: list[Path]) -> dict:
     """results.csv (the chunks in index order), summary.json and summary.md; returns the summary."""
-    header, rows = read_results_csv(files)
-    table = io.StringIO()
-    csv.writer(table).writerows([header, *rows])
-    write_atomic(out_dir / "results.csv", table.getvalue())
-    summary = {**summarise(header, rows, config), "controller": config.sim.controller,
+    concatenate_chunks(files, out_dir / "results.csv")
+    summary = {**summarise(read_columns(files, SUMMARY_COLUMNS), config), "controller": config.sim.controller,
                "gains": gains_summary(gains), "simulation": describe(config.sim)}
     write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
     write_atomic(out_dir / "summary.md", _summary_md(summary))
