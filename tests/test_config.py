@@ -146,3 +146,10 @@ def test_parse_error_gives_the_line_number(tmp_path):
 def test_missing_file_is_a_value_error(tmp_path):
     with pytest.raises(ValueError, match="cannot read"):
         load_config(tmp_path / "nope.toml")
+
+
+def test_paper_gains_file_is_the_paper():
+    """configs/paper-gains.toml (the README's comparison example) loads to exactly the paper's gains."""
+    loaded = load_gains(Path(__file__).resolve().parents[1] / "configs" / "paper-gains.toml")
+    for a, b in zip(loaded, paper_gains()):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -51,7 +51,7 @@ def test_failures_are_counted_and_listed():
     columns = {name: np.ones(4) for name in ej.METRIC_NAMES}
     columns.update(index=np.arange(4.0), violated=np.array([v for v, _ in flags]),
                    finite=np.array([f for _, f in flags]), margin=np.array([0.5, -1.0, -1.0, 0.5]))
-    s = summarise(columns, SweepConfig(n=4, worst=2))
+    s = summarise(columns.__getitem__, SweepConfig(n=4, worst=2))
     assert s["violations"] == 2 and s["violating_indices"] == [1, 2] and s["non_finite_indices"] == [2]
     assert s["violation_rate"] == 0.5 and s["violation_rate_upper"] == pytest.approx(beta.ppf(0.95, 3, 2))
     assert sorted(s["worst_by_margin"]) == [1, 2]

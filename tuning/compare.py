@@ -23,7 +23,7 @@ from elppc_jax.plots import paired_metrics_figure, save_figure
 
 from .hosts import is_writer
 from .outputs import write_atomic
-from .sweep import SweepConfig, read_columns, sweep
+from .sweep import SweepConfig, chunk_files, metric_column, sweep
 from .toml_dump import gains_toml
 
 Progress = Callable[[str], None]
@@ -78,8 +78,9 @@ def paired_comparison(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dic
     return out
 
 
-def _columns(path: Path) -> dict[str, np.ndarray]:
-    return read_columns([path], ("index", "violated", *COMPARED_METRICS))
+def _columns(folder: Path, config: SweepConfig) -> dict[str, np.ndarray]:
+    files = chunk_files(folder, config)
+    return {name: metric_column(files, name) for name in ("index", "violated", *COMPARED_METRICS)}
 
 
 def comparison_md(pairs: dict[str, dict]) -> str:
@@ -132,7 +133,7 @@ def sweep_candidates(config: SweepConfig, candidates: Sequence[Candidate], out_d
                                    folder, progress)
     if not writer:          # the other processes of a multi-host run only compute
         return {"summaries": summaries, "pairs": {}}
-    columns = {c.label: _columns(out_dir / c.label / "results.csv") for c in candidates}
+    columns = {c.label: _columns(out_dir / c.label, config) for c in candidates}
     pairs = {}
     for a, b in itertools.combinations([c.label for c in candidates], 2):
         pair = {"a": a, "b": b, **paired_comparison(columns[a], columns[b])}

@@ -165,28 +165,28 @@ def sweep_config_from_table(table: dict, overrides: dict | None = None) -> Sweep
     return SweepConfig(**own, distribution=dist, sim=sim)
 
 
-SUMMARY_COLUMNS = ("index", *METRIC_NAMES)
-
-
-def summarise(columns: dict[str, np.ndarray], config: SweepConfig) -> dict:
-    """Violation rate with its exact bound, quantiles of every metric, failing and worst scenarios, from the
-    columns ``SUMMARY_COLUMNS`` of the results (memory: a few floats per scenario)."""
-    index = columns["index"].astype(int)
+def summarise(column: Callable[[str], np.ndarray], config: SweepConfig) -> dict:
+    """Violation rate with its exact bound, quantiles of every metric, failing and worst scenarios. ``column``
+    gives one column (``index`` or a metric name) of all scenarios; columns are asked for one at a time, so that
+    memory is a few columns whatever N."""
+    index = column("index").astype(np.int64)
     n = index.size
-    violated, finite = columns["violated"].astype(bool), columns["finite"].astype(bool)
-    k = int(np.sum(violated))
+    violated = column("violated").astype(bool)
+    violating = index[violated].tolist()
+    non_finite = index[~column("finite").astype(bool)].tolist()
     quantiles = {}
     for name in METRIC_NAMES:
-        values = columns[name].astype(float)
+        values = column(name).astype(float)
         values = values[np.isfinite(values)]
         quantiles[name] = {f"q{int(q * 100)}": (float(np.quantile(values, q)) if values.size else None)
                            for q in QUANTILES}
-    margin = columns["margin"].astype(float)
+    margin = column("margin").astype(float)
     worst = index[np.argsort(np.where(np.isfinite(margin), margin, -np.inf), kind="stable")[:config.worst]].tolist()
+    k = len(violating)
     return dict(n=n, violations=k, violation_rate=k / n if n else math.nan,
                 violation_rate_upper=clopper_pearson_upper(k, n, config.confidence), confidence=config.confidence,
-                violating_indices=index[violated].tolist(), non_finite_indices=index[~finite].tolist(),
-                worst_by_margin=worst, quantiles=quantiles)
+                violating_indices=violating, non_finite_indices=non_finite, worst_by_margin=worst,
+                quantiles=quantiles)
 
 
 def _summary_md(s: dict) -> str:
@@ -215,12 +215,38 @@ def _dispatch(config: SweepConfig, gains: Gains, indices: range):
 
 
 def _write_chunk(path: Path, pending, writer: bool = True) -> int:
-    """Wait for a dispatched chunk, write its rows atomically (on the writing process); returns its count."""
+    """Wait for a dispatched chunk, write its rows atomically (on the writing process); returns its count.
+    The metrics also go to a binary file beside the CSV (written first; the CSV marks the chunk complete), from
+    which the summary reads one column at a time."""
     indices, batch, metrics = pending
     metrics = jax.tree.map(lambda x: np.asarray(x)[:len(indices)], metrics)
     if writer:
+        binary = path.with_suffix(".npz")
+        with open(binary.with_name(binary.name + ".tmp"), "wb") as fh:
+            np.savez(fh, index=np.asarray(indices, dtype=np.int64), **metrics._asdict())
+        os.replace(binary.with_name(binary.name + ".tmp"), binary)
         write_atomic(path, _chunk_csv(indices, batch, metrics))
     return len(indices)
+
+
+def chunk_file(out_dir: Path, start: int) -> Path:
+    """The CSV of the chunk whose first scenario is ``start`` (its binary twin: the same name, .npz)."""
+    return out_dir / "chunks" / f"chunk_{start:09d}.csv"
+
+
+def chunk_files(out_dir: Path, config: SweepConfig) -> list[Path]:
+    """Every chunk CSV of the sweep ``config`` in ``out_dir``, in index order."""
+    return [chunk_file(out_dir, start) for start in range(0, config.n, config.chunk)]
+
+
+def metric_column(chunk_files: list[Path], name: str) -> np.ndarray:
+    """One metric (or ``index``) of every scenario, in index order, from the chunks' binary files: memory is one
+    column, 8 bytes per scenario, whatever else the sweep recorded."""
+    parts = []
+    for path in chunk_files:
+        with np.load(path.with_suffix(".npz")) as data:
+            parts.append(data[name])
+    return np.concatenate(parts)
 
 
 def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress = print) -> dict:
@@ -232,7 +258,7 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
     if writer:
         chunks_dir.mkdir(parents=True, exist_ok=True)
     starts = list(range(0, config.n, config.chunk))
-    chunk_path = lambda start: chunks_dir / f"chunk_{start:09d}.csv"  # noqa: E731
+    chunk_path = lambda start: chunk_file(out_dir, start)  # noqa: E731
     missing = from_writer(np.array([not chunk_path(s).exists() for s in starts]))
     todo = [s for s, m in zip(starts, missing) if m]
     done = config.n - sum(len(range(s, min(s + config.chunk, config.n))) for s in todo)
@@ -246,7 +272,7 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
             simulated, done = simulated + count, done + count
             progress("  " + progress_bar(done, config.n, time.perf_counter() - t0, counted=simulated))
         pending = nxt
-    summary = _summarise_run(config, gains, out_dir, [chunk_path(s) for s in starts]) if writer else {}
+    summary = _summarise_run(config, gains, out_dir, chunk_files(out_dir, config)) if writer else {}
     worst = [int(k) for k in from_writer(np.array((summary.get("worst_by_margin", []) + [-1] * config.worst)
                                                   [:config.worst], dtype=np.int64)) if k >= 0]
     if worst:
@@ -263,7 +289,7 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
 def _summarise_run(config: SweepConfig, gains: Gains, out_dir: Path, files: list[Path]) -> dict:
     """results.csv (the chunks in index order), summary.json and summary.md; returns the summary."""
     concatenate_chunks(files, out_dir / "results.csv")
-    summary = {**summarise(read_columns(files, SUMMARY_COLUMNS), config), "controller": config.sim.controller,
+    summary = {**summarise(lambda name: metric_column(files, name), config), "controller": config.sim.controller,
                "gains": gains_summary(gains), "simulation": describe(config.sim)}
     write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
     write_atomic(out_dir / "summary.md", _summary_md(summary))
