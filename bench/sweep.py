@@ -14,13 +14,11 @@ run in float32 on the same scenarios: its throughput and its accuracy against fl
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from setup_devices import parse_and_configure  # bench/ is sys.path[0] when run as a script
 
 
 def _parse() -> argparse.Namespace:
@@ -28,14 +26,10 @@ def _parse() -> argparse.Namespace:
     ap.add_argument("--n", type=int, default=4096, help="scenarios (default 4096)")
     ap.add_argument("--chunk", type=int, default=512, help="scenarios per chunk (default 512)")
     ap.add_argument("--horizon", type=float, default=20.0, help="simulated seconds (default 20)")
-    ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices to shard over")
-    return ap.parse_args()
+    return parse_and_configure(ap)
 
 
 ARGS = _parse()
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                           f" --xla_force_host_platform_device_count={ARGS.devices}").strip()
-sys.path.insert(0, ROOT)
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402

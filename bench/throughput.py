@@ -11,24 +11,18 @@ The batch axis is sharded over N host devices (default: every core), set before 
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from setup_devices import parse_and_configure  # bench/ is sys.path[0] when run as a script
 
 
 def _parse() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="batches 1, 64, 512 only and a 5 s horizon")
-    ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices to shard over")
-    return ap.parse_args()
+    return parse_and_configure(ap)
 
 
 ARGS = _parse()
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                           f" --xla_force_host_platform_device_count={ARGS.devices}").strip()
-sys.path.insert(0, ROOT)
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
