@@ -3,6 +3,8 @@ bad steps, and resume after a kill."""
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import replace
 
 import jax
@@ -24,7 +26,9 @@ def _scenarios():
 
 @pytest.fixture(scope="module")
 def gradient_setup():
-    config = TuneConfig(sim=SHORT)
+    # no fuel budget here: the start sits on it, where the one-sided quadratic penalty puts an O(penalty * eps)
+    # error into a central difference; this test is about the gradient through the simulation
+    config = TuneConfig(sim=SHORT, objective=ObjectiveConfig(fuel_cap=math.inf))
     base, scen = ej.paper_gains(), _scenarios()
     scale = cost_scale(base, scen, SHORT)
     theta = jnp.asarray(config.spec.flatten(base))
@@ -70,6 +74,9 @@ def test_short_run_lowers_the_loss_and_stays_feasible():
     first_loss = result.history[0]["loss"]
     assert losses[-1] < first_loss * 0.97
     assert all(row["feasible"] for row in result.history) and all(row["trust"] == 0 for row in result.history)
+    # the fuel budget (default: no more than the initial gains) holds for the result, re-simulated independently
+    fuel = lambda g: float(np.mean(ej.simulate(g, _scenarios(), config.sim, record=False).metrics.fuel))  # noqa: E731
+    assert fuel(result.gains) <= fuel(ej.paper_gains()) * (1 + 1e-9)
 
 
 def test_bad_steps_are_rejected():

@@ -11,6 +11,12 @@ paper-c), so the iterates can start inside and the optimiser never needs to be p
 barrier also keeps them away from the controller's own singular barrier. The soft-min (-1/k logsumexp(-k g)) is
 below the true min, so the barrier is conservative. The hard margin (true min on the 0.01 s output grid, plus
 the controller's own crossing flag) decides feasibility and is what is reported.
+
+Fuel budget: the mean fuel over the set, relative to the reference gains' (the initial ones), must stay <=
+fuel_cap (default 1: no more torque than the paper's gains use). The start sits on that boundary, so a barrier
+cannot be used; a quadratic penalty fuel_penalty * max(0, ratio - cap)^2 (continuously differentiable, so the
+start is not a kink) steers the gradient back (1 % over costs 0.1 at the default 1000), and a step that exceeds
+the cap is infeasible (the tuner rejects it), so every accepted iterate respects the budget.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from elppc_jax import Metrics, Trajectory
 from .checks import require
 
 AGGREGATES = ("mean", "cvar", "smoothmax")
+FUEL_TOLERANCE = 1e-9   # the start re-simulated by another program may differ from the reference in the last bits
 
 
 @dataclass(frozen=True)
@@ -47,11 +54,16 @@ class ObjectiveConfig:
     margin: float = 0.05
     barrier_weight: float = 0.01
     softmin_sharpness: float = 200.0
+    fuel_cap: float = 1.0
+    fuel_penalty: float = 1000.0
 
     def __post_init__(self):
         if self.aggregate not in AGGREGATES:
             raise ValueError(f"objective.aggregate = {self.aggregate!r}: allowed values are {', '.join(AGGREGATES)}")
-        require(self, "objective", ("w_ise", "w_fuel", "w_tv", "barrier_weight"), lambda v: v >= 0, ">= 0")
+        require(self, "objective", ("w_ise", "w_fuel", "w_tv", "barrier_weight", "fuel_penalty"),
+                lambda v: v >= 0, ">= 0")
+        require(self, "objective", ("fuel_cap",), lambda v: v > 0, "> 0 (relative to the initial gains' fuel; "
+                "inf: no budget)")
         if not 0 <= self.margin < 1:
             raise ValueError(f"objective.margin = {self.margin}: allowed range is [0, 1)")
         if not 0 < self.cvar_level < 1:
@@ -80,6 +92,7 @@ class Evaluation(NamedTuple):
     hard_margin: Array
     feasible: Array
     trust: Array           # x2 chatter fraction per scenario (0 = RK4 trusted)
+    fuel_ratio: Array      # mean fuel / the reference gains' mean fuel on the same set
 
 
 def requirement_envelope(t: Array, obj: ObjectiveConfig) -> Array:
@@ -116,6 +129,10 @@ def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: Ob
     hard = jnp.where(crossed, -1.0, jnp.min(g))
     inside = soft > 0
     barrier = -obj.barrier_weight * jnp.log(jnp.where(inside, soft, 1.0))
-    loss = jnp.where(inside & ~crossed, J + barrier, jnp.inf)
+    fuel_ratio = jnp.mean(metrics.fuel) / jnp.mean(scale.fuel)
+    excess = fuel_ratio - obj.fuel_cap
+    penalty = obj.fuel_penalty * jnp.maximum(excess, 0.0) ** 2
+    loss = jnp.where(inside & ~crossed, J + barrier + penalty, jnp.inf)
+    within_budget = excess <= FUEL_TOLERANCE
     return Evaluation(loss, J, jnp.mean(metrics.ise), jnp.mean(metrics.fuel), jnp.mean(metrics.tv_total), soft,
-                      hard, (hard > 0) & ~crossed, metrics.x2_sign_change_fraction)
+                      hard, (hard > 0) & ~crossed & within_budget, metrics.x2_sign_change_fraction, fuel_ratio)

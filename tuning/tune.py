@@ -117,6 +117,8 @@ def rejection_reason(ev: Evaluation, trust0: np.ndarray, tolerance: float) -> st
     """'' if the candidate is acceptable: finite, feasible, and on no scenario less trusted than at the initial
     gains by more than ``tolerance`` (chatter fraction; 1e-4 = 4 of 40,000 steps). Else why not."""
     if not bool(ev.feasible):
+        if float(ev.hard_margin) > 0:
+            return f"over the fuel budget (fuel {float(ev.fuel_ratio):.4f} x the initial gains')"
         return f"infeasible (hard margin {float(ev.hard_margin):.3g})"
     if not np.isfinite(np.asarray(ev.loss)):
         return "loss not finite"
