@@ -14,9 +14,11 @@ the controller's own crossing flag) decides feasibility and is what is reported.
 
 Fuel budget: the mean fuel over the set, relative to the reference gains' (the initial ones), must stay <=
 fuel_cap (default 1: no more torque than the paper's gains use). The start sits on that boundary, so a barrier
-cannot be used; a quadratic penalty fuel_penalty * max(0, ratio - cap)^2 (continuously differentiable, so the
-start is not a kink) steers the gradient back (1 % over costs 0.1 at the default 1000), and a step that exceeds
-the cap is infeasible (the tuner rejects it), so every accepted iterate respects the budget.
+cannot be used. A quadratic penalty fuel_penalty * max(0, ratio - (cap - fuel_slack))^2 aims a little inside the
+budget (slack 0.5 %): at the start it is already active, so the first steps trade ISE against fuel instead of
+running straight out of the budget (the unconstrained descent direction raises fuel at first order, so halving
+a step would never bring it back), and where it balances the cost gradient the iterates sit below the cap. A
+step over the cap is infeasible and rejected, so every accepted iterate respects the budget.
 """
 
 from __future__ import annotations
@@ -56,11 +58,12 @@ class ObjectiveConfig:
     softmin_sharpness: float = 200.0
     fuel_cap: float = 1.0
     fuel_penalty: float = 1000.0
+    fuel_slack: float = 0.005
 
     def __post_init__(self):
         if self.aggregate not in AGGREGATES:
             raise ValueError(f"objective.aggregate = {self.aggregate!r}: allowed values are {', '.join(AGGREGATES)}")
-        require(self, "objective", ("w_ise", "w_fuel", "w_tv", "barrier_weight", "fuel_penalty"),
+        require(self, "objective", ("w_ise", "w_fuel", "w_tv", "barrier_weight", "fuel_penalty", "fuel_slack"),
                 lambda v: v >= 0, ">= 0")
         require(self, "objective", ("fuel_cap",), lambda v: v > 0, "> 0 (relative to the initial gains' fuel; "
                 "inf: no budget)")
@@ -131,7 +134,7 @@ def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: Ob
     barrier = -obj.barrier_weight * jnp.log(jnp.where(inside, soft, 1.0))
     fuel_ratio = jnp.mean(metrics.fuel) / jnp.mean(scale.fuel)
     excess = fuel_ratio - obj.fuel_cap
-    penalty = obj.fuel_penalty * jnp.maximum(excess, 0.0) ** 2
+    penalty = obj.fuel_penalty * jnp.maximum(excess + obj.fuel_slack, 0.0) ** 2
     loss = jnp.where(inside & ~crossed, J + barrier + penalty, jnp.inf)
     within_budget = excess <= FUEL_TOLERANCE
     return Evaluation(loss, J, jnp.mean(metrics.ise), jnp.mean(metrics.fuel), jnp.mean(metrics.tv_total), soft,

@@ -34,8 +34,10 @@ class TuneRunConfig:
     """A tuning run: the optimiser settings and the seeded training and held-out sets. The training set is the
     paper's three cases plus ``n_train_random`` scenarios drawn with ``train_seed``; the held-out set is
     ``n_heldout`` scenarios drawn with ``heldout_seed`` (never seen by the optimiser). ``n_accurate`` held-out
-    scenarios (the worst by tuned margin) are re-simulated with Kvaerno5; a relative change of cost or margin
-    above ``validation_tolerance`` marks the result as not validated."""
+    scenarios (the worst by tuned margin) are re-simulated with Kvaerno5 at ``accurate_rtol``/``accurate_atol``;
+    a relative change of cost or margin above ``validation_tolerance`` marks the result as not validated. The
+    tolerances 1e-6/1e-8 agree with 1e-8/1e-10 to 2e-8 in ISE and fuel on the chattering held-out scenarios of
+    the default run and are 8x faster there (185 s -> 22 s); the check's own tolerance is 1e-2."""
 
     tune: TuneConfig = field(default_factory=TuneConfig)
     distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
@@ -45,12 +47,15 @@ class TuneRunConfig:
     heldout_seed: int = 1
     n_accurate: int = 3
     validation_tolerance: float = 0.01
+    accurate_rtol: float = 1e-6
+    accurate_atol: float = 1e-8
 
     def __post_init__(self):
         require(self, "tune", ("n_train_random", "n_heldout", "n_accurate", "train_seed", "heldout_seed"),
                 is_count, "an integer >= 0")
         if self.n_heldout < 1:
             raise ValueError("tune.n_heldout = 0: allowed range is >= 1")
+        require(self, "tune", ("accurate_rtol", "accurate_atol", "validation_tolerance"), lambda v: v > 0, "> 0")
         if self.train_seed == self.heldout_seed:
             raise ValueError(f"tune.heldout_seed = {self.heldout_seed}: must differ from tune.train_seed (the "
                              f"held-out set would repeat the training set)")
@@ -74,6 +79,8 @@ def scenario_sets(run: TuneRunConfig, gains: Gains) -> tuple[Scenario, Scenario]
 def set_summary(gains: Gains, scenarios: Scenario, run: TuneRunConfig, integrator: str = "rk4") -> dict:
     """Tracking cost, fuel, TV, peak torque, hard requirement margin and violations of ``gains`` on a set."""
     sim = replace(run.tune.sim, integrator=integrator)
+    if integrator == "kvaerno5":
+        sim = replace(sim, rtol=run.accurate_rtol, atol=run.accurate_atol)
     res = simulate(gains, scenarios, sim, record=True)
     m = res.metrics
     g = np.asarray(requirement_margins(res.trajectory, run.tune.objective))
