@@ -63,6 +63,9 @@ def test_failures_are_counted_and_listed():
     ({"mass_spread": -0.1}, r"mass_spread"),
     ({"n": 0}, r"sweep.n"),
     ({"confidence": 1.5}, r"sweep.confidence"),
+    ({"dtype": "float16"}, r"dtype = 'float16'"),
+    ({"controller": "lqr"}, r"controller = 'lqr'"),
+    ({"confirm": -1}, r"sweep.confirm"),
 ])
 def test_config_errors(table, pattern):
     with pytest.raises(ValueError, match=pattern):
@@ -128,17 +131,24 @@ def test_candidates_must_share_alpha0():
         check_candidates([Candidate("x", ej.paper_gains()), Candidate("x", ej.paper_gains())])
 
 
-def test_diverging_scenarios_are_counted_and_the_others_unaffected(tmp_path):
-    """Actuators at 0.1-2 % effectiveness after an early fault with a large additive torque: some scenarios leave
-    the envelope. They are counted and listed; every other scenario has the metrics it has when simulated alone."""
-    table = {"n": 8, "chunk": 8, "seed": 2, "horizon": 3.0, "onset": [0.5, 1.0], "B_after": [0.001, 0.02], "b_low_after": 0.001,
-             "additive_after": {"constant": [-40.0, 40.0]}}
+def test_violating_scenarios_are_counted_and_the_others_unaffected(tmp_path):
+    """PD + gravity with the paper's K1 = 0.1: the error decays at ~0.1 /s, the envelope at 0.3 /s, so the
+    scenarios with a large initial error leave it within 6 s and the others do not (a physical violation: the
+    NumPy/LSODA reference agrees, tests/test_controllers.py). They are counted, listed and confirmed by the 5x
+    finer step; every other scenario has the metrics it has when simulated alone.
+
+    (A first version of this test forced violations with actuators at 0.1-2 % effectiveness and +-40 N m faults;
+    the confirmation step showed that violation to be an RK4 instability: at dt 1e-4, 2e-5 and with Kvaerno5
+    the adaptive controller keeps the envelope, with 1e6 N m of torque.)"""
+    table = {"n": 8, "chunk": 8, "seed": 2, "horizon": 6.0, "controller": "pd", "p0_fraction": 0.8}
     config = sweep_config_from_table(table)
     s = sweep(config, ej.paper_gains(), tmp_path, progress=lambda _: None)
     cols = _csv_columns(tmp_path / "results.csv")
     violated = cols["violated"].astype(bool)
     assert 0 < s["violations"] < 8 and s["violating_indices"] == np.flatnonzero(violated).tolist()
     assert np.all(cols["margin"][violated] <= 0)
+    assert s["confirmation"]["confirmed_indices"] == s["violating_indices"]
+    assert s["confirmation"]["numerical_indices"] == [] and s["confirmation"]["dt"] == pytest.approx(1e-4)
     from tuning.sampling import sample_scenarios
 
     ok = int(np.flatnonzero(~violated)[0])
@@ -155,3 +165,17 @@ def test_progress_bar():
     assert line.startswith("[######" + "." * 18 + "]") and "250/1000 (25 %)" in line
     assert "5.0 scenarios/s" in line and "ETA 2 min 30 s" in line
     assert duration(7300) == "2 h 01 min"
+
+
+def test_numerical_violations_are_told_apart(tmp_path):
+    """At K1 = gamma = 2, RK4 at dt 5e-4 leaves the envelope within 0.01 s through instability; at dt 1e-4 the
+    same scenarios keep it. The sweep counts the violations (they are what the fast path gave) and marks them
+    numerical, with the confirmed rate's bound beside the raw one."""
+    aggressive = ej.paper_gains()._replace(K1=np.full(2, 2.0), gamma=np.full(2, 2.0))
+    s = sweep(SweepConfig(n=4, chunk=4, seed=1, worst=1, sim=ej.SimConfig(horizon=0.2)), aggressive, tmp_path,
+              progress=lambda _: None)
+    c = s["confirmation"]
+    assert s["violations"] > 0 and c["checked"] == s["violations"]
+    assert sorted(c["numerical_indices"] + c["confirmed_indices"]) == s["violating_indices"]
+    assert len(c["numerical_indices"]) > 0 and c["confirmed_rate"] < s["violation_rate"]
+    assert "numerical (the finer step keeps the envelope)" in (tmp_path / "summary.md").read_text()

@@ -17,7 +17,7 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -46,12 +46,13 @@ class SweepConfig:
     seed: int = 0
     worst: int = 3
     confidence: float = 0.95
+    confirm: int = 5
     distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
     sim: SimConfig = field(default_factory=SimConfig)
 
     def __post_init__(self):
         require(self, "sweep", ("n", "chunk"), lambda v: is_count(v) and v >= 1, "an integer >= 1")
-        require(self, "sweep", ("seed", "worst"), is_count, "an integer >= 0")
+        require(self, "sweep", ("seed", "worst", "confirm"), is_count, "an integer >= 0")
         require(self, "sweep", ("confidence",), lambda v: 0 < v < 1, "(0, 1)")
 
 
@@ -142,13 +143,11 @@ def concatenate_chunks(files: list[Path], path: Path) -> None:
     os.replace(tmp, path)
 
 
-SWEEP_KEYS = ("n", "chunk", "seed", "worst", "confidence", "horizon", "dt", "dtype", "controller")
+SWEEP_KEYS = ("n", "chunk", "seed", "worst", "confidence", "confirm", "horizon", "dt", "dtype", "controller")
 
 
 def sweep_config_from_table(table: dict, overrides: dict | None = None) -> SweepConfig:
     """A ``[sweep]`` table: its own keys (SWEEP_KEYS) plus the scenario distribution (tuning.sampling)."""
-    from dataclasses import replace
-
     from elppc_jax.validation import validate_config
 
     from .config import check_keys
@@ -156,7 +155,7 @@ def sweep_config_from_table(table: dict, overrides: dict | None = None) -> Sweep
 
     table = {**table, **{k: v for k, v in (overrides or {}).items() if v is not None}}
     check_keys(table, SWEEP_KEYS + DISTRIBUTION_KEYS, "sweep")
-    own = {k: table[k] for k in ("n", "chunk", "seed", "worst", "confidence") if k in table}
+    own = {k: table[k] for k in ("n", "chunk", "seed", "worst", "confidence", "confirm") if k in table}
     sim = SimConfig(**{k: float(table[k]) for k in ("horizon", "dt") if k in table},
                     **{k: str(table[k]) for k in ("dtype", "controller") if k in table})
     sim = replace(sim, sample_every=max(1, int(round(0.01 / sim.dt))))
@@ -198,6 +197,14 @@ def _summary_md(s: dict) -> str:
              f"Non-finite (diverged) scenarios: {len(s['non_finite_indices'])} {s['non_finite_indices'][:20]}; "
              f"violating: {s['violating_indices'][:20]}; worst by margin: {s['worst_by_margin']}.", "",
              "| metric | 50 % | 90 % | 99 % | max |", "|---|---|---|---|---|"]
+    c = s.get("confirmation")
+    if c:
+        lines[6:6] = [f"Re-simulated at dt = {c['dt']:g} s (RK4, {c['checked']} violating scenario(s)): "
+                      f"{len(c['confirmed_indices'])} confirmed {c['confirmed_indices'][:20]}, "
+                      f"{len(c['numerical_indices'])} numerical (the finer step keeps the envelope) "
+                      f"{c['numerical_indices'][:20]}" + (f", {c['unchecked']} not re-checked (counted as confirmed)"
+                                                          if c["unchecked"] else "") +
+                      f"; confirmed rate {c['confirmed_rate']:.4g}, upper bound {c['confirmed_rate_upper']:.4g}.", ""]
     for name, q in s["quantiles"].items():
         cells = ["-" if v is None else f"{v:.4g}" for v in q.values()]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
@@ -279,6 +286,11 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
         res = simulate(gains, sample_scenarios(config.distribution, config.seed, worst, gains), config.sim)
         if writer:
             _plot_worst(res, worst, out_dir)
+    confirmation = _confirm_violations(config, gains, summary.get("violating_indices", []), progress)
+    if writer and confirmation:
+        summary["confirmation"] = confirmation
+        write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
+        write_atomic(out_dir / "summary.md", _summary_md(summary))
     if writer:
         progress(f"violations {summary['violations']}/{summary['n']} (upper bound "
                  f"{summary['violation_rate_upper']:.3g} at {100 * config.confidence:.0f} %); wrote "
@@ -294,6 +306,32 @@ def _summarise_run(config: SweepConfig, gains: Gains, out_dir: Path, files: list
     write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
     write_atomic(out_dir / "summary.md", _summary_md(summary))
     return summary
+
+
+CONFIRM_MAX = 4096
+
+
+def _confirm_violations(config: SweepConfig, gains: Gains, violating: list[int], progress: Progress) -> dict:
+    """Re-simulate the violating scenarios (the first CONFIRM_MAX) with RK4 at dt / config.confirm: an explicit
+    integrator can leave the envelope through instability at aggressive gains (K1 = gamma = 2 "violates" within
+    0.01 s at dt 5e-4 and keeps the envelope at 1e-4), and such a violation is a numerical artefact, not a
+    property of the controller. Returns which violations persist ("confirmed") and which do not ("numerical"),
+    with the confirmed rate's exact bound; {} when there is nothing to confirm or confirm = 0."""
+    padded = np.full(CONFIRM_MAX, -1, dtype=np.int64)
+    padded[:min(len(violating), CONFIRM_MAX)] = violating[:CONFIRM_MAX]
+    indices = [int(k) for k in from_writer(padded) if k >= 0]          # the same list on every process
+    if config.confirm == 0 or not indices:
+        return {}
+    fine = replace(config.sim, dt=config.sim.dt / config.confirm, sample_every=config.sim.sample_every * config.confirm)
+    progress(f"confirming {len(indices)} violation(s) at dt = {fine.dt:g} s ...")
+    m = simulate(gains, sample_scenarios(config.distribution, config.seed, indices, gains), fine, record=False).metrics
+    still = np.asarray(m.violated)
+    confirmed = [k for k, v in zip(indices, still) if v]
+    unchecked = max(0, len(violating) - CONFIRM_MAX)        # counted as confirmed (conservative)
+    k = len(confirmed) + unchecked
+    return dict(dt=fine.dt, checked=len(indices), confirmed_indices=confirmed,
+                numerical_indices=[k_ for k_, v in zip(indices, still) if not v], unchecked=unchecked,
+                confirmed_rate=k / config.n, confirmed_rate_upper=clopper_pearson_upper(k, config.n, config.confidence))
 
 
 def _plot_worst(res, worst: list[int], out_dir: Path) -> None:
