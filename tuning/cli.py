@@ -180,6 +180,15 @@ def _sweep_candidates(args: argparse.Namespace, table: dict) -> list[dict]:
     return out
 
 
+def _numerical_note(summary: dict) -> str:
+    """How many of a sweep's violations the finer re-simulation did not reproduce."""
+    c = summary.get("confirmation")
+    if not c or not c["numerical_indices"]:
+        return ""
+    return (f"; {len(c['numerical_indices'])} of them keep the envelope at dt = {c['dt']:g} s (numerical: RK4 "
+            f"instability; indices {c['numerical_indices'][:10]}), see summary.md")
+
+
 def _sweep(args: argparse.Namespace):
     import json
 
@@ -245,7 +254,8 @@ def _sweep(args: argparse.Namespace):
     else:
         summaries = sweep_candidates(config, loaded, out_dir, progress)["summaries"]
     warnings = [f"warning: {label}: {s['violations']} of {s['n']} scenarios left the envelope "
-                f"(indices {s['violating_indices'][:10]})" for label, s in summaries.items() if s.get("violations")]
+                f"(indices {s['violating_indices'][:10]})" + _numerical_note(s)
+                for label, s in summaries.items() if s.get("violations")]
     return RunResult(out_dir, {}, warnings, [])
 
 

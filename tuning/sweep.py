@@ -204,7 +204,7 @@ def _summary_md(s: dict) -> str:
                       f"{len(c['numerical_indices'])} numerical (the finer step keeps the envelope) "
                       f"{c['numerical_indices'][:20]}" + (f", {c['unchecked']} not re-checked (counted as confirmed)"
                                                           if c["unchecked"] else "") +
-                      f"; confirmed rate {c['confirmed_rate']:.4g}, upper bound {c['confirmed_rate_upper']:.4g}.", ""]
+                      f"; confirmed rate {c['confirmed_rate']:.4g}, upper bound {c['confirmed_rate_upper']:.4g}."]
     for name, q in s["quantiles"].items():
         cells = ["-" if v is None else f"{v:.4g}" for v in q.values()]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
@@ -292,8 +292,10 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
         write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
         write_atomic(out_dir / "summary.md", _summary_md(summary))
     if writer:
+        confirmed = (f", {len(confirmation['confirmed_indices'])} confirmed at dt = {confirmation['dt']:g} s (upper "
+                     f"bound {confirmation['confirmed_rate_upper']:.3g})") if confirmation else ""
         progress(f"violations {summary['violations']}/{summary['n']} (upper bound "
-                 f"{summary['violation_rate_upper']:.3g} at {100 * config.confidence:.0f} %); wrote "
+                 f"{summary['violation_rate_upper']:.3g} at {100 * config.confidence:.0f} %){confirmed}; wrote "
                  f"{out_dir}/summary.md, summary.json, results.csv")
     return summary
 
