@@ -5,7 +5,7 @@ from .closed_loop import Exogenous, LoopState, PlantState, Signals, closed_loop_
     initial_state
 from .controller import ControllerLaw, ControllerOutput, ControllerState, control_law, paper_controller, paper_controller_law, \
     virtual_control
-from .controllers import CONTROLLERS, controller_law
+from .controllers import CONTROLLER_NAMES, CONTROLLERS, controller_law
 from .envelope import envelope, normalised_error
 from .faults import AdditiveFault, FaultSchedule, actual_torque, additive_fault, fault_regime
 from .friction import LuGreParams, lugre, steady_state_friction, stribeck
@@ -19,7 +19,7 @@ from .plant import TWO_LINK, Plant, PlantParams, acceleration
 from .reference import Reference, reference
 from .rk4 import rk4_step, rk4_step_inputs
 from .scenario import PAPER_CASES, Scenario, batch_size, paper_case, scenario_at, stack_scenarios
-from .sim_config import CONTROLLER_NAMES, DEFAULT_DT, SimConfig
+from .sim_config import DEFAULT_DT, SimConfig
 from .simulate import SimResult, simulate, simulate_batch, simulate_gains, stack_gains
 from .validation import validate_inputs
 

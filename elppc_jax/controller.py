@@ -90,6 +90,15 @@ def paper_controller_law(p: Array, pdot: Array, pd: Array, pd_dot: Array, alpha:
     return ControllerOutput(u, v, x2, alpha, p_e, theta, drive), rates
 
 
+def stateless_output(u: Array, v: Array, x2: Array, alpha: Array, p_e: Array,
+                     state: ControllerState) -> tuple[ControllerOutput, ControllerState]:
+    """The output of a law without internal states (the comparison baselines): its TD and adaptive states do
+    not move (zero rates), theta = 1, no adaptive input."""
+    zeros = jnp.zeros_like(state.mu_hat)
+    rates = ControllerState(jnp.zeros_like(state.z1), jnp.zeros_like(state.z2), zeros)
+    return ControllerOutput(u, v, x2, alpha, p_e, jnp.ones_like(alpha[0]), zeros), rates
+
+
 ControllerLaw = Callable[..., tuple[ControllerOutput, ControllerState]]
 """The common signature of every controller in the harness (paper_controller_law, log_ppc_law, pd_gravity_law):
 law(p, p', p_d, p_d', alpha, alpha', b_underline, G(p), state, gains) -> (ControllerOutput, state rates)."""

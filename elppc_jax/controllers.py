@@ -11,6 +11,7 @@ CONTROLLERS: dict[str, ControllerLaw] = {
     "log-ppc": log_ppc_law,              # Bechlioulis & Rovithakis (2008) log-transformation PPC, same envelope
     "pd": pd_gravity_law,                # PD with gravity compensation
 }
+CONTROLLER_NAMES = tuple(CONTROLLERS)
 
 
 def controller_law(name: str) -> ControllerLaw:

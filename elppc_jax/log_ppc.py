@@ -20,7 +20,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
-from .controller import ControllerOutput, ControllerState
+from .controller import ControllerOutput, ControllerState, stateless_output
 from .envelope import normalised_error
 from .gains import Gains
 
@@ -43,6 +43,4 @@ def log_ppc_law(p: Array, pdot: Array, pd: Array, pd_dot: Array, alpha: Array, a
     v = pd_dot + alpha_dot / alpha * p_e - gains.K1 * alpha * eps * (1 - x1 ** 2)    # 1 / r = 1 - x1^2
     x2 = pdot - v
     u = -gains.K2 * x2 - r / alpha * eps
-    zeros = jnp.zeros_like(state.mu_hat)
-    rates = ControllerState(jnp.zeros_like(state.z1), jnp.zeros_like(state.z2), zeros)
-    return ControllerOutput(u, v, x2, alpha, p_e, jnp.ones_like(alpha[0]), zeros), rates
+    return stateless_output(u, v, x2, alpha, p_e, state)

@@ -9,10 +9,9 @@ inside it, so PD may leave it (the simulator flags that like for any controller)
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 from jax import Array
 
-from .controller import ControllerOutput, ControllerState
+from .controller import ControllerOutput, ControllerState, stateless_output
 from .gains import Gains
 
 
@@ -24,6 +23,4 @@ def pd_gravity_law(p: Array, pdot: Array, pd: Array, pd_dot: Array, alpha: Array
     v = pd_dot - gains.K1 * p_e
     x2 = pdot - v
     u = gravity - gains.K2 * x2
-    zeros = jnp.zeros_like(state.mu_hat)
-    rates = ControllerState(jnp.zeros_like(state.z1), jnp.zeros_like(state.z2), zeros)
-    return ControllerOutput(u, v, x2, alpha, p_e, jnp.ones_like(alpha[0]), zeros), rates
+    return stateless_output(u, v, x2, alpha, p_e, state)

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 
 INTEGRATORS = ("rk4", "kvaerno5")
 TIME_MODELS = ("continuous", "sampled")
-CONTROLLER_NAMES = ("paper", "log-ppc", "pd")   # elppc_jax.controllers.CONTROLLERS
 
 DEFAULT_DT = 5e-4
 
@@ -20,7 +19,7 @@ class SimConfig:
     "sampled" (controller, TD and adaptive laws updated every controller_period with zero-order hold, plant
     integrated by RK4 substeps of dt). rtol/atol: tolerances of the adaptive integrator. checkpoint: wrap each
     block of steps in jax.checkpoint, so reverse-mode gradients store one carry per block, not every step.
-    controller: the control law (CONTROLLER_NAMES): "paper" (the paper's, default), "log-ppc" (Bechlioulis-
+    controller: the control law (elppc_jax.CONTROLLERS by name): "paper" (the paper's, default), "log-ppc" (Bechlioulis-
     Rovithakis log-transformation PPC) or "pd" (PD + gravity compensation)."""
 
     dt: float = DEFAULT_DT

@@ -60,6 +60,22 @@ def _shard_batch(tree, n_batch: int):
     return jax.device_put(tree, sharding), n_batch
 
 
+def _as_batch(scenarios: Scenario) -> Scenario:
+    """One scenario as a batch of one (a leading axis); a batch unchanged."""
+    if np.ndim(scenarios.p0) == 1:
+        return jax.tree.map(lambda x: np.asarray(x)[None], scenarios)
+    return scenarios
+
+
+def _device_batch(scenarios: Scenario, config: SimConfig) -> tuple[Scenario, int]:
+    """The batch in the config's dtype, sharded over the devices (padded), and its true size."""
+    dtype = jnp.dtype(config.dtype)
+    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype: float64 needs jax_enable_x64; call jax.config.update('jax_enable_x64', True) "
+                         "at program start, or use dtype='float32'")
+    return _shard_batch(cast_tree(scenarios, dtype), int(np.shape(scenarios.p0)[0]))
+
+
 def _local(tree):
     """With several JAX processes (jax.distributed), the batch is sharded over the devices of all of them: gather
     the results so that every process holds all rows (numpy). A no-op for one process."""
@@ -78,17 +94,11 @@ def simulate(gains: Gains, scenarios: Scenario, config: SimConfig = SimConfig(),
     ``jax.config.update("jax_enable_x64", True)`` at program start. The batch axis is sharded over all devices.
     """
     single = np.ndim(scenarios.p0) == 1
-    if single:
-        scenarios = jax.tree.map(lambda x: np.asarray(x)[None], scenarios)
+    scenarios = _as_batch(scenarios)
     if validate:
         validate_inputs(gains, scenarios, config, plant)
-    dtype = jnp.dtype(config.dtype)
-    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
-        raise ValueError("dtype: float64 needs jax_enable_x64; call jax.config.update('jax_enable_x64', True) "
-                         "at program start, or use dtype='float32'")
-    n_batch = int(np.shape(scenarios.p0)[0])
-    scen, _ = _shard_batch(cast_tree(scenarios, dtype), n_batch)
-    trajectory, metrics = _local(simulate_batch(cast_tree(gains, dtype), scen, plant=plant, config=config,
+    scen, n_batch = _device_batch(scenarios, config)
+    trajectory, metrics = _local(simulate_batch(cast_tree(gains, config.dtype), scen, plant=plant, config=config,
                                                 record=record))
     trim = lambda tree: jax.tree.map(lambda x: x[:n_batch], tree)  # noqa: E731
     trajectory, metrics = trim(trajectory), trim(metrics)
@@ -109,16 +119,12 @@ def simulate_gains(gains: Gains, scenarios: Scenario, config: SimConfig = SimCon
     """Metrics of G gain settings (every leaf of ``gains`` with a leading axis G) on the same B scenarios, in one
     compiled program: leaves of shape (G, B). For gain grids and sensitivity studies (one compile for the grid;
     the scenario axis is sharded over the devices as in ``simulate``). Each gains row is validated."""
-    n_gains = int(np.shape(gains.K1)[0])
-    if np.ndim(scenarios.p0) == 1:
-        scenarios = jax.tree.map(lambda x: np.asarray(x)[None], scenarios)
+    scenarios = _as_batch(scenarios)
     if validate:
-        for g in range(n_gains):
+        for g in range(int(np.shape(gains.K1)[0])):
             validate_inputs(jax.tree.map(lambda x: np.asarray(x)[g], gains), scenarios, config, plant)
-    dtype = jnp.dtype(config.dtype)
-    n_batch = int(np.shape(scenarios.p0)[0])
-    scen, _ = _shard_batch(cast_tree(scenarios, dtype), n_batch)
-    metrics = _local(_simulate_gain_batch(cast_tree(gains, dtype), scen, plant=plant, config=config))
+    scen, n_batch = _device_batch(scenarios, config)
+    metrics = _local(_simulate_gain_batch(cast_tree(gains, config.dtype), scen, plant=plant, config=config))
     return jax.tree.map(lambda x: x[:, :n_batch], metrics)
 
 

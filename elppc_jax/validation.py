@@ -10,7 +10,8 @@ import numpy as np
 from .gains import Gains
 from .plant import Plant
 from .scenario import Scenario
-from .sim_config import INTEGRATORS, TIME_MODELS, CONTROLLER_NAMES, SimConfig
+from .controllers import CONTROLLER_NAMES
+from .sim_config import INTEGRATORS, TIME_MODELS, SimConfig
 
 _DTYPES = ("float64", "float32")
 

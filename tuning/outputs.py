@@ -6,7 +6,8 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any, Mapping
+from contextlib import contextmanager
+from typing import IO, Any, Iterator, Mapping
 
 import numpy as np
 
@@ -73,13 +74,21 @@ def write_metrics(path: Path, rows: Mapping[str, Mapping[str, Any]], sim: SimCon
     return path
 
 
-def write_atomic(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` so that a reader (or a resumed run after a kill) sees the old file or the whole
-    new one, never a part: a temporary file, flushed to disk, then renamed over ``path``."""
+@contextmanager
+def atomic_open(path: Path, mode: str = "w") -> Iterator[IO]:
+    """Open ``path`` for writing so that a reader (or a run resumed after a kill) sees the old file or the whole
+    new one, never a part: the writes go to a temporary file, flushed to disk and renamed over ``path`` when
+    the block ends without an exception."""
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
+    with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as fh:
+        yield fh
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
+
+
+def write_atomic(path: Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (``atomic_open``)."""
+    with atomic_open(path) as fh:
+        fh.write(text)
     return path

@@ -15,7 +15,6 @@ import csv
 import io
 import json
 import math
-import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -29,7 +28,7 @@ from elppc_jax.plots import errors_figure, mark_violation, save_figure
 
 from .checks import is_count, require
 from .hosts import from_writer, is_writer
-from .outputs import metrics_row, write_atomic
+from .outputs import atomic_open, metrics_row, write_atomic
 from .progress import progress_bar
 from .report import gains_summary
 from .runs import describe
@@ -129,8 +128,7 @@ def read_columns(files: list[Path], names: Sequence[str] | None = None) -> dict[
 def concatenate_chunks(files: list[Path], path: Path) -> None:
     """results.csv: the chunk files in index order under one header, streamed (memory independent of N), written
     to a temporary file and renamed."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as out:
+    with atomic_open(path) as out:
         for i, chunk in enumerate(files):
             with open(chunk, newline="") as fh:
                 header = fh.readline()
@@ -138,9 +136,6 @@ def concatenate_chunks(files: list[Path], path: Path) -> None:
                     out.write(header)
                 for line in fh:
                     out.write(line)
-        out.flush()
-        os.fsync(out.fileno())
-    os.replace(tmp, path)
 
 
 SWEEP_KEYS = ("n", "chunk", "seed", "worst", "confidence", "confirm", "horizon", "dt", "dtype", "controller")
@@ -228,10 +223,8 @@ def _write_chunk(path: Path, pending, writer: bool = True) -> int:
     indices, batch, metrics = pending
     metrics = jax.tree.map(lambda x: np.asarray(x)[:len(indices)], metrics)
     if writer:
-        binary = path.with_suffix(".npz")
-        with open(binary.with_name(binary.name + ".tmp"), "wb") as fh:
+        with atomic_open(path.with_suffix(".npz"), "wb") as fh:
             np.savez(fh, index=np.asarray(indices, dtype=np.int64), **metrics._asdict())
-        os.replace(binary.with_name(binary.name + ".tmp"), binary)
         write_atomic(path, _chunk_csv(indices, batch, metrics))
     return len(indices)
 
@@ -265,8 +258,7 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
     if writer:
         chunks_dir.mkdir(parents=True, exist_ok=True)
     starts = list(range(0, config.n, config.chunk))
-    chunk_path = lambda start: chunk_file(out_dir, start)  # noqa: E731
-    missing = from_writer(np.array([not chunk_path(s).exists() for s in starts]))
+    missing = from_writer(np.array([not chunk_file(out_dir, s).exists() for s in starts]))
     todo = [s for s, m in zip(starts, missing) if m]
     done = config.n - sum(len(range(s, min(s + config.chunk, config.n))) for s in todo)
     if len(todo) < len(starts):
@@ -275,7 +267,7 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
     for start in todo + [None]:
         nxt = None if start is None else _dispatch(config, gains, range(start, min(start + config.chunk, config.n)))
         if pending is not None:
-            count = _write_chunk(chunk_path(pending[0].start), pending, writer)
+            count = _write_chunk(chunk_file(out_dir, pending[0].start), pending, writer)
             simulated, done = simulated + count, done + count
             progress("  " + progress_bar(done, config.n, time.perf_counter() - t0, counted=simulated))
         pending = nxt
@@ -287,11 +279,11 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
         if writer:
             _plot_worst(res, worst, out_dir)
     confirmation = _confirm_violations(config, gains, summary.get("violating_indices", []), progress)
-    if writer and confirmation:
-        summary["confirmation"] = confirmation
+    if writer:
+        if confirmation:
+            summary["confirmation"] = confirmation
         write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
         write_atomic(out_dir / "summary.md", _summary_md(summary))
-    if writer:
         confirmed = (f", {len(confirmation['confirmed_indices'])} confirmed at dt = {confirmation['dt']:g} s (upper "
                      f"bound {confirmation['confirmed_rate_upper']:.3g})") if confirmation else ""
         progress(f"violations {summary['violations']}/{summary['n']} (upper bound "
@@ -301,13 +293,10 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
 
 
 def _summarise_run(config: SweepConfig, gains: Gains, out_dir: Path, files: list[Path]) -> dict:
-    """results.csv (the chunks in index order), summary.json and summary.md; returns the summary."""
+    """results.csv (the chunks in index order) and the summary (written by the caller once it is complete)."""
     concatenate_chunks(files, out_dir / "results.csv")
-    summary = {**summarise(lambda name: metric_column(files, name), config), "controller": config.sim.controller,
-               "gains": gains_summary(gains), "simulation": describe(config.sim)}
-    write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
-    write_atomic(out_dir / "summary.md", _summary_md(summary))
-    return summary
+    return {**summarise(lambda name: metric_column(files, name), config), "controller": config.sim.controller,
+            "gains": gains_summary(gains), "simulation": describe(config.sim)}
 
 
 CONFIRM_MAX = 4096

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -29,6 +28,7 @@ from elppc_jax.simulate import cast_tree
 
 from .checks import is_count, require
 from .objective import CostScale, Evaluation, ObjectiveConfig, evaluate
+from .outputs import atomic_open
 from .parameters import ParameterSpec
 
 GRADIENT_MODES = ("auto", "forward", "reverse")
@@ -129,15 +129,11 @@ def rejection_reason(ev: Evaluation, trust0: np.ndarray, tolerance: float) -> st
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
-    """Write atomically (temporary file + os.replace): a kill loses at most the iteration in progress."""
-    tmp = path.with_name(path.name + ".tmp")
+    """Write atomically (``atomic_open``): a kill loses at most the iteration in progress."""
     arrays = {f"opt_{i}": np.asarray(leaf) for i, leaf in enumerate(state["opt_leaves"])}
-    with open(tmp, "wb") as fh:
+    with atomic_open(path, "wb") as fh:
         np.savez(fh, theta=state["theta"], meta=json.dumps({k: state[k] for k in ("iteration", "step_scale",
                  "history", "status", "stable", "grad_norms", "best_theta", "best_loss")}), **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def load_checkpoint(path: Path) -> dict:

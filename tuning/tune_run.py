@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -21,7 +20,7 @@ from elppc_jax.plots import before_after_errors_figure, save_figure, tuning_hist
 
 from .checks import is_count, require
 from .objective import requirement_envelope, requirement_margins
-from .outputs import write_atomic
+from .outputs import atomic_open, write_atomic
 from .sampling import ScenarioDistribution, overlapping_rows, sample_scenarios
 from .toml_dump import gains_toml
 from .tune import HISTORY_FIELDS, TuneConfig, TuneResult, tune
@@ -96,12 +95,10 @@ def set_summary(gains: Gains, scenarios: Scenario, run: TuneRunConfig, integrato
 
 
 def _write_history(path: Path, history: list[dict]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as fh:
+    with atomic_open(path) as fh:
         writer = csv.DictWriter(fh, fieldnames=HISTORY_FIELDS)
         writer.writeheader()
         writer.writerows([{k: row[k] for k in HISTORY_FIELDS} for row in history])
-    os.replace(tmp, path)
 
 
 def progress_line(row: dict) -> str:
