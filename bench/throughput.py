@@ -66,6 +66,31 @@ def simulator_rates(batches, horizon: float) -> dict:
     return rows
 
 
+def fast_path_ratios(horizon: float, size: int = 512) -> dict:
+    """Per-joint vector field (default) against the vector form (SimConfig.vector_field = "vector"), same batch,
+    same process: scenario-steps/s ratio per dtype, and the largest difference of the metrics between them."""
+    gains = ej.paper_gains()
+    scen = paper_batch(size)
+    out = {}
+    for dtype in ("float64", "float32"):
+        rates, metrics = {}, {}
+        for form in ("per-joint", "vector"):
+            config = ej.SimConfig(dt=DT, horizon=horizon, dtype=dtype, vector_field=form)
+            run = lambda: ej.simulate(gains, scen, config, record=False).metrics  # noqa: E731
+            timed(run)
+            rates[form] = size * config.n_steps / timed(run, repeats=2)
+            metrics[form] = run()
+        rel = max(float(np.max(np.abs(np.asarray(getattr(metrics["per-joint"], k)) -
+                                      np.asarray(getattr(metrics["vector"], k))) /
+                               np.maximum(np.abs(np.asarray(getattr(metrics["vector"], k))), 1e-300)))
+                  for k in ("ise", "fuel", "margin"))
+        out[dtype] = (rates["per-joint"] / rates["vector"], rates["vector"], rel)
+        print(f"  {dtype} batch {size}: per-joint / vector form = {out[dtype][0]:.2f} "
+              f"(vector form {rates['vector']:.3g} scenario-steps/s; metrics differ by <= {rel:.1e} relative)",
+              flush=True)
+    return out
+
+
 def compile_times(horizons) -> dict:
     gains = cast_tree(ej.paper_gains(), np.float64)
     scen = cast_tree(paper_batch(64), np.float64)
@@ -99,6 +124,7 @@ def main() -> None:
     print(f"# elppc-jax throughput: {jax.device_count()} {jax.devices()[0].platform} device(s), dt = {DT}, "
           f"horizon {horizon} s, jax {jax.__version__}", flush=True)
     rows = simulator_rates(batches, horizon)
+    ratios = fast_path_ratios(horizon)
     compiles = compile_times((1.0, 5.0, 20.0))
     base = baselines(horizon)
     steps_20s = int(round(20.0 / DT))
@@ -114,6 +140,8 @@ def main() -> None:
           f"NumPy RK4 loop {base['numpy_rk4']:.2f} s")
     print("compile time (batch 64, float64, metrics only): " +
           ", ".join(f"{h:g} s horizon: {c:.2f} s" for h, c in compiles.items()))
+    print("per-joint fast path / vector form, batch 512 (same process): " +
+          ", ".join(f"{d} {r[0]:.2f}x (metrics within {r[2]:.0e})" for d, r in ratios.items()))
     targets = [
         ("float64 >= 8e6 scenario-steps/s at batch >= 512",
          max(r[0] for (d, b), r in rows.items() if d == "float64" and b >= 512) >= 8e6),

@@ -48,14 +48,18 @@ def virtual_control(p_e: Array, pd_dot: Array, alpha: Array, alpha_dot: Array, K
     return -K1 * p_e + pd_dot + alpha_dot / alpha * p_e - 2 * x1 * barrier_factor(x1) / alpha
 
 
+def adaptive_gains(theta: Array, nx2: Array, sigma0: Array) -> tuple[Array, Array]:
+    """The gains of the two near-sign terms of eq. (28): theta^2 / (theta ||x2|| + sigma0) and 1 / (||x2|| + sigma0)."""
+    return theta ** 2 / (theta * nx2 + sigma0), 1 / (nx2 + sigma0)
+
+
 def control_law(x2: Array, theta: Array, mu_hat: Array, K2: Array, sigma0: Array, b_low: Array) -> tuple[Array, Array]:
     """u = -K2 x2 - x2/(4 b) - mu1 theta^2 x2/(theta ||x2|| + sigma0) - mu2 x2/(||x2|| + sigma0), eq. (28).
 
     Also returns the driving terms of eq. (29): (theta^2 ||x2||^2/(theta ||x2|| + sigma0), ||x2||^2/(||x2|| + sigma0)).
     """
     nx2 = safe_norm(x2)
-    g1 = theta ** 2 / (theta * nx2 + sigma0)
-    g2 = 1 / (nx2 + sigma0)
+    g1, g2 = adaptive_gains(theta, nx2, sigma0)
     u = -K2 * x2 - x2 / (4 * b_low) - mu_hat[0] * g1 * x2 - mu_hat[1] * g2 * x2
     return u, jnp.stack([g1, g2]) * nx2 ** 2
 

@@ -13,6 +13,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
+from .fast_trig import sin
+
 
 class AdditiveFault(NamedTuple):
     """u_{b,i}(t) = constant_i + amplitude_i sin(frequency_i t + phase_i); all fields (n,)."""
@@ -37,7 +39,7 @@ class FaultSchedule(NamedTuple):
 
 def additive_fault(t: Array, fault: AdditiveFault) -> Array:
     """u_b(t), eq. (2)."""
-    return fault.constant + fault.amplitude * jnp.sin(fault.frequency * t + fault.phase)
+    return fault.constant + fault.amplitude * sin(fault.frequency * t + fault.phase)
 
 
 def fault_regime(t: Array, schedule: FaultSchedule, faulted: Array) -> tuple[Array, Array, Array]:

@@ -20,6 +20,7 @@ from .differentiator import td_zoh_matrices
 from .faults import actual_torque
 from .gains import Gains
 from .metrics import Metrics, MetricsCarry, finalize, init_carry, observe_control, observe_state
+from .per_joint import closed_loop_rates_per_joint, join, law_per_joint, split
 from .plant import Plant
 from .rk4 import rk4_step_inputs
 from .scenario import Scenario
@@ -81,7 +82,8 @@ def _step_inputs(steps: Array, config: SimConfig, gains: Gains, scenario: Scenar
 def _accept(m: MetricsCarry, x: LoopState, x_new: LoopState, end: Exogenous,
             scenario: Scenario) -> tuple[LoopState, MetricsCarry]:
     """Observe the state after a step; keep it only if the run is still inside the envelope and finite."""
-    m = observe_state(m, end.t, x_new.plant.p - end.pd, end.alpha, _all_finite(x_new), scenario.faults.onset)
+    p_e = tuple(x_new.plant.p[i] - end.pd[i] for i in range(len(end.pd)))     # per joint (either form)
+    m = observe_state(m, end.t, p_e, end.alpha, _all_finite(x_new), scenario.faults.onset)
     return jax.tree.map(lambda a, b: jnp.where(m.alive, a, b), x_new, x), m
 
 
@@ -98,8 +100,16 @@ def _block_length(config: SimConfig, record: bool) -> int:
     return best
 
 
+def _vector_field_per_joint(plant: Plant, law: ControllerLaw, x: LoopState, ex: Exogenous, gains: Gains,
+                            scenario: Scenario) -> tuple[LoopState, Signals]:
+    """The reference vector form (closed_loop_rates) in the per-joint interface of the scan: stacks its inputs
+    and splits its outputs (SimConfig.vector_field = "vector"; same numbers as the per-joint form, slower)."""
+    return split(closed_loop_rates(plant, join(x), join(ex), gains, join(scenario), law))
+
+
 def _continuous_step(rhs, gains: Gains, scenario: Scenario, carry, inputs: StepInputs):
-    """One RK4 step of the continuous-time loop with the vector field ``rhs`` (closed_loop_rates, bound)."""
+    """One RK4 step of the continuous-time loop with the vector field ``rhs`` (closed_loop_rates_per_joint,
+    bound; the state in per-joint form)."""
     x, m = carry
     start, mid, end = inputs
     x_new, s = rk4_step_inputs(rhs, x, end.t - start.t, start, mid, end, gains,
@@ -168,9 +178,18 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
         n_sub = config.substeps
         step = partial(_sampled_period, plant, law, config, gains, scenario, zoh)
         shape_units = lambda tree: jax.tree.map(lambda a: a.reshape((block // n_sub, n_sub) + a.shape[1:]), tree)  # noqa: E731
+        to_carry, from_carry = (lambda x: x), (lambda x: x)
     else:
-        step = partial(_continuous_step, rhs, gains, scenario)
-        shape_units = lambda tree: tree  # noqa: E731
+        # The state is carried per joint through the whole scan (stacked only for output samples): per_joint.py.
+        # Scenario numbers and each block's time-only signals are split per joint once, outside the steps, so that
+        # the steps read contiguous rows rather than slicing joints out of (B, n) arrays at every use.
+        fast = config.vector_field == "per-joint"
+        field = partial(closed_loop_rates_per_joint, plant, law_per_joint(law)) if fast else \
+            partial(_vector_field_per_joint, plant, law)
+        step = partial(_continuous_step, field, gains, split(scenario))
+        shape_units = lambda tree: jax.tree.map(  # noqa: E731
+            lambda a: tuple(a[:, j] for j in range(a.shape[1])) if a.ndim == 2 else a, tree)
+        to_carry, from_carry = split, join
 
     def outer(carry, b):
         x, m = carry
@@ -179,12 +198,14 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
         sample = None
         if record:
             start = jax.tree.map(lambda leaf: leaf[0], inputs.start)
-            sample = _snapshot(start.t, x, rhs(x, start, gains, scenario)[1], m.alive)
+            x_vector = from_carry(x)
+            sample = _snapshot(start.t, x_vector, rhs(x_vector, start, gains, scenario)[1], m.alive)
         carry, _ = lax.scan(step, carry, shape_units(inputs))
         return carry, sample
 
     body = jax.checkpoint(outer) if config.checkpoint else outer
-    (x, m), samples = lax.scan(body, (x0, m0), jnp.arange(n_steps // block))
+    (x, m), samples = lax.scan(body, (to_carry(x0), m0), jnp.arange(n_steps // block))
+    x = from_carry(x)
     ex_end = node_inputs(n_steps)
     _, s_end = rhs(x, ex_end, gains, scenario)
     if not sampled:

@@ -11,7 +11,8 @@ off an LSODA integration in fuel.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from functools import reduce
+from typing import NamedTuple, Sequence
 
 import jax.numpy as jnp
 from jax import Array
@@ -43,69 +44,92 @@ class Metrics(NamedTuple):
 METRIC_NAMES = Metrics._fields
 
 
+PerJoint = Sequence[Array]
+"""A per-joint vector: an (n,) array or a tuple of n per-joint values (the fast path's form, ``per_joint``).
+The node observers below loop over the joints explicitly, so they accept both without stacking."""
+
+
+def _joint_max(values: PerJoint) -> Array:
+    return reduce(jnp.maximum, [values[i] for i in range(len(values))])
+
+
+def _joint_min(values: PerJoint) -> Array:
+    return reduce(jnp.minimum, [values[i] for i in range(len(values))])
+
+
 class MetricsCarry(NamedTuple):
     alive: Array
     finite: Array
     violation_time: Array
     margin: Array
     peak_u: Array
-    tv: Array              # (3,) fault window, after window, total
-    u_prev: Array
-    x2_prev: Array
-    flipped_prev: Array    # (n,) x2_i changed sign at the previous node
+    tv: tuple              # (fault window, after window, total)
+    u_prev: tuple          # per joint
+    x2_prev: tuple         # per joint
+    flipped_prev: tuple    # per joint: x2_i changed sign at the previous node
     sign_changes: Array
-    last_exceed: Array     # (3,) last time above 0.05, above 0.02, above 0.05 before t_f
+    last_exceed: tuple     # last time above 0.05, above 0.02, above 0.05 before t_f
     last_exceed_post: Array
 
 
-def node_margin(p_e: Array, alpha: Array) -> Array:
+def node_margin(p_e: PerJoint, alpha: PerJoint) -> Array:
     """min_i (1 - |p_e,i| / alpha_i) at one node; -inf if non-finite."""
-    m = jnp.min(1 - jnp.abs(p_e) / alpha)
+    m = _joint_min([1 - jnp.abs(p_e[i]) / alpha[i] for i in range(len(p_e))])
     return jnp.where(jnp.isfinite(m), m, -jnp.inf)
 
 
-def init_carry(t0: Array, p_e0: Array, alpha0: Array, u0: Array, x2_0: Array, onset: Array) -> MetricsCarry:
-    dtype = p_e0.dtype
+def _per_joint(values: PerJoint) -> tuple:
+    return tuple(values[i] for i in range(len(values)))
+
+
+def _max_abs(values: PerJoint) -> Array:
+    return _joint_max([jnp.abs(values[i]) for i in range(len(values))])
+
+
+def init_carry(t0: Array, p_e0: PerJoint, alpha0: PerJoint, u0: PerJoint, x2_0: PerJoint,
+               onset: Array) -> MetricsCarry:
+    dtype = p_e0[0].dtype
     inf = jnp.asarray(jnp.inf, dtype)
     zero = jnp.zeros((), dtype)
-    err = jnp.max(jnp.abs(p_e0))
-    exceed = jnp.stack([err > SETTLING_TOLERANCES[0], err > SETTLING_TOLERANCES[1], err > SETTLING_TOLERANCES[0]])
+    err = _max_abs(p_e0)
+    exceed = (err > SETTLING_TOLERANCES[0], err > SETTLING_TOLERANCES[1], err > SETTLING_TOLERANCES[0])
     return MetricsCarry(
         alive=jnp.array(True), finite=jnp.array(True), violation_time=inf, margin=node_margin(p_e0, alpha0),
-        peak_u=jnp.max(jnp.abs(u0)), tv=jnp.zeros(3, dtype), u_prev=u0, x2_prev=x2_0,
-        flipped_prev=jnp.zeros(x2_0.shape, bool),
-        sign_changes=zero, last_exceed=jnp.where(exceed, t0, zero), last_exceed_post=jnp.where(t0 >= onset, t0, -inf))
+        peak_u=_max_abs(u0), tv=(zero, zero, zero), u_prev=_per_joint(u0), x2_prev=_per_joint(x2_0),
+        flipped_prev=tuple(jnp.zeros(jnp.shape(x), bool) for x in _per_joint(x2_0)),
+        sign_changes=zero, last_exceed=tuple(jnp.where(e, t0, zero) for e in exceed), last_exceed_post=jnp.where(t0 >= onset, t0, -inf))
 
 
-def observe_control(m: MetricsCarry, t: Array, u: Array, x2: Array, onset: Array) -> MetricsCarry:
+def observe_control(m: MetricsCarry, t: Array, u: PerJoint, x2: PerJoint, onset: Array) -> MetricsCarry:
     """Fold the commanded torque and x2 at node t (t > 0) into the carry (only while the run is alive)."""
-    du = jnp.sum(jnp.abs(u - m.u_prev))
-    window = jnp.stack([(t > onset) & (t <= onset + 1), t > onset + 1, jnp.array(True)])
-    flipped = x2 * m.x2_prev < 0
-    chatter = jnp.any(flipped & m.flipped_prev)
+    u, x2 = _per_joint(u), _per_joint(x2)
+    du = sum(jnp.abs(a - b) for a, b in zip(u, m.u_prev))
+    window = ((t > onset) & (t <= onset + 1), t > onset + 1, jnp.array(True))
+    flipped = tuple(a * b < 0 for a, b in zip(x2, m.x2_prev))
+    chatter = reduce(jnp.logical_or, [a & b for a, b in zip(flipped, m.flipped_prev)])
     alive = m.alive
+    keep = lambda new, old: tuple(jnp.where(alive, a, b) for a, b in zip(new, old))  # noqa: E731
     return m._replace(
-        peak_u=jnp.where(alive, jnp.maximum(m.peak_u, jnp.max(jnp.abs(u))), m.peak_u),
-        tv=jnp.where(alive & window, m.tv + du, m.tv),
-        u_prev=jnp.where(alive, u, m.u_prev), x2_prev=jnp.where(alive, x2, m.x2_prev),
-        flipped_prev=jnp.where(alive, flipped, m.flipped_prev),
+        peak_u=jnp.where(alive, jnp.maximum(m.peak_u, _max_abs(u)), m.peak_u),
+        tv=tuple(jnp.where(alive & w, tv + du, tv) for w, tv in zip(window, m.tv)),
+        u_prev=keep(u, m.u_prev), x2_prev=keep(x2, m.x2_prev), flipped_prev=keep(flipped, m.flipped_prev),
         sign_changes=m.sign_changes + jnp.where(alive & chatter, 1, 0).astype(m.sign_changes.dtype))
 
 
-def observe_state(m: MetricsCarry, t: Array, p_e: Array, alpha: Array, state_finite: Array,
+def observe_state(m: MetricsCarry, t: Array, p_e: PerJoint, alpha: PerJoint, state_finite: Array,
                   onset: Array) -> MetricsCarry:
     """Fold the tracking error at node t into the carry; a crossing or a non-finite state ends the run."""
     margin = jnp.where(state_finite, node_margin(p_e, alpha), -jnp.inf)
     bad = (margin <= 0) | ~state_finite
     alive = m.alive
-    err = jnp.max(jnp.abs(p_e))
-    exceed = jnp.stack([err > SETTLING_TOLERANCES[0], err > SETTLING_TOLERANCES[1],
-                        (err > SETTLING_TOLERANCES[0]) & (t < onset)])
+    err = _max_abs(p_e)
+    exceed = (err > SETTLING_TOLERANCES[0], err > SETTLING_TOLERANCES[1],
+              (err > SETTLING_TOLERANCES[0]) & (t < onset))
     return m._replace(
         alive=alive & ~bad, finite=m.finite & (~alive | state_finite),
         violation_time=jnp.where(alive & bad, t, m.violation_time),
         margin=jnp.where(alive, jnp.minimum(m.margin, margin), m.margin),
-        last_exceed=jnp.where(alive & exceed, t, m.last_exceed),
+        last_exceed=tuple(jnp.where(alive & e, t, last) for e, last in zip(exceed, m.last_exceed)),
         last_exceed_post=jnp.where(alive & (t >= onset) & (err > SETTLING_TOLERANCES[0]), t, m.last_exceed_post))
 
 

@@ -8,11 +8,12 @@ A ``Plant`` is static data (three pure functions and the number of joints); its 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Optional
 
 import jax.numpy as jnp
 from jax import Array
 
+from .fast_trig import sincos
 from .norms import joint_sum
 
 
@@ -33,34 +34,63 @@ class Plant:
     mass: Callable[[Array, PlantParams], Array]
     coriolis: Callable[[Array, Array, PlantParams], Array]
     gravity: Callable[[Array, PlantParams], Array]
+    acceleration_per_joint: Optional[Callable] = None   # p'' from per-joint p, p', tau (the fast path, per_joint.py)
+
+
+class TwoLinkTerms(NamedTuple):
+    """The entries of M, C, G of the paper's 2-link arm at one configuration (section IV-A), each a scalar (or a
+    batch of them): M = [[m11, m12], [m12, m22]], C = [[-h p2', -h (p1' + p2')], [h p1', 0]], G = (g1, g2)."""
+
+    m11: Array
+    m12: Array
+    m22: Array
+    h: Array
+    g1: Array
+    g2: Array
+
+
+def two_link_terms(p1: Array, p2: Array, params: PlantParams) -> TwoLinkTerms:
+    """M, C, G entries of the paper's 2-link arm; angles from the downward vertical. One sin/cos per angle
+    (sin(p1 + p2) by the addition formula), vectorised (``fast_trig``)."""
+    m1, m2 = params.masses[0], params.masses[1]
+    l1, l2 = params.lengths[0], params.lengths[1]
+    (s1, c1), (s2, c2) = sincos(p1), sincos(p2)
+    s12 = m2 * params.g * l2 * (s1 * c2 + c1 * s2)
+    return TwoLinkTerms(m11=(m1 + m2) * l1 ** 2 + m2 * l2 ** 2 + 2 * m2 * l1 * l2 * c2,
+                        m12=m2 * (l2 ** 2 + l1 * l2 * c2), m22=m2 * l2 ** 2 + 0 * c2, h=m2 * l1 * l2 * s2,
+                        g1=(m1 + m2) * params.g * l1 * s1 + s12, g2=s12)
 
 
 def _two_link_mass(p: Array, params: PlantParams) -> Array:
     """M(p) of the paper's 2-link arm (section IV-A)."""
-    m1, m2 = params.masses[0], params.masses[1]
-    l1, l2 = params.lengths[0], params.lengths[1]
-    c2 = jnp.cos(p[1])
-    m12 = m2 * (l2 ** 2 + l1 * l2 * c2)
-    m11 = (m1 + m2) * l1 ** 2 + m2 * l2 ** 2 + 2 * m2 * l1 * l2 * c2
-    return jnp.stack([jnp.stack([m11, m12]), jnp.stack([m12, m2 * l2 ** 2 + 0 * c2])])
+    e = two_link_terms(p[0], p[1], params)
+    return jnp.stack([jnp.stack([e.m11, e.m12]), jnp.stack([e.m12, e.m22])])
 
 
 def _two_link_coriolis(p: Array, pdot: Array, params: PlantParams) -> Array:
     """C(p, p') of the paper's 2-link arm (section IV-A)."""
-    h = params.masses[1] * params.lengths[0] * params.lengths[1] * jnp.sin(p[1])
+    h = two_link_terms(p[0], p[1], params).h
     return jnp.stack([jnp.stack([-h * pdot[1], -h * (pdot[0] + pdot[1])]),
                       jnp.stack([h * pdot[0], 0 * h])])
 
 
 def _two_link_gravity(p: Array, params: PlantParams) -> Array:
     """G(p) of the paper's 2-link arm; angles from the downward vertical (section IV-A)."""
-    m1, m2 = params.masses[0], params.masses[1]
-    l1, l2 = params.lengths[0], params.lengths[1]
-    s12 = m2 * params.g * l2 * jnp.sin(p[0] + p[1])
-    return jnp.stack([(m1 + m2) * params.g * l1 * jnp.sin(p[0]) + s12, s12])
+    e = two_link_terms(p[0], p[1], params)
+    return jnp.stack([e.g1, e.g2])
 
 
-TWO_LINK = Plant("two-link", 2, _two_link_mass, _two_link_coriolis, _two_link_gravity)
+def two_link_acceleration(p, pdot, tau, params: PlantParams) -> tuple[Array, Array]:
+    """p'' of eq. (3) for the 2-link arm with every vector given per joint (sequences of two scalars or batches):
+    the same arithmetic as ``acceleration`` with M, C, G of ``two_link_terms``, without building any matrix."""
+    e = two_link_terms(p[0], p[1], params)
+    r1 = tau[0] - (-e.h * pdot[1] * pdot[0] + -e.h * (pdot[0] + pdot[1]) * pdot[1]) - e.g1
+    r2 = tau[1] - (e.h * pdot[0] * pdot[0] + 0 * e.h * pdot[1]) - e.g2
+    det = e.m11 * e.m22 - e.m12 * e.m12
+    return (e.m22 * r1 - e.m12 * r2) / det, (e.m11 * r2 - e.m12 * r1) / det
+
+
+TWO_LINK = Plant("two-link", 2, _two_link_mass, _two_link_coriolis, _two_link_gravity, two_link_acceleration)
 
 
 def solve_mass(M: Array, rhs: Array) -> Array:

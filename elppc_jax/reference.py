@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax.numpy as jnp
 from jax import Array
+
+from .fast_trig import sincos
 
 
 class Reference(NamedTuple):
@@ -23,6 +24,5 @@ class Reference(NamedTuple):
 
 def reference(t: Array, ref: Reference) -> tuple[Array, Array]:
     """Desired position p_d(t) and velocity p_d'(t) (Assumption 2: p_d' is known)."""
-    angle = ref.frequency * t + ref.phase
-    return (ref.offset + ref.amplitude * jnp.sin(angle),
-            ref.amplitude * ref.frequency * jnp.cos(angle))
+    s, c = sincos(ref.frequency * t + ref.phase)
+    return ref.offset + ref.amplitude * s, ref.amplitude * ref.frequency * c

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 INTEGRATORS = ("rk4", "kvaerno5")
 TIME_MODELS = ("continuous", "sampled")
+VECTOR_FIELDS = ("per-joint", "vector")
 
 DEFAULT_DT = 5e-4
 
@@ -20,7 +21,9 @@ class SimConfig:
     integrated by RK4 substeps of dt). rtol/atol: tolerances of the adaptive integrator. checkpoint: wrap each
     block of steps in jax.checkpoint, so reverse-mode gradients store one carry per block, not every step.
     controller: the control law (elppc_jax.CONTROLLERS by name): "paper" (the paper's, default), "log-ppc" (Bechlioulis-
-    Rovithakis log-transformation PPC) or "pd" (PD + gravity compensation)."""
+    Rovithakis log-transformation PPC) or "pd" (PD + gravity compensation). vector_field: the form of the
+    closed loop the continuous RK4 scan evaluates: "per-joint" (default, fast: elppc_jax.per_joint) or "vector"
+    (closed_loop.closed_loop_rates, the reference form; same results to rounding, about half the speed)."""
 
     dt: float = DEFAULT_DT
     horizon: float = 20.0
@@ -34,6 +37,7 @@ class SimConfig:
     max_adaptive_steps: int = 2_000_000
     checkpoint: bool = False
     controller: str = "paper"
+    vector_field: str = "per-joint"
 
     @property
     def n_steps(self) -> int:

@@ -11,7 +11,7 @@ from .gains import Gains
 from .plant import Plant
 from .scenario import Scenario
 from .controllers import CONTROLLER_NAMES
-from .sim_config import INTEGRATORS, TIME_MODELS, SimConfig
+from .sim_config import INTEGRATORS, TIME_MODELS, VECTOR_FIELDS, SimConfig
 
 _DTYPES = ("float64", "float32")
 
@@ -55,7 +55,8 @@ def validate_config(config: SimConfig) -> None:
                          f"of the horizon")
     for name, value, allowed in (("dtype", config.dtype, _DTYPES), ("integrator", config.integrator, INTEGRATORS),
                                  ("time_model", config.time_model, TIME_MODELS),
-                                 ("controller", config.controller, CONTROLLER_NAMES)):
+                                 ("controller", config.controller, CONTROLLER_NAMES),
+                                 ("vector_field", config.vector_field, VECTOR_FIELDS)):
         if value not in allowed:
             raise ValueError(f"{name} = {value!r}: allowed values are {', '.join(allowed)}")
     if config.time_model == "sampled":
