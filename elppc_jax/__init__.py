@@ -3,7 +3,7 @@ for Euler-Lagrange systems (the paper in shared/paper), applied to a 2-link arm.
 
 from .closed_loop import Exogenous, LoopState, PlantState, Signals, closed_loop_rates, closed_loop_rates_at, exogenous, \
     initial_state
-from .controller import ControllerLaw, ControllerOutput, ControllerState, control_law, paper_controller, paper_controller_law, \
+from .controller import ControllerLaw, ControllerOutput, ControllerState, paper_controller, paper_controller_law, \
     virtual_control
 from .controllers import CONTROLLER_NAMES, CONTROLLERS, controller_law
 from .envelope import envelope, normalised_error
@@ -28,7 +28,7 @@ __all__ = [
     "AdditiveFault", "Exogenous", "closed_loop_rates_at", "exogenous", "paper_controller_law", "rk4_step_inputs", "ControllerOutput", "ControllerState", "DEFAULT_DT", "FaultSchedule", "Gains", "LoopState",
     "LuGreParams", "METRIC_NAMES", "Metrics", "PAPER_CASES", "Plant", "PlantParams", "PlantState", "Reference",
     "Scenario", "Signals", "SimConfig", "SimResult", "TUNABLE_FIELDS", "TWO_LINK", "Trajectory", "acceleration",
-    "actual_torque", "additive_fault", "batch_size", "closed_loop_rates", "control_law", "envelope", "fault_regime",
+    "actual_torque", "additive_fault", "batch_size", "closed_loop_rates", "envelope", "fault_regime",
     "initial_state", "integrate_fixed_step", "lagrangian_plant", "lugre", "normalised_error", "paper_case",
     "paper_controller", "paper_gains", "planar_arm", "reference", "rk4_step", "scenario_at", "simulate",
     "simulate_batch", "simulate_gains", "stack_gains", "stack_scenarios", "steady_state_friction", "stribeck", "validate_inputs", "virtual_control",

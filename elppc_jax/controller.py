@@ -11,7 +11,8 @@ from jax import Array
 from .differentiator import td_rates
 from .envelope import envelope, normalised_error
 from .gains import Gains
-from .norms import safe_norm
+from .joints import join
+from .norms import PerJoint, safe_norm
 
 
 class ControllerState(NamedTuple):
@@ -53,17 +54,6 @@ def adaptive_gains(theta: Array, nx2: Array, sigma0: Array) -> tuple[Array, Arra
     return theta ** 2 / (theta * nx2 + sigma0), 1 / (nx2 + sigma0)
 
 
-def control_law(x2: Array, theta: Array, mu_hat: Array, K2: Array, sigma0: Array, b_low: Array) -> tuple[Array, Array]:
-    """u = -K2 x2 - x2/(4 b) - mu1 theta^2 x2/(theta ||x2|| + sigma0) - mu2 x2/(||x2|| + sigma0), eq. (28).
-
-    Also returns the driving terms of eq. (29): (theta^2 ||x2||^2/(theta ||x2|| + sigma0), ||x2||^2/(||x2|| + sigma0)).
-    """
-    nx2 = safe_norm(x2)
-    g1, g2 = adaptive_gains(theta, nx2, sigma0)
-    u = -K2 * x2 - x2 / (4 * b_low) - mu_hat[0] * g1 * x2 - mu_hat[1] * g2 * x2
-    return u, jnp.stack([g1, g2]) * nx2 ** 2
-
-
 def adaptive_rates(mu_hat: Array, adaptive_input: Array) -> Array:
     """mu_hat' = -mu_hat + (theta^2 ||x2||^2/(theta ||x2|| + sigma0), ||x2||^2/(||x2|| + sigma0)), eq. (29)."""
     return -mu_hat + adaptive_input
@@ -76,22 +66,39 @@ def paper_controller(t: Array, p: Array, pdot: Array, pd: Array, pd_dot: Array, 
     return paper_controller_law(p, pdot, pd, pd_dot, alpha, alpha_dot, b_low, jnp.zeros_like(p), state, gains)
 
 
+def paper_law_per_joint(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJoint, alpha: PerJoint,
+                        alpha_dot: PerJoint, b_low: Array, gravity, state: ControllerState,
+                        gains: Gains) -> tuple[ControllerOutput, ControllerState]:
+    """Eqs. (15), (28)-(30) given the envelope alpha, alpha' of eq. (5) at the current time, with every per-joint
+    vector given and returned per joint (``joints``: (n,) arrays work as inputs too); the fast path's form.
+
+    u_i = -K2_i x2_i - x2_i/(4 b) - mu1 theta^2 x2_i/(theta ||x2|| + sigma0) - mu2 x2_i/(||x2|| + sigma0) (28),
+    with theta = ||p'|| ||v|| + ||z2|| + 1 and the TD output z2 standing in for v' (section III-A); the driving
+    terms of (29) are (theta^2 ||x2||^2/(theta ||x2|| + sigma0), ||x2||^2/(||x2|| + sigma0)). ``gravity`` (the
+    model's G(p), in the common signature ``ControllerLaw``) is not used.
+    """
+    n = len(p)
+    p_e = tuple(p[i] - pd[i] for i in range(n))
+    v = tuple(virtual_control(p_e[i], pd_dot[i], alpha[i], alpha_dot[i], gains.K1[i]) for i in range(n))
+    x2 = tuple(pdot[i] - v[i] for i in range(n))                              # eq. (12)
+    theta = safe_norm(pdot) * safe_norm(v) + safe_norm(state.z2) + 1
+    nx2 = safe_norm(x2)
+    g1, g2 = adaptive_gains(theta, nx2, gains.sigma0)
+    mu1, mu2 = state.mu_hat[0], state.mu_hat[1]
+    u = tuple(-gains.K2[i] * x2[i] - x2[i] / (4 * b_low) - mu1 * g1 * x2[i] - mu2 * g2 * x2[i] for i in range(n))
+    drive = (g1 * nx2 ** 2, g2 * nx2 ** 2)
+    td = [td_rates(state.z1[i], state.z2[i], v[i], gains.c0, gains.c1, gains.c2) for i in range(n)]
+    rates = ControllerState(tuple(r[0] for r in td), tuple(r[1] for r in td),
+                            tuple(adaptive_rates(state.mu_hat[k], drive[k]) for k in range(2)))
+    return ControllerOutput(u, v, x2, tuple(alpha[i] for i in range(n)), p_e, theta, drive), rates
+
+
 def paper_controller_law(p: Array, pdot: Array, pd: Array, pd_dot: Array, alpha: Array, alpha_dot: Array,
                          b_low: Array, gravity: Array, state: ControllerState,
                          gains: Gains) -> tuple[ControllerOutput, ControllerState]:
-    """Eqs. (15), (28)-(30) given the envelope alpha, alpha' of eq. (5) at the current time.
-
-    theta = ||p'|| ||v|| + ||z2|| + 1, with the TD output z2 standing in for v' (section III-A). ``gravity``
-    (the model's G(p)) is part of the common controller signature (``ControllerLaw``); this law does not use it.
-    """
-    p_e = p - pd
-    v = virtual_control(p_e, pd_dot, alpha, alpha_dot, gains.K1)
-    x2 = pdot - v                                                             # eq. (12)
-    theta = safe_norm(pdot) * safe_norm(v) + safe_norm(state.z2) + 1
-    u, drive = control_law(x2, theta, state.mu_hat, gains.K2, gains.sigma0, b_low)
-    z1_dot, z2_dot = td_rates(state.z1, state.z2, v, gains.c0, gains.c1, gains.c2)
-    rates = ControllerState(z1_dot, z2_dot, adaptive_rates(state.mu_hat, drive))
-    return ControllerOutput(u, v, x2, alpha, p_e, theta, drive), rates
+    """``paper_law_per_joint`` on (n,) arrays, its outputs stacked back into (n,) arrays (the vector form)."""
+    out, rates = paper_law_per_joint(p, pdot, pd, pd_dot, alpha, alpha_dot, b_low, gravity, state, gains)
+    return join(out), join(rates)
 
 
 def stateless_output(u: Array, v: Array, x2: Array, alpha: Array, p_e: Array,

@@ -12,10 +12,12 @@ off an LSODA integration in fuel.
 from __future__ import annotations
 
 from functools import reduce
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import jax.numpy as jnp
 from jax import Array
+
+from .norms import PerJoint
 
 SETTLING_TOLERANCES = (0.05, 0.02)
 
@@ -44,9 +46,8 @@ class Metrics(NamedTuple):
 METRIC_NAMES = Metrics._fields
 
 
-PerJoint = Sequence[Array]
-"""A per-joint vector: an (n,) array or a tuple of n per-joint values (the fast path's form, ``per_joint``).
-The node observers below loop over the joints explicitly, so they accept both without stacking."""
+# The node observers below take per-joint vectors (an (n,) array or a tuple: ``joints``) and loop over the joints
+# explicitly, so that the fast path's per-joint form is never stacked.
 
 
 def _joint_max(values: PerJoint) -> Array:

@@ -6,68 +6,29 @@ XLA on CPU turns every ``jnp.stack`` of the vector form into a concatenate that 
 by element, choosing an operand each time; the vector form had 36 of them per RK4 step and they were most of its
 cost (an RK4 step of this form is 2.4x faster at batch 256; bench/throughput.py reports the end-to-end ratio).
 
-The arithmetic is the vector form's, in the same order, built from the same per-joint pieces (eqs. 2, 15, 28-30,
-49 and the plant's ``acceleration_per_joint``); tests/test_per_joint.py checks it against ``closed_loop_rates``
-to rounding on random states for every controller and plant. Laws and plants without a per-joint form are used
-through their vector form (stacking there, correct but without the speed-up).
+The paper's controller has one implementation, per joint (``controller.paper_law_per_joint``; its vector form
+stacks its outputs); plant, friction and faults are the same per-joint pieces as the vector form (eqs. 2, 49 and
+the plant's ``acceleration_per_joint``, which for the 2-link arm shares ``plant.two_link_terms`` with M, C, G).
+tests/test_per_joint.py checks this field against ``closed_loop.closed_loop_rates`` to rounding on random states
+for every controller and both plants. Laws and plants without a per-joint form are used through their vector
+form (stacking there: correct, without the speed-up).
 """
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
-
-import jax
 import jax.numpy as jnp
-from jax import Array
 
 from .closed_loop import Exogenous, LoopState, PlantState, Signals
-from .controller import ControllerLaw, ControllerOutput, ControllerState, adaptive_gains, paper_controller_law, \
-    virtual_control
-from .differentiator import td_rates
+from .controller import ControllerLaw, paper_controller_law, paper_law_per_joint
 from .faults import actual_torque
 from .friction import LuGreParams, lugre
 from .gains import Gains
+from .joints import join, split
+from .norms import PerJoint
 from .plant import Plant, acceleration
 from .scenario import Scenario
 
-PerJoint = Sequence[Array]
-
-
-def split(tree):
-    """Every array leaf with a leading axis as a tuple of its rows; 0-d leaves unchanged."""
-    return jax.tree.map(lambda a: tuple(a[i] for i in range(a.shape[0])) if jnp.ndim(a) else a, tree)
-
-
-def join(tree):
-    """Inverse of ``split``: tuples of rows stacked back into arrays."""
-    return jax.tree.map(lambda x: jnp.stack(x) if type(x) is tuple else x, tree, is_leaf=lambda x: type(x) is tuple)
-
-
-def _norm(values: PerJoint) -> Array:
-    """||x|| with a zero derivative at 0 (``norms.safe_norm``, over a tuple)."""
-    sq = sum(v * v for v in values)
-    positive = sq > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
-
-
-def paper_law_per_joint(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJoint, alpha: PerJoint,
-                        alpha_dot: PerJoint, b_low: Array, gravity: Callable[[], PerJoint], state: ControllerState,
-                        gains: Gains) -> tuple[ControllerOutput, ControllerState]:
-    """``controller.paper_controller_law`` (eqs. 15, 28-30) per joint; ``gravity`` is not used."""
-    n = len(p)
-    p_e = tuple(p[i] - pd[i] for i in range(n))
-    v = tuple(virtual_control(p_e[i], pd_dot[i], alpha[i], alpha_dot[i], gains.K1[i]) for i in range(n))
-    x2 = tuple(pdot[i] - v[i] for i in range(n))
-    theta = _norm(pdot) * _norm(v) + _norm(state.z2) + 1
-    nx2 = _norm(x2)
-    g1, g2 = adaptive_gains(theta, nx2, gains.sigma0)
-    mu1, mu2 = state.mu_hat
-    u = tuple(-gains.K2[i] * x2[i] - x2[i] / (4 * b_low) - mu1 * g1 * x2[i] - mu2 * g2 * x2[i] for i in range(n))
-    drive = (g1 * nx2 ** 2, g2 * nx2 ** 2)
-    td = [td_rates(state.z1[i], state.z2[i], v[i], gains.c0, gains.c1, gains.c2) for i in range(n)]
-    rates = ControllerState(tuple(r[0] for r in td), tuple(r[1] for r in td),
-                            tuple(-m + d for m, d in zip(state.mu_hat, drive)))
-    return ControllerOutput(u, v, x2, tuple(alpha[i] for i in range(n)), p_e, theta, drive), rates
+__all__ = ["closed_loop_rates_per_joint", "join", "law_per_joint", "split"]
 
 
 def _vector_law_per_joint(law: ControllerLaw):

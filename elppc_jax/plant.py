@@ -14,7 +14,6 @@ import jax.numpy as jnp
 from jax import Array
 
 from .fast_trig import sincos
-from .norms import joint_sum
 
 
 class PlantParams(NamedTuple):
@@ -105,5 +104,5 @@ def solve_mass(M: Array, rhs: Array) -> Array:
 def acceleration(plant: Plant, p: Array, pdot: Array, tau: Array, params: PlantParams) -> Array:
     """p'' = M(p)^{-1} (tau - C(p, p') p' - G(p)), eq. (3) with tau = B u + u_b + tau_d."""
     # C p' as unrolled multiply-adds: a batched 2x2 matmul is a slow separate kernel on CPU.
-    rhs = tau - joint_sum(plant.coriolis(p, pdot, params) * pdot) - plant.gravity(p, params)
+    rhs = tau - jnp.sum(plant.coriolis(p, pdot, params) * pdot, axis=-1) - plant.gravity(p, params)
     return solve_mass(plant.mass(p, params), rhs)
