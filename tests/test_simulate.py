@@ -134,21 +134,21 @@ def test_bad_input_is_a_named_value_error(changes, pattern):
 
 
 def test_simulate_gains_equals_one_call_per_setting():
-    """A grid of gains in one program gives the metrics of one simulate call per setting, and a bad row is named
-    like any bad gains. Tolerance: the two are different XLA programs (different fusion, hence rounding), and at
-    K1 = 1, gamma = 0.2 the loop amplifies rounding: paper-c's 1 s ISE moves by 1.1e-6 relative when p(0) is
-    perturbed by 1e-15 relative (measured), so 1e-12 holds for the first two settings only."""
+    """A grid of gains in one program gives the metrics of one simulate call per setting (to 1e-11), and a bad
+    row is named like any bad gains. The two are different XLA programs (different fusion, hence rounding), so the
+    settings are ones where the loop does not amplify rounding: at K1 = 1, gamma = 0.2 it does (paper-c's 1 s ISE
+    moves by 1.1e-6 relative, its TV by percents, when p(0) is perturbed by 1e-15 relative; measured)."""
     scen = ej.stack_scenarios([ej.paper_case("paper-b"), ej.paper_case("paper-c")])
     config = ej.SimConfig(horizon=1.0)
     settings = [ej.paper_gains()._replace(K1=np.full(2, k), gamma=np.full(2, g)) for k, g in ((0.1, 0.3), (0.4, 0.5),
-                                                                                           (1.0, 0.2))]
+                                                                                           (0.25, 0.2))]
     grid = ej.simulate_gains(ej.stack_gains(settings), scen, config)
     assert grid.ise.shape == (3, 2)
     for i, g in enumerate(settings):
         one = ej.simulate(g, scen, config, record=False).metrics
         for name in ("ise", "fuel", "margin", "tv_total", "x2_sign_change_fraction"):
             np.testing.assert_allclose(np.asarray(getattr(grid, name))[i], np.asarray(getattr(one, name)),
-                                       rtol=1e-12 if i < 2 else 2e-5, err_msg=name)
+                                       rtol=1e-11, err_msg=name)
     bad = ej.stack_gains([settings[0], settings[1]._replace(K2=np.full(2, -1.0))])
     with pytest.raises(ValueError, match="K2"):
         ej.simulate_gains(bad, scen, config)
