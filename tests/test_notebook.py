@@ -1,16 +1,19 @@
 """notebooks/gain_sensitivity.ipynb runs top to bottom (its last cell asserts what it shows: exact gradients
-against finite differences, the paper's gains inside the envelope, chattering at aggressive gains)."""
+against finite differences, the paper's gains inside the envelope, chattering at aggressive gains). Slow-marked:
+about 2 minutes on 2 cores, which would take the default run near its 10-minute budget."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import nbformat
+import pytest
 from nbclient import NotebookClient
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow   # about 2 minutes: run by CI's separate slow step (make test-slow)
 def test_gain_sensitivity_notebook_runs(tmp_path):
     notebook = nbformat.read(ROOT / "notebooks" / "gain_sensitivity.ipynb", as_version=4)
     assert all(not cell.get("outputs") for cell in notebook.cells if cell.cell_type == "code"), \
