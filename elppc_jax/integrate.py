@@ -167,10 +167,6 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
         k = jnp.asarray(k, jnp.int32)
         return exogenous(node_time(k, config.dt, grid, dtype), gains, scenario, is_faulted(k, grid))
 
-    ex0 = node_inputs(0)
-    _, s0 = rhs(x0, ex0, gains, scenario)
-    m0 = init_carry(ex0.t, s0.p_e, s0.alpha, s0.u, s0.x2, scenario.faults.onset)
-
     sampled = config.time_model == "sampled"
     block = _block_length(config, record)
     if sampled:
@@ -179,6 +175,7 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
         step = partial(_sampled_period, plant, law, config, gains, scenario, zoh)
         shape_units = lambda tree: jax.tree.map(lambda a: a.reshape((block // n_sub, n_sub) + a.shape[1:]), tree)  # noqa: E731
         to_carry, from_carry = (lambda x: x), (lambda x: x)
+        signals_at = lambda x, ex: rhs(x, ex, gains, scenario)[1]  # noqa: E731
     else:
         # The state is carried per joint through the whole scan (stacked only for output samples): per_joint.py.
         # Scenario numbers and each block's time-only signals are split per joint once, outside the steps, so that
@@ -190,6 +187,12 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
         shape_units = lambda tree: jax.tree.map(  # noqa: E731
             lambda a: tuple(a[:, j] for j in range(a.shape[1])) if a.ndim == 2 else a, tree)
         to_carry, from_carry = split, join
+        # Signals at a node (t = 0, output samples, T) from the same (traced once) field as the steps.
+        signals_at = lambda x, ex: join(field(split(x), split(ex), gains, split(scenario))[1])  # noqa: E731
+
+    ex0 = node_inputs(0)
+    s0 = signals_at(x0, ex0)
+    m0 = init_carry(ex0.t, s0.p_e, s0.alpha, s0.u, s0.x2, scenario.faults.onset)
 
     def outer(carry, b):
         x, m = carry
@@ -199,7 +202,7 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
         if record:
             start = jax.tree.map(lambda leaf: leaf[0], inputs.start)
             x_vector = from_carry(x)
-            sample = _snapshot(start.t, x_vector, rhs(x_vector, start, gains, scenario)[1], m.alive)
+            sample = _snapshot(start.t, x_vector, signals_at(x_vector, start), m.alive)
         carry, _ = lax.scan(step, carry, shape_units(inputs))
         return carry, sample
 
@@ -207,7 +210,7 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
     (x, m), samples = lax.scan(body, (to_carry(x0), m0), jnp.arange(n_steps // block))
     x = from_carry(x)
     ex_end = node_inputs(n_steps)
-    _, s_end = rhs(x, ex_end, gains, scenario)
+    s_end = signals_at(x, ex_end)
     if not sampled:
         m = observe_control(m, ex_end.t, s_end.u, s_end.x2, scenario.faults.onset)
     metrics = finalize(m, x.costs, jnp.max(jnp.abs(s_end.p_e)), scenario.faults.onset, ex_end.t, n_steps)
