@@ -1,12 +1,14 @@
 """sin and cos of one angle from one shared range reduction, in plain arithmetic that XLA vectorises.
 
-Why: on CPU, XLA evaluates float64 ``sin``/``cos`` by scalar library calls; they were 60 % of the time of an RK4
-step of the closed loop (bench/throughput.py, section "trigonometry"). Here the angle is reduced to
+Why: on CPU, XLA evaluates float64 ``sin``/``cos`` by scalar library calls (11.7 ns per sin + cos here); they were
+60 % of the time of an RK4 step of a per-joint prototype of the closed loop (README, Throughput). Here the angle is reduced to
 r in [-pi/4, pi/4] by k = round(2 x / pi) with pi/2 split in three parts (Cody-Waite; exact for |k| < 2^20,
 i.e. |x| < 1.6e6 rad), and sin r, cos r are fdlibm's minimax polynomials (error below 1 ulp on that interval);
 the quadrant k mod 4 picks the signs. Measured against ``jnp.sin``/``jnp.cos``: within 2.3e-16 absolute for
-|x| <= 100 (tests/test_fast_trig.py). float32 inputs use ``jnp.sin``/``jnp.cos`` (XLA's float32 versions are
-already vectorised polynomials). Derivatives are exact by construction (custom JVP: sin' = cos, cos' = -sin).
+|x| <= 100 (tests/test_per_joint.py); 7.8x faster per sin + cos. float32 inputs get the same scheme with cephes'
+float32 constants and polynomials (within 9.2e-8 absolute for |x| <= 100, jnp's float32 is within 3.2e-8 of the
+exact value; 5x faster than XLA's float32 sin + cos here). Derivatives are exact by construction (custom JVP:
+sin' = cos, cos' = -sin).
 """
 
 from __future__ import annotations
@@ -21,6 +23,10 @@ _PIO2_1 = 1.57079632673412561417e+00
 _PIO2_2 = 6.07710050630396597660e-11
 _PIO2_3 = 2.02226624871116645580e-21
 _TWO_OVER_PI = 6.36619772367581382433e-01
+# float32 (cephes sinf.c / cosf.c; pi/2 in three parts, the first two short enough for exact products)
+_PIO2_F32 = (1.5703125, 4.837512969970703125e-4, 7.54978995489188216e-8)
+_S_F32 = (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4)
+_C_F32 = (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5)
 # fdlibm k_sin.c / k_cos.c
 _S = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
       2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10)
@@ -35,12 +41,13 @@ def _horner(z: Array, coefficients: tuple[float, ...]) -> Array:
     return total
 
 
-def _sincos_float64(x: Array) -> tuple[Array, Array]:
+def _sincos_reduced(x: Array, pio2: tuple[float, float, float], s_poly: tuple[float, ...],
+                    c_poly: tuple[float, ...]) -> tuple[Array, Array]:
     k = jnp.round(x * _TWO_OVER_PI)
-    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
+    r = ((x - k * pio2[0]) - k * pio2[1]) - k * pio2[2]
     z = r * r
-    s = r + r * z * _horner(z, _S)
-    c = 1.0 - 0.5 * z + z * z * _horner(z, _C)
+    s = r + r * z * _horner(z, s_poly)
+    c = 1.0 - 0.5 * z + z * z * _horner(z, c_poly)
     quadrant = jnp.where(jnp.isfinite(k), k, 0.0).astype(jnp.int32) & 3
     swap = (quadrant & 1) == 1
     sin = jnp.where(swap, c, s)
@@ -52,10 +59,12 @@ def _sincos_float64(x: Array) -> tuple[Array, Array]:
 
 @jax.custom_jvp
 def sincos(x: Array) -> tuple[Array, Array]:
-    """(sin x, cos x) elementwise; the float64 path is vectorisable arithmetic (module docstring)."""
+    """(sin x, cos x) elementwise, as vectorisable arithmetic for float64 and float32 (module docstring)."""
     x = jnp.asarray(x)
     if x.dtype == jnp.float64:
-        return _sincos_float64(x)
+        return _sincos_reduced(x, (_PIO2_1, _PIO2_2, _PIO2_3), _S, _C)
+    if x.dtype == jnp.float32:
+        return _sincos_reduced(x, _PIO2_F32, _S_F32, _C_F32)
     return jnp.sin(x), jnp.cos(x)
 
 

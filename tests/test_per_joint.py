@@ -67,5 +67,8 @@ def test_sincos_matches_jnp_values_and_derivatives():
     np.testing.assert_allclose(ds, jnp.cos(x[:1000]), atol=4.5e-16)
     np.testing.assert_allclose(dc, -jnp.sin(x[:1000]), atol=4.5e-16)
     assert np.all(np.isnan(np.asarray(sincos(jnp.asarray([np.nan, np.inf]))[0])))
-    s32, c32 = sincos(jnp.asarray(x, jnp.float32))
-    assert s32.dtype == jnp.float32 and float(jnp.max(jnp.abs(s32 - jnp.sin(x)))) < 1e-4
+    s32, c32 = sincos(jnp.asarray(x[:200_001], jnp.float32))
+    x32 = np.asarray(jnp.asarray(x[:200_001], jnp.float32), np.float64)     # the float32 angles, exactly
+    assert s32.dtype == jnp.float32
+    assert np.max(np.abs(np.asarray(s32, np.float64) - np.sin(x32))) <= 1.2e-7
+    assert np.max(np.abs(np.asarray(c32, np.float64) - np.cos(x32))) <= 1.2e-7
