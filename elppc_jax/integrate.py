@@ -191,8 +191,10 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
         signals_at = lambda x, ex: join(field(split(x), split(ex), gains, split(scenario))[1])  # noqa: E731
 
     ex0 = node_inputs(0)
-    s0 = signals_at(x0, ex0)
-    m0 = init_carry(ex0.t, s0.p_e, s0.alpha, s0.u, s0.x2, scenario.faults.onset)
+    # u(0) and x2(0) enter the metrics at the first step (its first stage is evaluated at t = 0), so the carry
+    # starts from zeros there instead of a separate evaluation of the controller (0.25 s of compile time).
+    zeros = jnp.zeros_like(x0.plant.p)
+    m0 = init_carry(ex0.t, x0.plant.p - ex0.pd, ex0.alpha, zeros, zeros, scenario.faults.onset)
 
     def outer(carry, b):
         x, m = carry

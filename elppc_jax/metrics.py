@@ -89,6 +89,7 @@ def _max_abs(values: PerJoint) -> Array:
 
 def init_carry(t0: Array, p_e0: PerJoint, alpha0: PerJoint, u0: PerJoint, x2_0: PerJoint,
                onset: Array) -> MetricsCarry:
+    """The carry at the first node t0 = 0 (see ``observe_control`` for u0 and x2_0 given as zeros)."""
     dtype = p_e0[0].dtype
     inf = jnp.asarray(jnp.inf, dtype)
     zero = jnp.zeros((), dtype)
@@ -102,9 +103,11 @@ def init_carry(t0: Array, p_e0: PerJoint, alpha0: PerJoint, u0: PerJoint, x2_0: 
 
 
 def observe_control(m: MetricsCarry, t: Array, u: PerJoint, x2: PerJoint, onset: Array) -> MetricsCarry:
-    """Fold the commanded torque and x2 at node t (t > 0) into the carry (only while the run is alive)."""
+    """Fold the commanded torque and x2 at node t into the carry (only while the run is alive). At t = 0 there is
+    no previous node: no total variation is added, whatever the carry's u_prev (``init_carry`` may start it at
+    zero, with x2_prev = 0, which flags no sign change)."""
     u, x2 = _per_joint(u), _per_joint(x2)
-    du = sum(jnp.abs(a - b) for a, b in zip(u, m.u_prev))
+    du = jnp.where(t > 0, sum(jnp.abs(a - b) for a, b in zip(u, m.u_prev)), 0.0)
     window = ((t > onset) & (t <= onset + 1), t > onset + 1, jnp.array(True))
     flipped = tuple(a * b < 0 for a, b in zip(x2, m.x2_prev))
     chatter = reduce(jnp.logical_or, [a & b for a, b in zip(flipped, m.flipped_prev)])
