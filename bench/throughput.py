@@ -97,9 +97,13 @@ def compile_times(horizons) -> dict:
     out = {}
     for horizon in horizons:
         config = ej.SimConfig(dt=DT, horizon=horizon)
-        start = time.perf_counter()
-        simulate_batch.lower(gains, scen, plant=ej.TWO_LINK, config=config, record=False).compile()
-        out[horizon] = time.perf_counter() - start
+        seconds = []
+        for _ in range(2):      # best of two (lower + compile; the machine is shared and noisy)
+            jax.clear_caches()  # or the second compile is answered from the in-memory compilation cache
+            start = time.perf_counter()
+            simulate_batch.lower(gains, scen, plant=ej.TWO_LINK, config=config, record=False).compile()
+            seconds.append(time.perf_counter() - start)
+        out[horizon] = min(seconds)
     return out
 
 
