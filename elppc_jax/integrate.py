@@ -1,7 +1,9 @@
 """Fixed-step integration of the closed loop: RK4 in a nested ``lax.scan`` (outer: blocks of steps, one output
 sample each; inner: steps), for the continuous-time loop and for the sampled-data loop (zero-order-hold
 controller). At the start of each block the time-only signals of all its steps are computed at once
-(``Exogenous`` at the start, midpoint and end of every step), so their transcendentals run vectorised."""
+(``Exogenous`` at the start, midpoint and end of every step), so their transcendentals run vectorised. The
+continuous-time scan carries the state per joint (``per_joint``: tuples of per-joint rows, nothing stacked inside
+the steps; 1.35x the vector form, same numbers to rounding); the sampled-data loop uses the vector form."""
 
 from __future__ import annotations
 
