@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .controller import ControllerLaw, paper_controller_law
+from .controller import ControllerLaw, paper_controller_law, paper_law_per_joint
 from .log_ppc import log_ppc_law
 from .pd_gravity import pd_gravity_law
 
@@ -12,6 +12,8 @@ CONTROLLERS: dict[str, ControllerLaw] = {
     "pd": pd_gravity_law,                # PD with gravity compensation
 }
 CONTROLLER_NAMES = tuple(CONTROLLERS)
+# Laws with a native per-joint form (the fast path, per_joint.py); the others run through their vector form.
+PER_JOINT_LAWS: dict[str, ControllerLaw] = {"paper": paper_law_per_joint}
 
 
 def controller_law(name: str) -> ControllerLaw:

@@ -183,7 +183,7 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
         # Scenario numbers and each block's time-only signals are split per joint once, outside the steps, so that
         # the steps read contiguous rows rather than slicing joints out of (B, n) arrays at every use.
         fast = config.vector_field == "per-joint"
-        field = jax.jit(partial(closed_loop_rates_per_joint, plant, law_per_joint(law))) if fast else \
+        field = jax.jit(partial(closed_loop_rates_per_joint, plant, law_per_joint(config.controller))) if fast else \
             partial(_vector_field_per_joint, plant, law)
         step = partial(_continuous_step, field, gains, split(scenario))
         shape_units = lambda tree: jax.tree.map(  # noqa: E731

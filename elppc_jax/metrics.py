@@ -50,12 +50,12 @@ METRIC_NAMES = Metrics._fields
 # explicitly, so that the fast path's per-joint form is never stacked.
 
 
-def _joint_max(values: PerJoint) -> Array:
-    return reduce(jnp.maximum, [values[i] for i in range(len(values))])
+def _per_joint(values: PerJoint) -> tuple:
+    return tuple(values[i] for i in range(len(values)))
 
 
-def _joint_min(values: PerJoint) -> Array:
-    return reduce(jnp.minimum, [values[i] for i in range(len(values))])
+def _max_abs(values: PerJoint) -> Array:
+    return reduce(jnp.maximum, [jnp.abs(v) for v in _per_joint(values)])
 
 
 class MetricsCarry(NamedTuple):
@@ -75,16 +75,8 @@ class MetricsCarry(NamedTuple):
 
 def node_margin(p_e: PerJoint, alpha: PerJoint) -> Array:
     """min_i (1 - |p_e,i| / alpha_i) at one node; -inf if non-finite."""
-    m = _joint_min([1 - jnp.abs(p_e[i]) / alpha[i] for i in range(len(p_e))])
+    m = reduce(jnp.minimum, [1 - jnp.abs(p_e[i]) / alpha[i] for i in range(len(p_e))])
     return jnp.where(jnp.isfinite(m), m, -jnp.inf)
-
-
-def _per_joint(values: PerJoint) -> tuple:
-    return tuple(values[i] for i in range(len(values)))
-
-
-def _max_abs(values: PerJoint) -> Array:
-    return _joint_max([jnp.abs(values[i]) for i in range(len(values))])
 
 
 def init_carry(t0: Array, p_e0: PerJoint, alpha0: PerJoint, u0: PerJoint, x2_0: PerJoint,

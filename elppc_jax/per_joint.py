@@ -19,7 +19,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .closed_loop import Exogenous, LoopState, PlantState, Signals
-from .controller import ControllerLaw, paper_controller_law, paper_law_per_joint
+from .controller import ControllerLaw
+from .controllers import PER_JOINT_LAWS, controller_law
 from .faults import actual_torque
 from .friction import LuGreParams, lugre
 from .gains import Gains
@@ -34,16 +35,16 @@ __all__ = ["closed_loop_rates_per_joint", "join", "law_per_joint", "split"]
 def _vector_law_per_joint(law: ControllerLaw):
     """A vector-form law used per joint: inputs stacked, outputs split (correct, without the speed-up)."""
     def per_joint(p, pdot, pd, pd_dot, alpha, alpha_dot, b_low, gravity, state, gains):
-        out, rates = law(*(jnp.stack(tuple(v[i] for i in range(len(v)))) for v in (p, pdot, pd, pd_dot, alpha,
-                                                                                   alpha_dot)),
-                         b_low, jnp.stack(gravity()), join(state), gains)
+        vectors = (jnp.stack([v[i] for i in range(len(v))]) for v in (p, pdot, pd, pd_dot, alpha, alpha_dot))
+        out, rates = law(*vectors, b_low, jnp.stack(gravity()), join(state), gains)
         return split(out), split(rates)
     return per_joint
 
 
-def law_per_joint(law: ControllerLaw):
-    """The per-joint form of a vector-form ``ControllerLaw`` (native for the paper's law)."""
-    return paper_law_per_joint if law is paper_controller_law else _vector_law_per_joint(law)
+def law_per_joint(name: str):
+    """The per-joint form of the controller registered under ``name``: native where ``PER_JOINT_LAWS`` has one,
+    else its vector form adapted."""
+    return PER_JOINT_LAWS.get(name) or _vector_law_per_joint(controller_law(name))
 
 
 def _acceleration(plant: Plant, p: PerJoint, pdot: PerJoint, tau: PerJoint, params) -> PerJoint:

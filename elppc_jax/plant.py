@@ -85,24 +85,26 @@ def two_link_acceleration(p, pdot, tau, params: PlantParams) -> tuple[Array, Arr
     e = two_link_terms(p[0], p[1], params)
     r1 = tau[0] - (-e.h * pdot[1] * pdot[0] + -e.h * (pdot[0] + pdot[1]) * pdot[1]) - e.g1
     r2 = tau[1] - (e.h * pdot[0] * pdot[0] + 0 * e.h * pdot[1]) - e.g2
-    det = e.m11 * e.m22 - e.m12 * e.m12
-    return (e.m22 * r1 - e.m12 * r2) / det, (e.m11 * r2 - e.m12 * r1) / det
+    return solve_2x2(e.m11, e.m12, e.m12, e.m22, r1, r2)
 
 
 TWO_LINK = Plant("two-link", 2, _two_link_mass, _two_link_coriolis, _two_link_gravity, two_link_acceleration)
 
 
+def solve_2x2(m00: Array, m01: Array, m10: Array, m11: Array, r0: Array, r1: Array) -> tuple[Array, Array]:
+    """[[m00, m01], [m10, m11]]^{-1} (r0, r1) by the closed-form inverse, entry by entry."""
+    det = m00 * m11 - m01 * m10
+    return (m11 * r0 - m01 * r1) / det, (m00 * r1 - m10 * r0) / det
+
+
 def solve_mass(M: Array, rhs: Array) -> Array:
     """M^{-1} rhs; the closed-form inverse for n = 2 (a batched LU is much slower on CPU)."""
     if M.shape == (2, 2):
-        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-        return jnp.stack([M[1, 1] * rhs[0] - M[0, 1] * rhs[1],
-                          M[0, 0] * rhs[1] - M[1, 0] * rhs[0]]) / det
+        return jnp.stack(solve_2x2(M[0, 0], M[0, 1], M[1, 0], M[1, 1], rhs[0], rhs[1]))
     return jnp.linalg.solve(M, rhs)
 
 
 def acceleration(plant: Plant, p: Array, pdot: Array, tau: Array, params: PlantParams) -> Array:
     """p'' = M(p)^{-1} (tau - C(p, p') p' - G(p)), eq. (3) with tau = B u + u_b + tau_d."""
-    # C p' as unrolled multiply-adds: a batched 2x2 matmul is a slow separate kernel on CPU.
     rhs = tau - jnp.sum(plant.coriolis(p, pdot, params) * pdot, axis=-1) - plant.gravity(p, params)
     return solve_mass(plant.mass(p, params), rhs)

@@ -35,7 +35,7 @@ def test_per_joint_rates_equal_vector_rates(controller, plant_name):
     def both(x, t, faulted):
         ex = exogenous(t, gains, scenario, faulted)
         vector = closed_loop_rates(plant, x, ex, gains, scenario, law)
-        rates_j, signals_j = closed_loop_rates_per_joint(plant, law_per_joint(law), split(x), split(ex), gains,
+        rates_j, signals_j = closed_loop_rates_per_joint(plant, law_per_joint(controller), split(x), split(ex), gains,
                                                          split(scenario))
         return vector, (join(rates_j), join(signals_j))
 
