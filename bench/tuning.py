@@ -1,55 +1,57 @@
 """Gradient tuning against a gradient-free optimiser (CMA-ES, package `cma`, bench-only) at equal budgets.
 
-    pip install cma; python bench/tuning.py [--iterations 15] [--horizon 10] [--n-random 3] [--n-heldout 50]
+    pip install cma; python bench/tuning.py [--iterations 30] [--horizon 10] [--n-random 3] [--n-heldout 50]
 
 Both minimise the same loss (tuning.objective: relative ISE/fuel/TV cost + requirement barrier) over the same
 training set from the paper's gains, in the same log-parameters and bounds, under the same acceptance rule
-(feasible, RK4 no less trusted than at the start; CMA-ES sees a penalty of 1e3 otherwise). Budgets are counted in simulated
-scenario-steps: one loss evaluation simulates B scenarios x N steps; one gradient evaluation is charged at its
-measured cost in forward simulations (value-and-grad time / forward time, measured here). Prints the best training
-loss each reaches, the held-out ISE and fuel of each result, and the budget each needs to reach the other's loss.
+(feasible, RK4 no less trusted than at the start; CMA-ES sees a penalty of 1e3 otherwise). Two budgets:
+- simulated scenario-steps: one loss evaluation simulates B scenarios x N steps; one gradient evaluation is
+  charged at its measured cost in forward simulations (value-and-gradient time / forward time, measured here);
+- wall-clock seconds after compilation, with each optimiser batched as well as it can be: the gradient tuner
+  one value-and-gradient program per iteration, CMA-ES one program per generation (the whole population x the
+  training set in one vmapped simulation). CMA-ES gets the gradient run's loop time.
+Prints the best training loss each reaches, the held-out ISE and fuel of each result, and the budget each needs
+to reach the other's loss. Both run with the batch split over 2 host devices (as the CLI does).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
-
-import elppc_jax as ej  # noqa: E402
-from elppc_jax.simulate import cast_tree  # noqa: E402
-from tuning.objective import evaluate  # noqa: E402
-from tuning.tune import TuneConfig, cost_scale, make_value_and_grad, tune  # noqa: E402
-from tuning.tune_run import TuneRunConfig, scenario_sets, set_summary  # noqa: E402
+from setup_devices import parse_and_configure  # bench/ is sys.path[0] when run as a script
 
 
 def budget_to_reach(curve: list[tuple[float, float]], target: float) -> float:
     """First budget at which the best-so-far loss of ``curve`` [(budget, loss)] is <= target (inf if never)."""
-    best = np.inf
+    best = float("inf")
     for budget, loss in curve:
         best = min(best, loss)
         if best <= target:
             return budget
-    return np.inf
+    return float("inf")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--iterations", type=int, default=15)
+    ap.add_argument("--iterations", type=int, default=30)
     ap.add_argument("--horizon", type=float, default=10.0)
     ap.add_argument("--n-random", type=int, default=3)
     ap.add_argument("--n-heldout", type=int, default=50)
-    args = ap.parse_args()
+    ap.add_argument("--popsize", type=int, default=9)
+    args = parse_and_configure(ap)
+
     import cma
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+    import elppc_jax as ej
+    from elppc_jax.simulate import cast_tree
+    from tuning.objective import evaluate
+    from tuning.tune import TuneConfig, cost_scale, make_value_and_grad, tune
+    from tuning.tune_run import TuneRunConfig, scenario_sets, set_summary
 
     sim = ej.SimConfig(horizon=args.horizon)
     config = TuneConfig(sim=sim, iterations=args.iterations)
@@ -62,70 +64,94 @@ def main() -> None:
     theta0 = config.spec.flatten(base)
     scen64, base64 = cast_tree(train, jnp.float64), cast_tree(base, jnp.float64)
 
-    @jax.jit
-    def loss_fn(theta):
+    def loss_and_trust(theta):
         tr, m = ej.simulate_batch(config.spec.unflatten(theta, base64), scen64, plant=ej.TWO_LINK, config=sim,
                                   record=True)
         ev = evaluate(tr, m, scale, config.objective)
         return ev.loss, ev.trust
 
+    loss_fn = jax.jit(loss_and_trust)
+    population_fn = jax.jit(jax.vmap(loss_and_trust))     # a CMA-ES generation in one program
+
+    def timed(fn, x) -> float:
+        jax.block_until_ready(fn(x))
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(x))
+        return time.perf_counter() - t0
+
     vg = make_value_and_grad(config, base, train, scale, "reverse")
     trust0 = np.asarray(loss_fn(jnp.asarray(theta0))[1])
-    jax.block_until_ready(vg(jnp.asarray(theta0)))
-    t0 = time.perf_counter(); jax.block_until_ready(loss_fn(jnp.asarray(theta0))); t_fwd = time.perf_counter() - t0
-    t0 = time.perf_counter(); jax.block_until_ready(vg(jnp.asarray(theta0))); t_grad = time.perf_counter() - t0
+    t_fwd, t_grad = timed(loss_fn, jnp.asarray(theta0)), timed(vg, jnp.asarray(theta0))
     grad_cost = t_grad / t_fwd
-    print(f"# {batch} training scenarios x {args.horizon:g} s; one loss = {steps_per_eval:.3g} scenario-steps; "
-          f"one gradient = {grad_cost:.1f} losses (measured)", flush=True)
+    print(f"# {batch} training scenarios x {args.horizon:g} s, {len(jax.devices())} devices; one loss = "
+          f"{steps_per_eval:.3g} scenario-steps ({t_fwd:.3f} s); one gradient = {grad_cost:.1f} losses "
+          f"({t_grad:.3f} s, measured)", flush=True)
 
-    start = time.perf_counter()
     result = tune(config, train, base)
-    t_gradient = time.perf_counter() - start
     evaluations = 1 + sum(1 + row["rejected"] for row in result.history)
-    spent = grad_cost * steps_per_eval        # the initial evaluation
-    grad_curve = [(spent, float(loss_fn(jnp.asarray(theta0))[0]))]
+    start_loss = float(loss_fn(jnp.asarray(theta0))[0])
+    spent, seconds = grad_cost * steps_per_eval, 0.0        # the initial evaluation
+    grad_curve, grad_clock = [(spent, start_loss)], [(0.0, start_loss)]
     for row in result.history:
         spent += grad_cost * steps_per_eval * (1 + row["rejected"])
+        seconds += row["seconds"]
         grad_curve.append((spent, row["loss"]))
-    budget = spent
+        grad_clock.append((seconds, row["loss"]))
+    budget, wall_budget = spent, seconds
     grad_best = min(loss for _, loss in grad_curve)
 
-    lo = np.log([config.spec.bounds[n][0] for n, s in zip(config.spec.free, config.spec.sizes(base)) for _ in range(s)])
-    hi = np.log([config.spec.bounds[n][1] for n, s in zip(config.spec.free, config.spec.sizes(base)) for _ in range(s)])
-    es = cma.CMAEvolutionStrategy(theta0, 0.3, {"bounds": [lo.tolist(), hi.tolist()], "seed": 1, "verbose": -9})
-    cma_curve, spent_cma, best_theta, best = [], 0.0, theta0, np.inf
-    start = time.perf_counter()
-    while spent_cma < budget:
+    sizes = config.spec.sizes(base)
+    lo = np.log([config.spec.bounds[n][0] for n, s in zip(config.spec.free, sizes) for _ in range(s)])
+    hi = np.log([config.spec.bounds[n][1] for n, s in zip(config.spec.free, sizes) for _ in range(s)])
+    es = cma.CMAEvolutionStrategy(theta0, 0.3, {"bounds": [lo.tolist(), hi.tolist()], "seed": 1, "verbose": -9,
+                                                "popsize": args.popsize})
+    jax.block_until_ready(population_fn(jnp.asarray(np.tile(theta0, (args.popsize, 1)))))   # compile
+    cma_curve, cma_clock, spent_cma, clock, best_theta, best = [], [], 0.0, 0.0, theta0, float("inf")
+    while spent_cma < budget or clock < wall_budget:
         candidates = es.ask()
+        t0 = time.perf_counter()
+        losses, trusts = jax.device_get(population_fn(jnp.asarray(np.array(candidates))))
+        clock += time.perf_counter() - t0
         values = []
-        for x in candidates:
-            loss, trust = loss_fn(jnp.asarray(x))
+        for x, loss, trust in zip(candidates, losses, trusts):
             spent_cma += steps_per_eval
             # the tuner's acceptance rule: infeasible, or RK4 chattering more than at the start -> penalty
-            ok = np.isfinite(float(loss)) and np.all(np.asarray(trust) <= trust0 + config.trust_tolerance)
+            ok = np.isfinite(float(loss)) and np.all(trust <= trust0 + config.trust_tolerance)
             value = float(loss) if ok else 1e3
             values.append(value)
             cma_curve.append((spent_cma, value))
+            cma_clock.append((clock, value))
             if value < best:
                 best, best_theta = value, np.asarray(x)
         es.tell(candidates, values)
-    t_cma = time.perf_counter() - start
 
+    def best_within(curve, limit):
+        return min([loss for b, loss in curve if b <= limit], default=float("inf"))
+
+    cma_steps_best, cma_clock_best = best_within(cma_curve, budget), best_within(cma_clock, wall_budget)
     rows = {}
     for name, gains in (("paper", base), ("gradient", result.gains),
                         ("cma-es", jax.tree.map(np.asarray, config.spec.unflatten(jnp.asarray(best_theta), base64)))):
         rows[name] = set_summary(gains, heldout, run)
-    print(f"\nbudget: {budget:.3g} scenario-steps each ({evaluations} gradient evaluations; "
-          f"{len(cma_curve)} CMA-ES losses); wall time gradient {t_gradient:.0f} s, CMA-ES {t_cma:.0f} s")
-    print("\n| optimiser | best training loss | held-out ISE | held-out fuel | held-out violations | "
-          "budget to reach the other's best |")
-    print("|---|---|---|---|---|---|")
-    print(f"| paper's gains | {grad_curve[0][1]:.4f} | {rows['paper']['ise']:.4g} | {rows['paper']['fuel']:.4g} | "
-          f"{rows['paper']['violations']} | - |")
-    print(f"| gradient (Adam) | {grad_best:.4f} | {rows['gradient']['ise']:.4g} | {rows['gradient']['fuel']:.4g} | "
-          f"{rows['gradient']['violations']} | {budget_to_reach(grad_curve, best):.3g} |")
-    print(f"| CMA-ES | {best:.4f} | {rows['cma-es']['ise']:.4g} | {rows['cma-es']['fuel']:.4g} | "
-          f"{rows['cma-es']['violations']} | {budget_to_reach(cma_curve, grad_best):.3g} |")
+    print(f"\nbudgets: {budget:.3g} scenario-steps ({evaluations} gradient evaluations) and {wall_budget:.0f} s "
+          f"(the gradient run's loop); CMA-ES ran {len(cma_curve)} losses, {clock:.0f} s")
+    print("\n| optimiser | best training loss (steps budget) | (wall-clock budget) | held-out ISE | held-out fuel | "
+          "held-out violations | scenario-steps to reach the other's best | seconds to reach it |")
+    print("|---|---|---|---|---|---|---|---|")
+    paper = rows["paper"]
+    print(f"| paper's gains | {start_loss:.4f} | {start_loss:.4f} | {paper['ise']:.4g} | {paper['fuel']:.4g} | "
+          f"{paper['violations']} | - | - |")
+    for name, label, steps_best, clock_best, curve, clk, other in (
+            ("gradient", "gradient (clip + Adam)", grad_best, grad_best, grad_curve, grad_clock,
+             min(cma_steps_best, cma_clock_best)),
+            ("cma-es", f"CMA-ES (`cma`, popsize {args.popsize})", cma_steps_best, cma_clock_best, cma_curve,
+             cma_clock, grad_best)):
+        r = rows[name]
+        d_ise, d_fuel = 100 * (r["ise"] / paper["ise"] - 1), 100 * (r["fuel"] / paper["fuel"] - 1)
+        print(f"| {label} | {steps_best:.4f} | {clock_best:.4f} | {r['ise']:.4g} ({d_ise:+.1f} %) | "
+              f"{r['fuel']:.4g} ({d_fuel:+.1f} %) | {r['violations']} | {budget_to_reach(curve, other):.3g} | "
+              f"{budget_to_reach(clk, other):.1f} |")
+    print("\n(CMA-ES's held-out row is its best point over the longer of the two budgets.)")
 
 
 if __name__ == "__main__":

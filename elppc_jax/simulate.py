@@ -36,8 +36,26 @@ def _simulate_one(plant: Plant, config: SimConfig, record: bool, gains: Gains, s
 def simulate_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: SimConfig,
                    record: bool) -> tuple[Optional[Trajectory], Metrics]:
     """Jitted, vmapped over the leading axis of ``scenarios``; inputs must already have the config's dtype.
-    Gains and scenarios are traced arrays: new values do not recompile."""
-    return jax.vmap(partial(_simulate_one, plant, config, record), in_axes=(None, 0))(gains, scenarios)
+    Gains and scenarios are traced arrays: new values do not recompile.
+
+    With several devices the fixed-step batch is split over them by ``shard_map`` (padded to a multiple of the device count
+    inside, trimmed on return): each device runs its own scan with no cross-device traffic inside it, and a
+    reverse-mode gradient with respect to the (replicated) gains is summed over the devices once, at the end.
+    Measured (2 host devices, 12 scenarios x 2 s): value-and-gradient 0.34 s, against 0.52 s on one device and
+    1.5 s when XLA's SPMD partitioner splits the differentiated scan itself."""
+    one_device = jax.vmap(partial(_simulate_one, plant, config, record), in_axes=(None, 0))
+    devices = jax.devices()
+    if len(devices) == 1 or config.integrator == "kvaerno5":   # lineax's solves do not trace under shard_map
+        return one_device(gains, scenarios)
+    n_batch = int(np.shape(scenarios.p0)[0])
+    padded = -(-n_batch // len(devices)) * len(devices)
+    if padded != n_batch:
+        scenarios = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - n_batch, axis=0)]),
+                                 scenarios)
+    batch = jax.sharding.PartitionSpec("batch")
+    split = jax.shard_map(one_device, mesh=jax.sharding.Mesh(np.array(devices), ("batch",)),
+                          in_specs=(jax.sharding.PartitionSpec(), batch), out_specs=batch, check_vma=False)
+    return jax.tree.map(lambda x: x[:n_batch], split(gains, scenarios))
 
 
 def cast_tree(tree, dtype):

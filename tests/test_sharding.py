@@ -26,9 +26,29 @@ print(json.dumps({"ise": np.asarray(m.ise).tolist(), "fuel": np.asarray(m.fuel).
 """
 
 
-def _run(devices: int) -> dict:
+GRADIENT_SCRIPT = """
+import json, sys, jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np, elppc_jax as ej
+from tuning.sampling import ScenarioDistribution, sample_scenarios
+from tuning.tune import TuneConfig, cost_scale, make_value_and_grad
+assert jax.device_count() == int(sys.argv[1]), jax.devices()
+config = TuneConfig(sim=ej.SimConfig(horizon=0.5))
+batch = sample_scenarios(ScenarioDistribution(), 7, range(5), ej.paper_gains())
+scale = cost_scale(ej.paper_gains(), batch, config.sim)
+theta = config.spec.flatten(ej.paper_gains())
+out = {}
+for mode in ("reverse", "forward"):
+    grad, ev = make_value_and_grad(config, ej.paper_gains(), batch, scale, mode)(theta)
+    out[mode] = np.asarray(grad).tolist()
+    out["loss"] = float(ev.loss)
+print(json.dumps(out))
+"""
+
+
+def _run(devices: int, script: str = SCRIPT) -> dict:
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}", PYTHONPATH=str(ROOT))
-    out = subprocess.run([sys.executable, "-c", SCRIPT, str(devices)], capture_output=True, text=True, env=env,
+    out = subprocess.run([sys.executable, "-c", script, str(devices)], capture_output=True, text=True, env=env,
                          cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -39,6 +59,16 @@ def test_two_devices_equal_one():
     sharded, single = _run(2), _run(1)
     for name in ("ise", "fuel", "margin"):
         np.testing.assert_allclose(sharded[name], single[name], rtol=1e-12)
+
+
+def test_tuning_gradients_on_two_devices_equal_one():
+    """The tuner's value-and-gradient program (simulate_batch split over the devices by shard_map, the gains'
+    cotangent summed over them) on 2 devices and on 1, both gradient modes, 5 scenarios (padded to 6)."""
+    sharded, single = _run(2, GRADIENT_SCRIPT), _run(1, GRADIENT_SCRIPT)
+    np.testing.assert_allclose(sharded["loss"], single["loss"], rtol=1e-12)
+    for mode in ("reverse", "forward"):
+        np.testing.assert_allclose(sharded[mode], single[mode], rtol=1e-10, atol=1e-14)
+    assert np.any(np.abs(single["reverse"]) > 1e-3)
 
 
 def _free_port() -> int:

@@ -67,3 +67,24 @@ def test_tune_refuses_to_overwrite_and_bad_resume(tmp_path, capsys):
 def test_tune_config_errors(table, pattern):
     with pytest.raises(ValueError, match=pattern):
         tune_run_from_table(table)
+
+
+def test_accurate_check_estimates_the_set_change():
+    """The stratified Kvaerno5 check: with a sample that covers every unchecked scenario it is the exact relative
+    change of the set's mean ISE and fuel (recomputed here from a full Kvaerno5 run); at the paper's gains, where
+    RK4 is accurate, the change is far below the tolerance and the result is validated."""
+    import elppc_jax as ej
+    from tuning.sampling import sample_scenarios
+    from tuning.tune import TuneConfig
+    from tuning.tune_run import TuneRunConfig, accurate_check, set_summary
+
+    run = TuneRunConfig(tune=TuneConfig(sim=ej.SimConfig(horizon=1.0)), n_accurate_sample=10, n_heldout=4)
+    gains = ej.paper_gains()
+    heldout = sample_scenarios(run.distribution, run.heldout_seed, range(4), gains)
+    fast = set_summary(gains, heldout, run)
+    check = accurate_check(gains, heldout, fast, run)
+    slow = set_summary(gains, heldout, run, integrator="kvaerno5")
+    assert check["checked"] + check["sampled"] == 4
+    np.testing.assert_allclose(check["change_ise"], slow["ise"] / fast["ise"] - 1, rtol=1e-6, atol=1e-15)
+    np.testing.assert_allclose(check["change_fuel"], slow["fuel"] / fast["fuel"] - 1, rtol=1e-6, atol=1e-15)
+    assert abs(check["change_ise"]) < 1e-5 and abs(check["change_fuel"]) < 1e-5 and check["validated"]

@@ -15,7 +15,8 @@ import pytest
 import elppc_jax as ej
 from tuning.objective import ObjectiveConfig, evaluate
 from tuning.parameters import ParameterSpec
-from tuning.tune import TuneConfig, cost_scale, make_value_and_grad, tune
+from tuning.tune import (TuneConfig, ascent_reason, chaos_reason, cost_scale, make_value_and_grad, probe_reason,
+                         tune)
 
 SHORT = ej.SimConfig(horizon=1.5)
 
@@ -86,6 +87,30 @@ def test_bad_steps_are_rejected():
     result = tune(config, _scenarios())
     assert sum(row["rejected"] for row in result.history) > 0
     assert all(row["feasible"] and row["trust"] == 0 for row in result.history if row["rejected"] <= 5)
+
+
+def test_acceptance_rules():
+    """The step-acceptance rules beyond feasibility: loss above the best, a chaotic (exploding or non-finite)
+    gradient, more RK4 chatter on a trust-probe scenario than at the start."""
+    assert ascent_reason(1.02, 1.0, 0.01) and not ascent_reason(1.005, 1.0, 0.01) and not ascent_reason(0.5, 1.0, 0)
+    assert chaos_reason(np.array([300.0, 0.0]), 2.0, 100.0) and not chaos_reason(np.array([3.0, 4.0]), 1.0, 100.0)
+    assert "not finite" in chaos_reason(np.array([np.nan, 1.0]), 1.0, 100.0)
+    assert "2 of 3" in probe_reason(np.array([0.0, 3e-4, 1e-3]), np.array([0.0, 0.0, 5e-4]), 1e-4)
+    assert not probe_reason(np.array([0.0, 1e-4, 6e-4]), np.array([0.0, 0.0, 5e-4]), 1e-4)
+
+
+def test_trust_probe_holds_for_the_result():
+    """Large steps (learning rate 3 in log space) with a trust-probe set of 4 sampled scenarios: the result is
+    no less trusted on the probe set than the start, re-simulated independently."""
+    from tuning.sampling import ScenarioDistribution, sample_scenarios
+
+    sim = ej.SimConfig(horizon=2.0)
+    probe = sample_scenarios(ScenarioDistribution(), 5, range(4), ej.paper_gains())
+    config = TuneConfig(sim=sim, iterations=3, learning_rate=3.0, clip_norm=100.0)
+    result = tune(config, _scenarios(), trust_probe=probe)
+    trust = lambda g: np.asarray(ej.simulate(g, probe, sim, record=False).metrics.x2_sign_change_fraction)  # noqa
+    assert np.all(trust(result.gains) <= trust(ej.paper_gains()) + config.trust_tolerance)
+    assert sum(row["rejected"] for row in result.history) > 0
 
 
 def test_resume_equals_uninterrupted(tmp_path):

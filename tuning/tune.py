@@ -44,7 +44,7 @@ class TuneConfig:
     spec: ParameterSpec = field(default_factory=ParameterSpec)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
     iterations: int = 30
-    learning_rate: float = 0.08
+    learning_rate: float = 0.2
     clip_norm: float = 1.0
     tolerance: float = 1e-4
     patience: int = 3
@@ -52,13 +52,16 @@ class TuneConfig:
     gradient_mode: str = "auto"
     explode_factor: float = 1e3
     trust_tolerance: float = 1e-4
+    ascent_tolerance: float = 0.01
+    chaos_factor: float = 100.0
 
     def __post_init__(self):
         if self.gradient_mode not in GRADIENT_MODES:
             raise ValueError(f"tune.gradient_mode = {self.gradient_mode!r}: allowed: {', '.join(GRADIENT_MODES)}")
         require(self, "tune", ("iterations", "max_rejections", "patience"), is_count, "an integer >= 0")
-        require(self, "tune", ("learning_rate", "clip_norm", "explode_factor"), lambda v: v > 0, "> 0")
-        require(self, "tune", ("trust_tolerance",), lambda v: v >= 0, ">= 0")
+        require(self, "tune", ("learning_rate", "clip_norm", "explode_factor", "chaos_factor"), lambda v: v > 0,
+                "> 0")
+        require(self, "tune", ("trust_tolerance", "ascent_tolerance"), lambda v: v >= 0, ">= 0")
 
 
 class TuneResult(NamedTuple):
@@ -128,6 +131,31 @@ def rejection_reason(ev: Evaluation, trust0: np.ndarray, tolerance: float) -> st
     return ""
 
 
+def ascent_reason(candidate: float, best: float, tolerance: float) -> str:
+    """'' unless the candidate's loss is above the best accepted one (``best``) by more than ``tolerance``
+    (relative): Adam's momentum carries the iterate over ridges of this rough loss surface otherwise (measured: a
+    run at learning rate 0.2 reached 1.605 at iteration 17 and climbed back to 2.02 by iteration 40 with every
+    step feasible; against the current loss instead of the best one, steps of < 1 % each still drifted up)."""
+    if candidate > best + tolerance * abs(best):
+        return f"loss {100 * (candidate / best - 1):.1f} % above the best"
+    return ""
+
+
+def chaos_reason(grad: np.ndarray, median: float, factor: float) -> str:
+    """'' unless the candidate's gradient is not finite or its norm exceeds ``factor`` x the running median of
+    trusted gradient norms. There the loop is chaotic in its parameters (the near-sign terms of eq. 28): the
+    cost depends on rounding, RK4 is least reliable, and the exact gradient says nothing about the loss a step
+    away. Measured on the default run at learning rate 0.2: from iteration 8 the norm went 0.4 -> 33 -> 8e3 ->
+    4e5, every later step was rejected or useless, and the held-out scenarios chattering under RK4 went from 5 to
+    41 (Kvaerno5 disagreed by 3.8 %, not validated)."""
+    norm = float(np.linalg.norm(grad))
+    if not np.isfinite(norm):
+        return "gradient not finite"
+    if norm > factor * max(median, 1e-300):
+        return f"gradient {norm / max(median, 1e-300):.0f} x the median (chaotic region)"
+    return ""
+
+
 def save_checkpoint(path: Path, state: dict) -> None:
     """Write atomically (``atomic_open``): a kill loses at most the iteration in progress."""
     arrays = {f"opt_{i}": np.asarray(leaf) for i, leaf in enumerate(state["opt_leaves"])}
@@ -143,20 +171,48 @@ def load_checkpoint(path: Path) -> dict:
         return dict(theta=data["theta"], opt_leaves=leaves, **meta)
 
 
+def make_trust_probe(config: TuneConfig, base: Gains, probe: Optional[Scenario]):
+    """jit(theta -> RK4 chatter fraction per probe scenario), metrics only; None without a probe set."""
+    if probe is None:
+        return None
+    sim, scen, base = config.sim, cast_tree(probe, jnp.float64), cast_tree(base, jnp.float64)
+
+    def trust(theta):
+        return simulate_batch(config.spec.unflatten(theta, base), scen, plant=TWO_LINK, config=sim,
+                              record=False)[1].x2_sign_change_fraction
+
+    return jax.jit(trust)
+
+
+def probe_reason(trust: np.ndarray, trust0: np.ndarray, tolerance: float) -> str:
+    """'' unless RK4 chatters on some trust-probe scenario more than at the initial gains (+ ``tolerance``)."""
+    worse = np.flatnonzero(trust > trust0 + tolerance)
+    if worse.size:
+        return f"RK4 not trusted on {worse.size} of {trust.size} trust-probe scenario(s)"
+    return ""
+
+
 def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
-         progress: Optional[Progress] = None, checkpoint: Optional[Path] = None) -> TuneResult:
+         progress: Optional[Progress] = None, checkpoint: Optional[Path] = None,
+         trust_probe: Optional[Scenario] = None) -> TuneResult:
     """Minimise the objective over ``scenarios`` (a batch) from ``base`` (default: the paper's gains).
 
     ``progress`` receives one dict per iteration (the history row plus ``eta``). With ``checkpoint``, the state
-    is saved atomically after every iteration and, if the file exists, the run resumes from it.
+    is saved atomically after every iteration and, if the file exists, the run resumes from it. With
+    ``trust_probe`` (a batch not in the objective), a candidate is also rejected if RK4 chatters on one of those
+    scenarios more than at ``base`` (see ``probe_reason``).
     """
     base = base if base is not None else paper_gains()
     scale = cost_scale(base, scenarios, config.sim)
     theta0 = config.spec.flatten(base)
     mode = resolve_mode(config, theta0.size)
     value_and_grad = make_value_and_grad(config, base, scenarios, scale, mode)
+    probe_trust = make_trust_probe(config, base, trust_probe)
+    probe_trust0 = None if probe_trust is None else np.asarray(probe_trust(jnp.asarray(theta0)))
     # Cosine decay to 10 %: the near-sign terms of eq. (28) make the loss surface rough at small scales, so late
-    # iterations must take small steps or Adam keeps bouncing.
+    # iterations must take small steps or Adam keeps bouncing. Peak rate 0.2 (log space): on bench/tuning's
+    # setting (6 scenarios x 10 s, 30 iterations) 0.08 ended at loss 1.943 after 15 iterations, 0.2 at 1.626
+    # after 30 (1.708 after 15), 0.3 stalled at 1.700 (steps rejected) and 0.4 climbed back after iteration 5.
     schedule = optax.cosine_decay_schedule(config.learning_rate, max(1, config.iterations), alpha=0.1)
     optimiser = optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(schedule))
 
@@ -195,7 +251,12 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
             while True:
                 candidate = config.spec.project(theta + state["step_scale"] * np.asarray(updates), base)
                 new_grad, new_ev = value_and_grad(jnp.asarray(candidate))
-                reason = rejection_reason(new_ev, trust0, config.trust_tolerance)
+                reason = (rejection_reason(new_ev, trust0, config.trust_tolerance)
+                          or ascent_reason(float(new_ev.loss), state["best_loss"], config.ascent_tolerance)
+                          or chaos_reason(np.asarray(new_grad), median, config.chaos_factor))
+                if not reason and probe_trust is not None:
+                    reason = probe_reason(np.asarray(probe_trust(jnp.asarray(candidate))), probe_trust0,
+                                          config.trust_tolerance)
                 if not reason:
                     break
                 reasons.append(reason)
