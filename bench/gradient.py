@@ -1,20 +1,30 @@
 """Cost of exact gradients through the 20 s simulation, against the forward simulation in the same run.
 
-    python bench/gradient.py [--batches 64 512] [--horizon 20]
+    python bench/gradient.py [--batches 64 512] [--horizon 20] [--devices N]
 
 For forward mode (jacfwd: one tangent per tunable number) and checkpointed reverse mode (jax.checkpoint per block
 of steps), prints value-and-gradient time / forward time and the compiled program's memory (XLA memory analysis:
-arguments + outputs + temporaries), at each batch size. Single host device (ratios are what matters).
+arguments + outputs + temporaries, per device), at each batch size. The batch is split over N host devices
+(default: every core; the tuner does the same).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from setup_devices import parse_and_configure  # bench/ is sys.path[0] when run as a script
+
+
+def _parse() -> argparse.Namespace:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batches", type=int, nargs="+", default=[64, 512])
+    ap.add_argument("--horizon", type=float, default=20.0)
+    ap.add_argument("--modes", nargs="+", default=["forward", "reverse"], choices=["forward", "reverse"])
+    return parse_and_configure(ap)
+
+
+ARGS = _parse()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -40,15 +50,12 @@ def timed(fn, arg) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--batches", type=int, nargs="+", default=[64, 512])
-    ap.add_argument("--horizon", type=float, default=20.0)
-    ap.add_argument("--modes", nargs="+", default=["forward", "reverse"], choices=["forward", "reverse"])
-    args = ap.parse_args()
+    args = ARGS
     config = TuneConfig(sim=ej.SimConfig(horizon=args.horizon))
     base = ej.paper_gains()
     cases = [ej.paper_case(c) for c in ej.PAPER_CASES]
-    print(f"# gradient cost, {args.horizon:g} s horizon, dt {config.sim.dt:g}, 7 tunable numbers, 1 device")
+    print(f"# gradient cost, {args.horizon:g} s horizon, dt {config.sim.dt:g}, 7 tunable numbers, "
+          f"{len(jax.devices())} device(s)")
     print("| batch | mode | forward s | value+grad s | ratio | memory (XLA) |")
     print("|---|---|---|---|---|---|")
     for batch in args.batches:

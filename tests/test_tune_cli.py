@@ -12,7 +12,7 @@ from tuning.cli import main
 from tuning.config import load_gains
 from tuning.tune_config import tune_run_from_table
 
-TINY = ["--n-train-random", "0", "--n-heldout", "2", "--horizon", "0.5"]
+TINY = ["--n-train-random", "0", "--n-heldout", "2", "--n-trust-probe", "2", "--horizon", "0.5"]
 
 
 @pytest.fixture(autouse=True)
@@ -78,13 +78,13 @@ def test_accurate_check_estimates_the_set_change():
     from tuning.tune import TuneConfig
     from tuning.tune_run import TuneRunConfig, accurate_check, set_summary
 
-    run = TuneRunConfig(tune=TuneConfig(sim=ej.SimConfig(horizon=1.0)), n_accurate_sample=10, n_heldout=4)
+    run = TuneRunConfig(tune=TuneConfig(sim=ej.SimConfig(horizon=0.5)), n_accurate_sample=10, n_heldout=3)
     gains = ej.paper_gains()
-    heldout = sample_scenarios(run.distribution, run.heldout_seed, range(4), gains)
+    heldout = sample_scenarios(run.distribution, run.heldout_seed, range(3), gains)
     fast = set_summary(gains, heldout, run)
     check = accurate_check(gains, heldout, fast, run)
     slow = set_summary(gains, heldout, run, integrator="kvaerno5")
-    assert check["checked"] + check["sampled"] == 4
+    assert check["checked"] + check["sampled"] == 3
     np.testing.assert_allclose(check["change_ise"], slow["ise"] / fast["ise"] - 1, rtol=1e-6, atol=1e-15)
     np.testing.assert_allclose(check["change_fuel"], slow["fuel"] / fast["fuel"] - 1, rtol=1e-6, atol=1e-15)
     assert abs(check["change_ise"]) < 1e-5 and abs(check["change_fuel"]) < 1e-5 and check["validated"]

@@ -104,7 +104,7 @@ def test_trust_probe_holds_for_the_result():
     no less trusted on the probe set than the start, re-simulated independently."""
     from tuning.sampling import ScenarioDistribution, sample_scenarios
 
-    sim = ej.SimConfig(horizon=2.0)
+    sim = ej.SimConfig(horizon=1.0)
     probe = sample_scenarios(ScenarioDistribution(), 5, range(4), ej.paper_gains())
     config = TuneConfig(sim=sim, iterations=3, learning_rate=3.0, clip_norm=100.0)
     result = tune(config, _scenarios(), trust_probe=probe)

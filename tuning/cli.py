@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR from its checkpoint")
     tun.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/tune)")
     tun.add_argument("--iterations", type=int, help="maximum iterations (default 30)")
-    for name in ("n-train-random", "n-heldout", "horizon"):     # small settings for tests and quick looks
+    for name in ("n-train-random", "n-heldout", "n-trust-probe", "horizon"):   # small settings for tests, quick looks
         tun.add_argument(f"--{name}", type=float if name == "horizon" else int, help=argparse.SUPPRESS)
     swp = commands.add_parser("sweep", help="Monte Carlo fault sweep: violation rate with a confidence bound",
                               description="Simulate N seeded random fault scenarios in chunks; writes results.csv, "
@@ -147,7 +147,7 @@ def _tune(args: argparse.Namespace):
         if (out_dir / "checkpoint.npz").exists():
             raise ValueError(f"--out {out_dir}: holds a run already; use --resume {out_dir} or another --out")
     flags = {"iterations": args.iterations, "n_train_random": args.n_train_random, "n_heldout": args.n_heldout,
-             "horizon": args.horizon}
+             "n_trust_probe": args.n_trust_probe, "horizon": args.horizon}
     run = tune_run_from_table(table, flags)
     out_dir.mkdir(parents=True, exist_ok=True)
     table = {**table, **{k: v for k, v in flags.items() if v is not None}}
