@@ -116,7 +116,7 @@ def main() -> None:
         for x, loss, trust in zip(candidates, losses, trusts):
             spent_cma += steps_per_eval
             # the tuner's acceptance rule: infeasible, or RK4 chattering more than at the start -> penalty
-            ok = np.isfinite(float(loss)) and np.all(trust <= trust0 + config.trust_tolerance)
+            ok = np.isfinite(float(loss)) and np.all(trust <= trust0 + config.trust_tolerances)
             value = float(loss) if ok else 1e3
             values.append(value)
             cma_curve.append((spent_cma, value))

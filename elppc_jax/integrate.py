@@ -196,7 +196,7 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
     # u(0) and x2(0) enter the metrics at the first step (its first stage is evaluated at t = 0), so the carry
     # starts from zeros there instead of a separate evaluation of the controller (0.25 s of compile time).
     zeros = jnp.zeros_like(x0.plant.p)
-    m0 = init_carry(ex0.t, x0.plant.p - ex0.pd, ex0.alpha, zeros, zeros, scenario.faults.onset)
+    m0 = init_carry(ex0.t, x0.plant.p - ex0.pd, ex0.alpha, zeros, zeros, scenario.faults.onset, x0.costs.dtype)
 
     def outer(carry, b):
         x, m = carry
@@ -218,6 +218,8 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
     if not sampled:
         m = observe_control(m, ex_end.t, s_end.u, s_end.x2, scenario.faults.onset)
     metrics = finalize(m, x.costs, jnp.max(jnp.abs(s_end.p_e)), scenario.faults.onset, ex_end.t, n_steps)
+    if sampled:     # u is held between samples: its jumps make the trapezoid meaningless there (and RK4 exact)
+        metrics = metrics._replace(fuel_quadrature_gap=jnp.zeros_like(metrics.fuel_quadrature_gap))
     trajectory = None
     if record:
         last = _snapshot(ex_end.t, x, s_end, m.alive)

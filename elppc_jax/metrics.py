@@ -39,6 +39,7 @@ class Metrics(NamedTuple):
     settling_pre_fault_005: Array   # last time before t_f that max_i |p_e,i| > 0.05
     recovery_time_005: Array        # (last time after t_f that max_i |p_e,i| > 0.05) - t_f, 0 if never
     x2_sign_change_fraction: Array  # trust metric of the fixed-step path (0 = trusted)
+    fuel_quadrature_gap: Array      # second trust metric: |fuel - trapezoid of ||u||^2 on the nodes| / fuel
     finite: Array                   # every state stayed finite
     violated: Array                 # the envelope was crossed or the run diverged
 
@@ -71,6 +72,10 @@ class MetricsCarry(NamedTuple):
     sign_changes: Array
     last_exceed: tuple     # last time above 0.05, above 0.02, above 0.05 before t_f
     last_exceed_post: Array
+    pair_start: tuple      # (t, ||u||^2) at the first node of the current pair of steps (Simpson's rule)
+    pair_middle: tuple     # (t, ||u||^2) at its middle node, once ``pending``
+    pending: Array         # a middle node is held
+    fuel_nodes: Array      # Simpson's rule of ||u||^2 over the nodes (float64, like the cost integrals)
 
 
 def node_margin(p_e: PerJoint, alpha: PerJoint) -> Array:
@@ -80,8 +85,9 @@ def node_margin(p_e: PerJoint, alpha: PerJoint) -> Array:
 
 
 def init_carry(t0: Array, p_e0: PerJoint, alpha0: PerJoint, u0: PerJoint, x2_0: PerJoint,
-               onset: Array) -> MetricsCarry:
-    """The carry at the first node t0 = 0 (see ``observe_control`` for u0 and x2_0 given as zeros)."""
+               onset: Array, cost_dtype=None) -> MetricsCarry:
+    """The carry at the first node t0 = 0 (see ``observe_control`` for u0 and x2_0 given as zeros);
+    ``cost_dtype``: that of the cost integrals (default the state's)."""
     dtype = p_e0[0].dtype
     inf = jnp.asarray(jnp.inf, dtype)
     zero = jnp.zeros((), dtype)
@@ -91,7 +97,11 @@ def init_carry(t0: Array, p_e0: PerJoint, alpha0: PerJoint, u0: PerJoint, x2_0: 
         alive=jnp.array(True), finite=jnp.array(True), violation_time=inf, margin=node_margin(p_e0, alpha0),
         peak_u=_max_abs(u0), tv=(zero, zero, zero), u_prev=_per_joint(u0), x2_prev=_per_joint(x2_0),
         flipped_prev=tuple(jnp.zeros(jnp.shape(x), bool) for x in _per_joint(x2_0)),
-        sign_changes=zero, last_exceed=tuple(jnp.where(e, t0, zero) for e in exceed), last_exceed_post=jnp.where(t0 >= onset, t0, -inf))
+        sign_changes=zero, last_exceed=tuple(jnp.where(e, t0, zero) for e in exceed),
+        last_exceed_post=jnp.where(t0 >= onset, t0, -inf),
+        pair_start=(jnp.asarray(t0, cost_dtype or dtype), jnp.zeros((), cost_dtype or dtype)),
+        pair_middle=(jnp.asarray(t0, cost_dtype or dtype), jnp.zeros((), cost_dtype or dtype)),
+        pending=jnp.array(False), fuel_nodes=jnp.zeros((), cost_dtype or dtype))
 
 
 def observe_control(m: MetricsCarry, t: Array, u: PerJoint, x2: PerJoint, onset: Array) -> MetricsCarry:
@@ -105,7 +115,16 @@ def observe_control(m: MetricsCarry, t: Array, u: PerJoint, x2: PerJoint, onset:
     chatter = reduce(jnp.logical_or, [a & b for a, b in zip(flipped, m.flipped_prev)])
     alive = m.alive
     keep = lambda new, old: tuple(jnp.where(alive, a, b) for a, b in zip(new, old))  # noqa: E731
+    wide = m.fuel_nodes.dtype
+    node = (jnp.asarray(t, wide), sum(a.astype(wide) ** 2 for a in u))
+    first = t <= 0                      # t = 0 starts the first pair
+    closing = alive & m.pending & ~first
+    pair = simpson(m.pair_start, m.pair_middle, node)
     return m._replace(
+        fuel_nodes=jnp.where(closing, m.fuel_nodes + pair, m.fuel_nodes),
+        pair_start=tuple(jnp.where(first | closing, a, b) for a, b in zip(node, m.pair_start)),
+        pair_middle=tuple(jnp.where(alive & ~first & ~m.pending, a, b) for a, b in zip(node, m.pair_middle)),
+        pending=jnp.where(alive & ~first, ~m.pending, m.pending & ~first),
         peak_u=jnp.where(alive, jnp.maximum(m.peak_u, _max_abs(u)), m.peak_u),
         tv=tuple(jnp.where(alive & w, tv + du, tv) for w, tv in zip(window, m.tv)),
         u_prev=keep(u, m.u_prev), x2_prev=keep(x2, m.x2_prev), flipped_prev=keep(flipped, m.flipped_prev),
@@ -147,4 +166,32 @@ def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, t_
         settling_pre_fault_005=jnp.where(onset >= t_end, settling_005, pre_fault),
         recovery_time_005=jnp.where(settled[0], recovery, inf).astype(dtype),
         x2_sign_change_fraction=m.sign_changes / n_steps,
+        fuel_quadrature_gap=quadrature_gap(costs[2], nodes_integral(m), m.alive),
         finite=m.finite, violated=~m.alive)
+
+
+def simpson(start: tuple, middle: tuple, end: tuple) -> Array:
+    """Simpson's rule over two steps of lengths h0, h1 (unequal at a moved fault-onset node)."""
+    (t0, f0), (t1, f1), (t2, f2) = start, middle, end
+    h0, h1 = t1 - t0, t2 - t1
+    h0s, h1s = jnp.where(h0 > 0, h0, 1.0), jnp.where(h1 > 0, h1, 1.0)
+    return (h0 + h1) / 6 * ((2 - h1 / h0s) * f0 + (h0 + h1) ** 2 / (h0s * h1s) * f1 + (2 - h0 / h1s) * f2)
+
+
+def nodes_integral(m: MetricsCarry) -> Array:
+    """Simpson's rule of ||u||^2 over the nodes, the last single step (odd count) by the trapezoid rule."""
+    (ta, fa), (tb, fb) = m.pair_start, m.pair_middle
+    return m.fuel_nodes + jnp.where(m.pending, 0.5 * (fa + fb) * (tb - ta), 0.0)
+
+
+def quadrature_gap(fuel: Array, fuel_nodes: Array, alive: Array) -> Array:
+    """|fuel - fuel_nodes| / fuel: RK4's fuel integral (it uses u at the RK4 stages) against Simpson's rule on
+    u at the step nodes. Where the steps resolve u both are accurate to O(dt^4) (measured 7e-8 to 2e-7 on the
+    paper's cases); a gap means u at the intermediate stages differs from what the nodes say, i.e. a step near
+    its stability limit: RK4's state is then suspect too. It catches what the x2 sign-change metric misses:
+    measured at tuned gains on held-out scenarios with no x2 chatter, gaps of 7.9e-3 and 3.3e-4 where RK4's fuel
+    was 5.2 % and 1.1 % off Kvaerno5's, against 6e-7 where it agreed. (A trapezoid on the nodes gave 2.6e-4 on
+    paper-a, where RK4 is exact: its own error on the initial transient.) inf for a run that ended early or is
+    not finite."""
+    gap = jnp.abs(fuel - fuel_nodes) / jnp.maximum(jnp.abs(fuel), jnp.finfo(fuel.dtype).tiny)
+    return jnp.where(alive & jnp.isfinite(gap), gap, jnp.inf).astype(fuel.dtype)

@@ -41,6 +41,34 @@ def test_default_dt_matches_stiff_reference(paper_run, references, index, case):
     np.testing.assert_allclose(float(m.fuel[index]), ref[-1, 14], rtol=1e-6)
     assert float(m.margin[index]) > 0 and not bool(m.violated[index]) and bool(m.finite[index])
     assert float(m.x2_sign_change_fraction[index]) == 0.0
+    assert float(m.fuel_quadrature_gap[index]) < 1e-6        # measured 2e-7, 7e-8, 7e-8
+
+
+def test_fuel_quadrature_gap_flags_what_the_chatter_metric_misses():
+    """A held-out scenario of the default tuning set at gains the tuner reached: x2 never chatters, yet RK4's
+    fuel at the default dt is > 1 % off its own value at dt / 5 (5 % off Kvaerno5's, measured); the fuel
+    quadrature gap flags it (> 1e-3, against < 1e-6 on the paper's cases)."""
+    from tuning.sampling import ScenarioDistribution, sample_scenarios
+
+    gains = ej.paper_gains()._replace(K1=np.array([0.34588, 0.1706]), K2=np.array([33.6833, 31.04086]),
+                                      gamma=np.array([0.23368, 1.0151]), sigma0=np.float64(0.00242))
+    scen = sample_scenarios(ScenarioDistribution(), 1, [13], ej.paper_gains())
+    coarse = ej.simulate(gains, scen, ej.SimConfig(), record=False).metrics
+    fine = ej.simulate(gains, scen, ej.SimConfig(dt=1e-4, sample_every=100), record=False).metrics
+    assert float(coarse.x2_sign_change_fraction[0]) == 0.0
+    assert abs(float(coarse.fuel[0]) / float(fine.fuel[0]) - 1) > 0.01
+    assert float(coarse.fuel_quadrature_gap[0]) > 1e-3
+    # like the chatter, a smaller step does not cure it: at dt / 5 fuel is still 3.7 % off and the gap 1.1e-2
+    assert float(fine.fuel_quadrature_gap[0]) > 1e-3
+
+
+def test_simpson_on_unequal_steps_is_exact_for_quadratics():
+    from elppc_jax.metrics import simpson
+
+    f = lambda t: 3 * t ** 2 - 2 * t + 1  # noqa: E731
+    t0, t1, t2 = 0.3, 0.5, 0.57             # h0 != h1, as at a moved fault-onset node
+    exact = (t2 ** 3 - t2 ** 2 + t2) - (t0 ** 3 - t0 ** 2 + t0)
+    np.testing.assert_allclose(float(simpson((t0, f(t0)), (t1, f(t1)), (t2, f(t2)))), exact, rtol=1e-14)
 
 
 def test_dt_1e3_is_silently_wrong_on_tracking(references):

@@ -95,8 +95,11 @@ def test_acceptance_rules():
     assert ascent_reason(1.02, 1.0, 0.01) and not ascent_reason(1.005, 1.0, 0.01) and not ascent_reason(0.5, 1.0, 0)
     assert chaos_reason(np.array([300.0, 0.0]), 2.0, 100.0) and not chaos_reason(np.array([3.0, 4.0]), 1.0, 100.0)
     assert "not finite" in chaos_reason(np.array([np.nan, 1.0]), 1.0, 100.0)
-    assert "2 of 3" in probe_reason(np.array([0.0, 3e-4, 1e-3]), np.array([0.0, 0.0, 5e-4]), 1e-4)
-    assert not probe_reason(np.array([0.0, 1e-4, 6e-4]), np.array([0.0, 0.0, 5e-4]), 1e-4)
+    tol = np.array([1e-4, 1e-4])        # (x2 chatter fraction, fuel quadrature gap)
+    start = np.array([[0.0, 1e-7], [0.0, 1e-7], [5e-4, 1e-7]])
+    assert "2 of 3" in probe_reason(np.array([[0.0, 1e-7], [3e-4, 1e-7], [1e-3, 1e-7]]), start, tol)
+    assert "1 of 3" in probe_reason(np.array([[0.0, 5e-3], [0.0, 1e-7], [5e-4, 1e-7]]), start, tol)
+    assert not probe_reason(np.array([[0.0, 5e-5], [1e-4, 1e-7], [6e-4, 1e-7]]), start, tol)
 
 
 def test_trust_probe_holds_for_the_result():
@@ -108,8 +111,11 @@ def test_trust_probe_holds_for_the_result():
     probe = sample_scenarios(ScenarioDistribution(), 5, range(4), ej.paper_gains())
     config = TuneConfig(sim=sim, iterations=3, learning_rate=3.0, clip_norm=100.0)
     result = tune(config, _scenarios(), trust_probe=probe)
-    trust = lambda g: np.asarray(ej.simulate(g, probe, sim, record=False).metrics.x2_sign_change_fraction)  # noqa
-    assert np.all(trust(result.gains) <= trust(ej.paper_gains()) + config.trust_tolerance)
+    def trust(gains):
+        m = ej.simulate(gains, probe, sim, record=False).metrics
+        return np.stack([np.asarray(m.x2_sign_change_fraction), np.asarray(m.fuel_quadrature_gap)], axis=-1)
+
+    assert np.all(trust(result.gains) <= trust(ej.paper_gains()) + config.trust_tolerances)
     assert sum(row["rejected"] for row in result.history) > 0
 
 

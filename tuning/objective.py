@@ -94,7 +94,7 @@ class Evaluation(NamedTuple):
     soft_margin: Array
     hard_margin: Array
     feasible: Array
-    trust: Array           # x2 chatter fraction per scenario (0 = RK4 trusted)
+    trust: Array           # (B, 2): x2 chatter fraction and fuel quadrature gap per scenario (RK4's trust)
     fuel_ratio: Array      # mean fuel / the reference gains' mean fuel on the same set
 
 
@@ -138,4 +138,5 @@ def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: Ob
     loss = jnp.where(inside & ~crossed, J + barrier + penalty, jnp.inf)
     within_budget = excess <= FUEL_TOLERANCE
     return Evaluation(loss, J, jnp.mean(metrics.ise), jnp.mean(metrics.fuel), jnp.mean(metrics.tv_total), soft,
-                      hard, (hard > 0) & ~crossed & within_budget, metrics.x2_sign_change_fraction, fuel_ratio)
+                      hard, (hard > 0) & ~crossed & within_budget,
+                      jnp.stack([metrics.x2_sign_change_fraction, metrics.fuel_quadrature_gap], axis=-1), fuel_ratio)

@@ -57,6 +57,7 @@ METRIC_ROWS = (
     ("tv_after_window", "total variation of u on [t_f + 1, T] [N m]"),
     ("tv_total", "total variation of u on [0, T] [N m]"),
     ("x2_sign_change_fraction", "trust: fraction of steps where x2 chatters across 0 (0 = RK4 trusted)"),
+    ("fuel_quadrature_gap", "trust: |RK4 fuel - Simpson on the nodes| / fuel (<= 1e-4: RK4 trusted)"),
     ("finite", "all states finite"),
 )
 

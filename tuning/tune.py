@@ -33,7 +33,7 @@ from .parameters import ParameterSpec
 
 GRADIENT_MODES = ("auto", "forward", "reverse")
 HISTORY_FIELDS = ("iteration", "loss", "cost", "ise", "fuel", "tv", "hard_margin", "soft_margin", "feasible",
-                  "trust", "grad_norm", "grad_trusted", "step_scale", "rejected", "reasons", "seconds")
+                  "trust", "gap", "grad_norm", "grad_trusted", "step_scale", "rejected", "reasons", "seconds")
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,7 @@ class TuneConfig:
     gradient_mode: str = "auto"
     explode_factor: float = 1e3
     trust_tolerance: float = 1e-4
+    gap_tolerance: float = 1e-4
     ascent_tolerance: float = 0.01
     chaos_factor: float = 100.0
 
@@ -61,7 +62,12 @@ class TuneConfig:
         require(self, "tune", ("iterations", "max_rejections", "patience"), is_count, "an integer >= 0")
         require(self, "tune", ("learning_rate", "clip_norm", "explode_factor", "chaos_factor"), lambda v: v > 0,
                 "> 0")
-        require(self, "tune", ("trust_tolerance", "ascent_tolerance"), lambda v: v >= 0, ">= 0")
+        require(self, "tune", ("trust_tolerance", "gap_tolerance", "ascent_tolerance"), lambda v: v >= 0, ">= 0")
+
+    @property
+    def trust_tolerances(self) -> np.ndarray:
+        """Tolerances of the two trust metrics (x2 chatter fraction, fuel quadrature gap), see ``worse_trust``."""
+        return np.array([self.trust_tolerance, self.gap_tolerance])
 
 
 class TuneResult(NamedTuple):
@@ -76,9 +82,10 @@ Progress = Callable[[dict], None]
 
 
 def resolve_mode(config: TuneConfig, n_params: int) -> str:
-    """"auto" is reverse mode over checkpointed blocks: measured (bench/gradient.py, batch 64, 20 s) at 6.1x the
-    forward simulation against 31.6x for jacfwd with 7 tangents, whose vmapped JVP re-runs the primal per
-    tangent. Forward mode remains selectable."""
+    """"auto" is reverse mode over checkpointed blocks: measured (bench/gradient.py, batch 64, 20 s, one device)
+    at 6.1x the forward simulation against 31.6x for jacfwd with 7 tangents (before the per-joint fast path;
+    reverse is 9.3x now), and at the tuner's size (12 scenarios x 2 s) reverse 9.3x against jacfwd 10.3x.
+    Forward mode remains selectable."""
     if config.gradient_mode != "auto":
         return config.gradient_mode
     return "reverse"
@@ -112,20 +119,28 @@ def _row(iteration: int, ev: Evaluation, grad_norm: float, trusted: bool, scale:
     f = lambda x: float(np.asarray(x))  # noqa: E731
     return dict(iteration=iteration, loss=f(ev.loss), cost=f(ev.cost), ise=f(ev.ise), fuel=f(ev.fuel), tv=f(ev.tv),
                 hard_margin=f(ev.hard_margin), soft_margin=f(ev.soft_margin), feasible=bool(ev.feasible),
-                trust=float(np.max(np.asarray(ev.trust))), grad_norm=grad_norm, grad_trusted=trusted,
+                trust=float(np.max(np.asarray(ev.trust)[:, 0])), gap=float(np.max(np.asarray(ev.trust)[:, 1])),
+                grad_norm=grad_norm, grad_trusted=trusted,
                 step_scale=scale, rejected=rejected, reasons="", seconds=seconds)
 
 
-def rejection_reason(ev: Evaluation, trust0: np.ndarray, tolerance: float) -> str:
+def worse_trust(trust: np.ndarray, trust0: np.ndarray, tolerance) -> np.ndarray:
+    """Indices of the scenarios on which RK4 is less trusted than at the initial gains by more than
+    ``tolerance`` in either metric (rows of ``trust``: x2 chatter fraction, fuel quadrature gap)."""
+    return np.flatnonzero(np.any(np.asarray(trust) > np.asarray(trust0) + tolerance, axis=-1))
+
+
+def rejection_reason(ev: Evaluation, trust0: np.ndarray, tolerance) -> str:
     """'' if the candidate is acceptable: finite, feasible, and on no scenario less trusted than at the initial
-    gains by more than ``tolerance`` (chatter fraction; 1e-4 = 4 of 40,000 steps). Else why not."""
+    gains by more than ``tolerance`` (chatter fraction: 1e-4 = 4 of 40,000 steps; fuel quadrature gap: 1e-4,
+    above the 4e-5 that the paper's gains reach on 200 held-out scenarios). Else why not."""
     if not bool(ev.feasible):
         if float(ev.hard_margin) > 0:
             return f"over the fuel budget (fuel {float(ev.fuel_ratio):.4f} x the initial gains')"
         return f"infeasible (hard margin {float(ev.hard_margin):.3g})"
     if not np.isfinite(np.asarray(ev.loss)):
         return "loss not finite"
-    worse = np.flatnonzero(np.asarray(ev.trust) > trust0 + tolerance)
+    worse = worse_trust(ev.trust, trust0, tolerance)
     if worse.size:
         return f"RK4 not trusted on training scenario(s) {worse[:5].tolist()}"
     return ""
@@ -172,23 +187,24 @@ def load_checkpoint(path: Path) -> dict:
 
 
 def make_trust_probe(config: TuneConfig, base: Gains, probe: Optional[Scenario]):
-    """jit(theta -> RK4 chatter fraction per probe scenario), metrics only; None without a probe set."""
+    """jit(theta -> RK4's trust metrics (B, 2) per probe scenario), metrics only; None without a probe set."""
     if probe is None:
         return None
     sim, scen, base = config.sim, cast_tree(probe, jnp.float64), cast_tree(base, jnp.float64)
 
     def trust(theta):
-        return simulate_batch(config.spec.unflatten(theta, base), scen, plant=TWO_LINK, config=sim,
-                              record=False)[1].x2_sign_change_fraction
+        m = simulate_batch(config.spec.unflatten(theta, base), scen, plant=TWO_LINK, config=sim, record=False)[1]
+        return jnp.stack([m.x2_sign_change_fraction, m.fuel_quadrature_gap], axis=-1)
 
     return jax.jit(trust)
 
 
-def probe_reason(trust: np.ndarray, trust0: np.ndarray, tolerance: float) -> str:
-    """'' unless RK4 chatters on some trust-probe scenario more than at the initial gains (+ ``tolerance``)."""
-    worse = np.flatnonzero(trust > trust0 + tolerance)
+def probe_reason(trust: np.ndarray, trust0: np.ndarray, tolerance) -> str:
+    """'' unless RK4 is less trusted on some trust-probe scenario than at the initial gains (+ ``tolerance``,
+    see ``worse_trust``)."""
+    worse = worse_trust(trust, trust0, tolerance)
     if worse.size:
-        return f"RK4 not trusted on {worse.size} of {trust.size} trust-probe scenario(s)"
+        return f"RK4 not trusted on {worse.size} of {len(trust)} trust-probe scenario(s)"
     return ""
 
 
@@ -251,12 +267,12 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
             while True:
                 candidate = config.spec.project(theta + state["step_scale"] * np.asarray(updates), base)
                 new_grad, new_ev = value_and_grad(jnp.asarray(candidate))
-                reason = (rejection_reason(new_ev, trust0, config.trust_tolerance)
+                reason = (rejection_reason(new_ev, trust0, config.trust_tolerances)
                           or ascent_reason(float(new_ev.loss), state["best_loss"], config.ascent_tolerance)
                           or chaos_reason(np.asarray(new_grad), median, config.chaos_factor))
                 if not reason and probe_trust is not None:
                     reason = probe_reason(np.asarray(probe_trust(jnp.asarray(candidate))), probe_trust0,
-                                          config.trust_tolerance)
+                                          config.trust_tolerances)
                 if not reason:
                     break
                 reasons.append(reason)

@@ -115,7 +115,7 @@ def set_summary(gains: Gains, scenarios: Scenario, run: TuneRunConfig, integrato
                 peak_u=float(np.max(m.peak_u)), hard_margin=float(per_margin.min()),
                 violations=int(np.sum(per_margin <= 0)), chattering=int(np.sum(np.asarray(m.x2_sign_change_fraction) > 0)),
                 per_ise=np.asarray(m.ise), per_fuel=np.asarray(m.fuel), per_margin=per_margin,
-                per_trust=np.asarray(m.x2_sign_change_fraction),
+                per_trust=np.asarray(m.x2_sign_change_fraction), per_gap=np.asarray(m.fuel_quadrature_gap),
                 trajectory=res.trajectory)
 
 
@@ -155,8 +155,9 @@ def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunCon
     if run.n_accurate == 0 and run.n_accurate_sample == 0:
         return empty
     trust = after["per_trust"]
-    chattering = np.flatnonzero(trust > 0)
-    chattering = chattering[np.argsort(-trust[chattering], kind="stable")][:run.n_accurate]
+    suspect = (trust > 0) | (after["per_gap"] > run.tune.gap_tolerance)
+    order = np.lexsort((-after["per_gap"], -trust))       # most chattering first, then the largest gaps
+    chattering = order[suspect[order]][:run.n_accurate]
     rest = np.setdiff1d(np.arange(trust.size), chattering)
     rng = np.random.default_rng(run.heldout_seed)
     sample = np.sort(rng.choice(rest, min(run.n_accurate_sample, rest.size), replace=False)) if rest.size else rest
@@ -177,7 +178,7 @@ def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunCon
     per_scenario = np.abs(fast_cost - slow_cost) / np.maximum(np.abs(slow_cost), 1e-12)
     change_ise, change_fuel = set_change("ise"), set_change("fuel")
     tol = run.validation_tolerance
-    return dict(checked=int(chattering.size), sampled=int(sample.size), chattering=int(np.sum(trust > 0)),
+    return dict(checked=int(chattering.size), sampled=int(sample.size), chattering=int(np.sum(suspect)),
                 indices=chosen.tolist(), change_ise=change_ise, change_fuel=change_fuel, change_margin=change_margin,
                 max_change_scenario=float(per_scenario.max()), worst_scenario=int(chosen[np.argmax(per_scenario)]),
                 validated=bool(abs(change_ise) <= tol and abs(change_fuel) <= tol and change_margin <= tol))
@@ -206,7 +207,8 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
     lines += ["", f"On the held-out set the tuned gains change ISE by {100 * (after['ise'] / before['ise'] - 1):+.1f} % "
               f"and fuel by {100 * (after['fuel'] / before['fuel'] - 1):+.1f} %, with {after['violations']} violations.",
               "", "Accurate-integrator check (Kvaerno5) of the tuned gains on the held-out set: "
-              f"{check['checked']} scenarios on which RK4 chatters (of {check.get('chattering', 0)}) and a random "
+              f"{check['checked']} scenarios on which RK4 is not trusted (of {check.get('chattering', 0)}: x2 "
+              f"chatters, or fuel quadrature gap > {run.tune.gap_tolerance:g}) and a random "
               f"sample of {check['sampled']} of the others, standing for the rest. Estimated relative change of the "
               f"set's mean ISE {check['change_ise']:+.2e}, mean fuel {check['change_fuel']:+.2e}, hard margin "
               f"{check['change_margin']:.2e}; largest change of ISE + fuel on one scenario "
