@@ -5,7 +5,7 @@
     free = ["K1", "K2", "gamma", "sigma0"]
     n_train_random = 9         train_seed = 0           n_heldout = 200           heldout_seed = 1
     n_accurate = 64   n_accurate_sample = 8   validation_tolerance = 0.01   accurate_rtol = 1e-6   accurate_atol = 1e-8
-    n_trust_probe = 64         trust_tolerance = 1e-4   gap_tolerance = 1e-4   ascent_tolerance = 0.01   chaos_factor = 100
+    n_trust_probe = 64         trust_tolerance = 1e-4   gap_tolerance = 1e-3   ascent_tolerance = 0.01   chaos_factor = 100
     horizon = 20.0             dt = 5e-4
     time_model = "sampled"     controller_period = 1e-3  # tune for a controller running every Ts (ZOH)
     [tune.bounds]              K2 = [1.0, 1000.0]   ...

@@ -19,6 +19,7 @@ from elppc_jax import PAPER_CASES, Gains, Scenario, paper_case, paper_gains, sim
 from elppc_jax.plots import before_after_errors_figure, save_figure, tuning_history_figure
 
 from .checks import is_count, require
+from .diagnostics import GAP_THRESHOLD
 from .objective import requirement_envelope, requirement_margins
 from .outputs import atomic_open, write_atomic
 from .sampling import ScenarioDistribution, overlapping_rows, sample_scenarios
@@ -140,8 +141,9 @@ def _relative(a: float, b: float) -> float:
 
 
 def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunConfig) -> dict:
-    """Kvaerno5 against RK4 on the held-out set, stratified. Checked: every scenario on which RK4 chatters (most
-    chattering first, up to ``n_accurate``) and a seeded random sample of ``n_accurate_sample`` of the others,
+    """Kvaerno5 against RK4 on the held-out set, stratified. Checked: every scenario on which RK4 is not trusted
+    (x2 chatters, or a fuel quadrature gap above the CLI's warning threshold; most chattering first, then the
+    largest gaps, up to ``n_accurate``) and a seeded random sample of ``n_accurate_sample`` of the others,
     which stands for all of them. Estimated: the relative change of the set's mean ISE and mean fuel (checked
     differences, plus the sample's scaled to the unchecked rest) and of its hard margin (checked margins
     replaced by Kvaerno5's) - what the tuning result claims; validated when all three are within
@@ -155,7 +157,7 @@ def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunCon
     if run.n_accurate == 0 and run.n_accurate_sample == 0:
         return empty
     trust = after["per_trust"]
-    suspect = (trust > 0) | (after["per_gap"] > run.tune.gap_tolerance)
+    suspect = (trust > 0) | (after["per_gap"] > GAP_THRESHOLD)
     order = np.lexsort((-after["per_gap"], -trust))       # most chattering first, then the largest gaps
     chattering = order[suspect[order]][:run.n_accurate]
     rest = np.setdiff1d(np.arange(trust.size), chattering)
@@ -208,7 +210,7 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
               f"and fuel by {100 * (after['fuel'] / before['fuel'] - 1):+.1f} %, with {after['violations']} violations.",
               "", "Accurate-integrator check (Kvaerno5) of the tuned gains on the held-out set: "
               f"{check['checked']} scenarios on which RK4 is not trusted (of {check.get('chattering', 0)}: x2 "
-              f"chatters, or fuel quadrature gap > {run.tune.gap_tolerance:g}) and a random "
+              f"chatters, or fuel quadrature gap > {GAP_THRESHOLD:g}) and a random "
               f"sample of {check['sampled']} of the others, standing for the rest. Estimated relative change of the "
               f"set's mean ISE {check['change_ise']:+.2e}, mean fuel {check['change_fuel']:+.2e}, hard margin "
               f"{check['change_margin']:.2e}; largest change of ISE + fuel on one scenario "
