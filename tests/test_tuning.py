@@ -102,9 +102,11 @@ def test_acceptance_rules():
     assert not probe_reason(np.array([[0.0, 5e-5], [1e-4, 1e-7], [6e-4, 1e-7]]), start, tol)
 
 
+@pytest.mark.slow
 def test_trust_probe_holds_for_the_result():
     """Large steps (learning rate 3 in log space) with a trust-probe set of 4 sampled scenarios: the result is
-    no less trusted on the probe set than the start, re-simulated independently."""
+    no less trusted on the probe set than the start, re-simulated independently. Slow (27 s): the rule's logic is
+    in ``test_acceptance_rules``."""
     from tuning.sampling import ScenarioDistribution, sample_scenarios
 
     sim = ej.SimConfig(horizon=1.0)
