@@ -120,6 +120,7 @@ def test_sampled_mode_converges_to_continuous(paper_run):
     assert bool(slow.metrics.violated) and float(slow.metrics.tv_total) > 10 * float(cont.metrics.tv_total)
 
 
+@pytest.mark.slow  # 22 s; the slow test_kvaerno5_matches_reference_on_all_paper_cases covers all three
 def test_kvaerno5_matches_reference_on_paper_b(references, paper_run):
     res = ej.simulate(ej.paper_gains(), ej.paper_case("paper-b"), ej.SimConfig(integrator="kvaerno5"))
     assert np.max(np.abs(np.asarray(res.trajectory.p) - references["paper-b"][:, 0:2])) <= 1e-6

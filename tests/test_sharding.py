@@ -79,6 +79,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow  # 21 s: three sweep processes
 def test_sweep_over_two_processes_equals_one(tmp_path):
     """`elppc sweep --coordinator ...` in two JAX processes (jax.distributed, one CPU device each, the batch of
     each chunk sharded over both): process 0 writes a results.csv identical to a single-process sweep's, and

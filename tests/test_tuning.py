@@ -121,6 +121,7 @@ def test_trust_probe_holds_for_the_result():
     assert sum(row["rejected"] for row in result.history) > 0
 
 
+@pytest.mark.slow  # 43 s: three tuning runs; the CLI resume path is in the default run (test_tune_cli)
 def test_resume_equals_uninterrupted(tmp_path):
     config = TuneConfig(sim=ej.SimConfig(horizon=0.5), iterations=3)
     full = tune(config, _scenarios())
@@ -132,6 +133,7 @@ def test_resume_equals_uninterrupted(tmp_path):
     assert [r["iteration"] for r in resumed.history] == [1, 2, 3]
 
 
+@pytest.mark.slow  # 19 s
 def test_tuning_in_the_sampled_data_mode():
     """Tuning for a controller period Ts (zero-order hold): gradients are finite and the loss goes down."""
     sim = ej.SimConfig(horizon=1.0, time_model="sampled", controller_period=1e-3)
