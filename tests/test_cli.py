@@ -103,6 +103,14 @@ def test_trust_warning_names_the_scenario_and_kvaerno5():
     (line,) = scenario_warnings("gainy", row, SimConfig())
     assert "gainy" in line and "--integrator kvaerno5" in line
     assert scenario_warnings("gainy", {**row, "x2_sign_change_fraction": 0.0}, SimConfig()) == []
+    # the second trust metric: a fuel quadrature gap above 1e-4 warns too, even without chatter
+    (line,) = scenario_warnings("gappy", {**row, "x2_sign_change_fraction": 0.0, "fuel_quadrature_gap": 8e-3},
+                                SimConfig())
+    assert "gappy" in line and "fuel_quadrature_gap" in line and "--integrator kvaerno5" in line
+    assert scenario_warnings("gappy", {**row, "x2_sign_change_fraction": 0.0, "fuel_quadrature_gap": 1e-7},
+                             SimConfig()) == []
+    assert scenario_warnings("gappy", {**row, "x2_sign_change_fraction": 0.0, "fuel_quadrature_gap": 8e-3},
+                             SimConfig(integrator="kvaerno5")) == []
 
 
 @pytest.mark.parametrize("argv, needle", [

@@ -33,5 +33,6 @@ def scenario_warnings(name: str, row: Mapping[str, Any], sim: SimConfig) -> list
     if sim.integrator == "rk4" and sim.time_model == "continuous" and gap is not None and gap > GAP_THRESHOLD:
         lines.append(f"warning: scenario {name}: RK4's fuel integral and Simpson's rule on the step nodes differ "
                      f"by {gap:.2g} relative (fuel_quadrature_gap > {GAP_THRESHOLD:g}): the torque varies within a "
-                     f"step more than RK4 resolves; check with --integrator kvaerno5 or a smaller --dt")
+                     f"step more than RK4 resolves; check with --integrator kvaerno5 (a smaller --dt helped little where "
+                     f"this was measured)")
     return lines
