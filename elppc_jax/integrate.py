@@ -218,7 +218,7 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
     if not sampled:
         m = observe_control(m, ex_end.t, s_end.u, s_end.x2, scenario.faults.onset)
     metrics = finalize(m, x.costs, jnp.max(jnp.abs(s_end.p_e)), scenario.faults.onset, ex_end.t, n_steps)
-    if sampled:     # u is held between samples: its jumps make the trapezoid meaningless there (and RK4 exact)
+    if sampled:     # u is held between samples: its jumps make a node quadrature meaningless there
         metrics = metrics._replace(fuel_quadrature_gap=jnp.zeros_like(metrics.fuel_quadrature_gap))
     trajectory = None
     if record:

@@ -39,7 +39,7 @@ class Metrics(NamedTuple):
     settling_pre_fault_005: Array   # last time before t_f that max_i |p_e,i| > 0.05
     recovery_time_005: Array        # (last time after t_f that max_i |p_e,i| > 0.05) - t_f, 0 if never
     x2_sign_change_fraction: Array  # trust metric of the fixed-step path (0 = trusted)
-    fuel_quadrature_gap: Array      # second trust metric: |fuel - trapezoid of ||u||^2 on the nodes| / fuel
+    fuel_quadrature_gap: Array      # second trust metric: |fuel - Simpson's rule of ||u||^2 on the nodes| / fuel
     finite: Array                   # every state stayed finite
     violated: Array                 # the envelope was crossed or the run diverged
 
@@ -89,6 +89,7 @@ def init_carry(t0: Array, p_e0: PerJoint, alpha0: PerJoint, u0: PerJoint, x2_0: 
     """The carry at the first node t0 = 0 (see ``observe_control`` for u0 and x2_0 given as zeros);
     ``cost_dtype``: that of the cost integrals (default the state's)."""
     dtype = p_e0[0].dtype
+    wide = cost_dtype or dtype
     inf = jnp.asarray(jnp.inf, dtype)
     zero = jnp.zeros((), dtype)
     err = _max_abs(p_e0)
@@ -99,9 +100,9 @@ def init_carry(t0: Array, p_e0: PerJoint, alpha0: PerJoint, u0: PerJoint, x2_0: 
         flipped_prev=tuple(jnp.zeros(jnp.shape(x), bool) for x in _per_joint(x2_0)),
         sign_changes=zero, last_exceed=tuple(jnp.where(e, t0, zero) for e in exceed),
         last_exceed_post=jnp.where(t0 >= onset, t0, -inf),
-        pair_start=(jnp.asarray(t0, cost_dtype or dtype), jnp.zeros((), cost_dtype or dtype)),
-        pair_middle=(jnp.asarray(t0, cost_dtype or dtype), jnp.zeros((), cost_dtype or dtype)),
-        pending=jnp.array(False), fuel_nodes=jnp.zeros((), cost_dtype or dtype))
+        pair_start=(jnp.asarray(t0, wide), jnp.zeros((), wide)),
+        pair_middle=(jnp.asarray(t0, wide), jnp.zeros((), wide)),
+        pending=jnp.array(False), fuel_nodes=jnp.zeros((), wide))
 
 
 def observe_control(m: MetricsCarry, t: Array, u: PerJoint, x2: PerJoint, onset: Array) -> MetricsCarry:

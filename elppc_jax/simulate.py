@@ -38,8 +38,8 @@ def simulate_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: S
     """Jitted, vmapped over the leading axis of ``scenarios``; inputs must already have the config's dtype.
     Gains and scenarios are traced arrays: new values do not recompile.
 
-    With several devices the fixed-step batch is split over them by ``shard_map`` (padded to a multiple of the device count
-    inside, trimmed on return): each device runs its own scan with no cross-device traffic inside it, and a
+    With several devices the fixed-step batch is split over them by ``shard_map`` (padded to a multiple of the
+    device count inside, trimmed on return): each device runs its own scan with no cross-device traffic inside it, and a
     reverse-mode gradient with respect to the (replicated) gains is summed over the devices once, at the end.
     Measured (2 host devices, 12 scenarios x 2 s): value-and-gradient 0.34 s, against 0.52 s on one device and
     1.5 s when XLA's SPMD partitioner splits the differentiated scan itself."""
@@ -48,10 +48,7 @@ def simulate_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: S
     if len(devices) == 1 or config.integrator == "kvaerno5":   # lineax's solves do not trace under shard_map
         return one_device(gains, scenarios)
     n_batch = int(np.shape(scenarios.p0)[0])
-    padded = -(-n_batch // len(devices)) * len(devices)
-    if padded != n_batch:
-        scenarios = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - n_batch, axis=0)]),
-                                 scenarios)
+    scenarios = _pad_batch(scenarios, n_batch, len(devices))
     batch = jax.sharding.PartitionSpec("batch")
     split = jax.shard_map(one_device, mesh=jax.sharding.Mesh(np.array(devices), ("batch",)),
                           in_specs=(jax.sharding.PartitionSpec(), batch), out_specs=batch, check_vma=False)
@@ -63,6 +60,14 @@ def cast_tree(tree, dtype):
     return jax.tree.map(lambda x: jnp.asarray(x, dtype), tree)
 
 
+def _pad_batch(tree, n_batch: int, multiple: int):
+    """The batch padded to a multiple of ``multiple`` rows by repeating the last one (callers trim the results)."""
+    padded = -(-n_batch // multiple) * multiple
+    if padded == n_batch:
+        return tree
+    return jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - n_batch, axis=0)]), tree)
+
+
 def _shard_batch(tree, n_batch: int):
     """Put the batch axis over every device JAX sees (a 1-D mesh; with jax.distributed, the devices of every
     process: each process passes the same full batch); pads to a multiple of the device count."""
@@ -70,9 +75,7 @@ def _shard_batch(tree, n_batch: int):
     n_dev = len(devices)
     if n_dev == 1:
         return tree, n_batch
-    padded = -(-n_batch // n_dev) * n_dev
-    if padded != n_batch:
-        tree = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - n_batch, axis=0)]), tree)
+    tree = _pad_batch(tree, n_batch, n_dev)
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
     sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
     return jax.device_put(tree, sharding), n_batch

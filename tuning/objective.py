@@ -98,6 +98,11 @@ class Evaluation(NamedTuple):
     fuel_ratio: Array      # mean fuel / the reference gains' mean fuel on the same set
 
 
+def trust_metrics(metrics: Metrics) -> Array:
+    """(B, 2): RK4's two trust metrics per scenario, x2 chatter fraction and fuel quadrature gap."""
+    return jnp.stack([metrics.x2_sign_change_fraction, metrics.fuel_quadrature_gap], axis=-1)
+
+
 def requirement_envelope(t: Array, obj: ObjectiveConfig) -> Array:
     return (obj.requirement_alpha0 - obj.requirement_alpha_inf) * jnp.exp(-obj.requirement_gamma * t) \
         + obj.requirement_alpha_inf
@@ -139,4 +144,4 @@ def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: Ob
     within_budget = excess <= FUEL_TOLERANCE
     return Evaluation(loss, J, jnp.mean(metrics.ise), jnp.mean(metrics.fuel), jnp.mean(metrics.tv_total), soft,
                       hard, (hard > 0) & ~crossed & within_budget,
-                      jnp.stack([metrics.x2_sign_change_fraction, metrics.fuel_quadrature_gap], axis=-1), fuel_ratio)
+                      trust_metrics(metrics), fuel_ratio)

@@ -27,7 +27,7 @@ from elppc_jax import TWO_LINK, Gains, Scenario, SimConfig, paper_gains, simulat
 from elppc_jax.simulate import cast_tree
 
 from .checks import is_count, require
-from .objective import CostScale, Evaluation, ObjectiveConfig, evaluate
+from .objective import CostScale, Evaluation, ObjectiveConfig, evaluate, trust_metrics
 from .outputs import atomic_open
 from .parameters import ParameterSpec
 
@@ -195,8 +195,8 @@ def make_trust_probe(config: TuneConfig, base: Gains, probe: Optional[Scenario])
     sim, scen, base = config.sim, cast_tree(probe, jnp.float64), cast_tree(base, jnp.float64)
 
     def trust(theta):
-        m = simulate_batch(config.spec.unflatten(theta, base), scen, plant=TWO_LINK, config=sim, record=False)[1]
-        return jnp.stack([m.x2_sign_change_fraction, m.fuel_quadrature_gap], axis=-1)
+        return trust_metrics(simulate_batch(config.spec.unflatten(theta, base), scen, plant=TWO_LINK, config=sim,
+                                            record=False)[1])
 
     return jax.jit(trust)
 
@@ -217,8 +217,8 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
 
     ``progress`` receives one dict per iteration (the history row plus ``eta``). With ``checkpoint``, the state
     is saved atomically after every iteration and, if the file exists, the run resumes from it. With
-    ``trust_probe`` (a batch not in the objective), a candidate is also rejected if RK4 chatters on one of those
-    scenarios more than at ``base`` (see ``probe_reason``).
+    ``trust_probe`` (a batch not in the objective), a candidate is also rejected if RK4 is less trusted on one of
+    those scenarios than at ``base`` (see ``probe_reason``).
     """
     base = base if base is not None else paper_gains()
     scale = cost_scale(base, scenarios, config.sim)

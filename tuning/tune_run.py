@@ -35,12 +35,12 @@ class TuneRunConfig:
     paper's three cases plus ``n_train_random`` scenarios drawn with ``train_seed``; the held-out set is
     ``n_heldout`` scenarios drawn with ``heldout_seed`` (never seen by the optimiser). The held-out result is
     checked against Kvaerno5 at ``accurate_rtol``/``accurate_atol`` (``accurate_check``: every held-out scenario
-    on which RK4 chatters, up to ``n_accurate``, and a seeded sample of ``n_accurate_sample`` of the others); an
+    RK4 does not trust, up to ``n_accurate``, and a seeded sample of ``n_accurate_sample`` of the others); an
     estimated relative change of the set's mean ISE, mean fuel or hard margin above ``validation_tolerance``
     marks the result as not validated.
     ``n_trust_probe`` further scenarios from the training seed (indices after the training ones) are simulated,
-    metrics only, at every candidate step, and a step on which RK4 chatters on any of them more than at the start
-    is rejected: the trust rule then covers more of the distribution than the 12 training scenarios (measured:
+    metrics only, at every candidate step, and a step on which RK4 is less trusted on any of them than at the
+    start (either trust metric) is rejected: the trust rule then covers more of the distribution than the 12 training scenarios (measured:
     with the training set alone, learning rate 0.2 reached gains at which RK4 chattered at 1.75e-3 on one of 96
     such scenarios and at 3.7e-3 on one held-out scenario, and Kvaerno5 disagreed by 3 %: not validated). The
     tolerances 1e-6/1e-8 agree with 1e-8/1e-10 to 2e-8 in ISE and fuel on the chattering held-out scenarios of
