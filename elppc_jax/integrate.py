@@ -27,7 +27,7 @@ from .plant import Plant
 from .rk4 import rk4_step_inputs
 from .scenario import Scenario
 from .sim_config import SimConfig
-from .time_grid import OnsetGrid, is_faulted, node_time, onset_grid
+from .time_grid import OnsetGrid, is_faulted, node_time, onset_grid, simpson_weights
 
 
 class Trajectory(NamedTuple):
@@ -109,14 +109,14 @@ def _vector_field_per_joint(plant: Plant, law: ControllerLaw, x: LoopState, ex: 
     return split(closed_loop_rates(plant, join(x), join(ex), gains, join(scenario), law))
 
 
-def _continuous_step(rhs, gains: Gains, scenario: Scenario, carry, inputs: StepInputs):
+def _continuous_step(rhs, gains: Gains, scenario: Scenario, carry, step: tuple[StepInputs, Array]):
     """One RK4 step of the continuous-time loop with the vector field ``rhs`` (closed_loop_rates_per_joint,
-    bound; the state in per-joint form)."""
+    bound; the state in per-joint form); ``step``: its inputs and the Simpson weight of its first node."""
     x, m = carry
-    start, mid, end = inputs
+    (start, mid, end), node_weight = step
     x_new, s = rk4_step_inputs(rhs, x, end.t - start.t, start, mid, end, gains,
                                scenario)
-    m = observe_control(m, start.t, s.u, s.x2, scenario.faults.onset)
+    m = observe_control(m, start.t, s.u, s.x2, scenario.faults.onset, node_weight)
     return _accept(m, x, x_new, end, scenario), None
 
 
@@ -207,7 +207,10 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
             start = jax.tree.map(lambda leaf: leaf[0], inputs.start)
             x_vector = from_carry(x)
             sample = _snapshot(start.t, x_vector, signals_at(x_vector, start), m.alive)
-        carry, _ = lax.scan(step, carry, shape_units(inputs))
+        units = shape_units(inputs)
+        if not sampled:     # the fuel quadrature gap's node weights (a trust metric of the continuous loop)
+            units = (units, simpson_weights(steps, config.dt, grid, n_steps, x0.costs.dtype))
+        carry, _ = lax.scan(step, carry, units)
         return carry, sample
 
     body = jax.checkpoint(outer) if config.checkpoint else outer
@@ -216,7 +219,8 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
     ex_end = node_inputs(n_steps)
     s_end = signals_at(x, ex_end)
     if not sampled:
-        m = observe_control(m, ex_end.t, s_end.u, s_end.x2, scenario.faults.onset)
+        m = observe_control(m, ex_end.t, s_end.u, s_end.x2, scenario.faults.onset,
+                            simpson_weights(jnp.asarray(n_steps, jnp.int32), config.dt, grid, n_steps, x0.costs.dtype))
     metrics = finalize(m, x.costs, jnp.max(jnp.abs(s_end.p_e)), scenario.faults.onset, ex_end.t, n_steps)
     if sampled:     # u is held between samples: its jumps make a node quadrature meaningless there
         metrics = metrics._replace(fuel_quadrature_gap=jnp.zeros_like(metrics.fuel_quadrature_gap))

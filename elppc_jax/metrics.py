@@ -12,7 +12,7 @@ off an LSODA integration in fuel.
 from __future__ import annotations
 
 from functools import reduce
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import jax.numpy as jnp
 from jax import Array
@@ -72,10 +72,7 @@ class MetricsCarry(NamedTuple):
     sign_changes: Array
     last_exceed: tuple     # last time above 0.05, above 0.02, above 0.05 before t_f
     last_exceed_post: Array
-    pair_start: tuple      # (t, ||u||^2) at the first node of the current pair of steps (Simpson's rule)
-    pair_middle: tuple     # (t, ||u||^2) at its middle node, once ``pending``
-    pending: Array         # a middle node is held
-    fuel_nodes: Array      # Simpson's rule of ||u||^2 over the nodes (float64, like the cost integrals)
+    fuel_nodes: Array      # sum_k w_k ||u(t_k)||^2, w_k the nodes' Simpson weights (float64, like the costs)
 
 
 def node_margin(p_e: PerJoint, alpha: PerJoint) -> Array:
@@ -99,16 +96,17 @@ def init_carry(t0: Array, p_e0: PerJoint, alpha0: PerJoint, u0: PerJoint, x2_0: 
         peak_u=_max_abs(u0), tv=(zero, zero, zero), u_prev=_per_joint(u0), x2_prev=_per_joint(x2_0),
         flipped_prev=tuple(jnp.zeros(jnp.shape(x), bool) for x in _per_joint(x2_0)),
         sign_changes=zero, last_exceed=tuple(jnp.where(e, t0, zero) for e in exceed),
-        last_exceed_post=jnp.where(t0 >= onset, t0, -inf),
-        pair_start=(jnp.asarray(t0, wide), jnp.zeros((), wide)),
-        pair_middle=(jnp.asarray(t0, wide), jnp.zeros((), wide)),
-        pending=jnp.array(False), fuel_nodes=jnp.zeros((), wide))
+        last_exceed_post=jnp.where(t0 >= onset, t0, -inf), fuel_nodes=jnp.zeros((), wide))
 
 
-def observe_control(m: MetricsCarry, t: Array, u: PerJoint, x2: PerJoint, onset: Array) -> MetricsCarry:
+def observe_control(m: MetricsCarry, t: Array, u: PerJoint, x2: PerJoint, onset: Array,
+                    node_weight: Optional[Array] = None) -> MetricsCarry:
     """Fold the commanded torque and x2 at node t into the carry (only while the run is alive). At t = 0 there is
     no previous node: no total variation is added, whatever the carry's u_prev (``init_carry`` may start it at
-    zero, with x2_prev = 0, which flags no sign change)."""
+    zero, with x2_prev = 0, which flags no sign change). ``node_weight``: the node's Simpson weight
+    (``time_grid.simpson_weights``) for the fuel quadrature gap; None (adaptive and sampled-data paths, where the
+    gap is not defined) adds nothing. After the run has ended the state is frozen and the gap is inf anyway, so
+    the quadrature is not masked."""
     u, x2 = _per_joint(u), _per_joint(x2)
     du = jnp.where(t > 0, sum(jnp.abs(a - b) for a, b in zip(u, m.u_prev)), 0.0)
     window = ((t > onset) & (t <= onset + 1), t > onset + 1, jnp.array(True))
@@ -116,16 +114,12 @@ def observe_control(m: MetricsCarry, t: Array, u: PerJoint, x2: PerJoint, onset:
     chatter = reduce(jnp.logical_or, [a & b for a, b in zip(flipped, m.flipped_prev)])
     alive = m.alive
     keep = lambda new, old: tuple(jnp.where(alive, a, b) for a, b in zip(new, old))  # noqa: E731
-    wide = m.fuel_nodes.dtype
-    node = (jnp.asarray(t, wide), sum(a.astype(wide) ** 2 for a in u))
-    first = t <= 0                      # t = 0 starts the first pair
-    closing = alive & m.pending & ~first
-    pair = simpson(m.pair_start, m.pair_middle, node)
+    fuel_nodes = m.fuel_nodes
+    if node_weight is not None:
+        wide = fuel_nodes.dtype
+        fuel_nodes = fuel_nodes + node_weight.astype(wide) * sum(a.astype(wide) ** 2 for a in u)
     return m._replace(
-        fuel_nodes=jnp.where(closing, m.fuel_nodes + pair, m.fuel_nodes),
-        pair_start=tuple(jnp.where(first | closing, a, b) for a, b in zip(node, m.pair_start)),
-        pair_middle=tuple(jnp.where(alive & ~first & ~m.pending, a, b) for a, b in zip(node, m.pair_middle)),
-        pending=jnp.where(alive & ~first, ~m.pending, m.pending & ~first),
+        fuel_nodes=fuel_nodes,
         peak_u=jnp.where(alive, jnp.maximum(m.peak_u, _max_abs(u)), m.peak_u),
         tv=tuple(jnp.where(alive & w, tv + du, tv) for w, tv in zip(window, m.tv)),
         u_prev=keep(u, m.u_prev), x2_prev=keep(x2, m.x2_prev), flipped_prev=keep(flipped, m.flipped_prev),
@@ -167,22 +161,8 @@ def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, t_
         settling_pre_fault_005=jnp.where(onset >= t_end, settling_005, pre_fault),
         recovery_time_005=jnp.where(settled[0], recovery, inf).astype(dtype),
         x2_sign_change_fraction=m.sign_changes / n_steps,
-        fuel_quadrature_gap=quadrature_gap(costs[2], nodes_integral(m), m.alive),
+        fuel_quadrature_gap=quadrature_gap(costs[2], m.fuel_nodes, m.alive),
         finite=m.finite, violated=~m.alive)
-
-
-def simpson(start: tuple, middle: tuple, end: tuple) -> Array:
-    """Simpson's rule over two steps of lengths h0, h1 (unequal at a moved fault-onset node)."""
-    (t0, f0), (t1, f1), (t2, f2) = start, middle, end
-    h0, h1 = t1 - t0, t2 - t1
-    h0s, h1s = jnp.where(h0 > 0, h0, 1.0), jnp.where(h1 > 0, h1, 1.0)
-    return (h0 + h1) / 6 * ((2 - h1 / h0s) * f0 + (h0 + h1) ** 2 / (h0s * h1s) * f1 + (2 - h0 / h1s) * f2)
-
-
-def nodes_integral(m: MetricsCarry) -> Array:
-    """Simpson's rule of ||u||^2 over the nodes, the last single step (odd count) by the trapezoid rule."""
-    (ta, fa), (tb, fb) = m.pair_start, m.pair_middle
-    return m.fuel_nodes + jnp.where(m.pending, 0.5 * (fa + fb) * (tb - ta), 0.0)
 
 
 def quadrature_gap(fuel: Array, fuel_nodes: Array, alive: Array) -> Array:

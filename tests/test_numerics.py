@@ -3,6 +3,7 @@ rtol 1e-10, restarted at the fault onset), and the numerical claims of the READM
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -62,13 +63,24 @@ def test_fuel_quadrature_gap_flags_what_the_chatter_metric_misses():
     assert float(fine.fuel_quadrature_gap[0]) > 1e-3
 
 
-def test_simpson_on_unequal_steps_is_exact_for_quadratics():
-    from elppc_jax.metrics import simpson
+@pytest.mark.parametrize("n_steps", [10, 9])
+def test_simpson_weights_on_a_moved_onset_grid_are_exact_for_quadratics(n_steps):
+    """The node weights of the fuel quadrature gap: Simpson pairs with unequal steps beside the moved onset node
+    integrate quadratics exactly; an odd last step by the trapezoid rule leaves exactly its own error -c h^3 / 6."""
+    from elppc_jax.time_grid import node_time, onset_grid, simpson_weights
 
+    dt, onset = 0.1, 0.537                   # node 5 moves to 0.537: steps of 0.137 and 0.063 beside it
+    grid = onset_grid(jnp.float64(onset), dt, n_steps)
+    k = jnp.arange(n_steps + 1)
+    t = np.asarray(node_time(k, dt, grid, jnp.float64))
+    assert abs(t[5] - onset) < 1e-15
+    w = np.asarray(simpson_weights(k, dt, grid, n_steps, jnp.float64))
     f = lambda t: 3 * t ** 2 - 2 * t + 1  # noqa: E731
-    t0, t1, t2 = 0.3, 0.5, 0.57             # h0 != h1, as at a moved fault-onset node
-    exact = (t2 ** 3 - t2 ** 2 + t2) - (t0 ** 3 - t0 ** 2 + t0)
-    np.testing.assert_allclose(float(simpson((t0, f(t0)), (t1, f(t1)), (t2, f(t2)))), exact, rtol=1e-14)
+    F = lambda t: t ** 3 - t ** 2 + t  # noqa: E731
+    T = n_steps * dt
+    trapezoid_error = -3 * dt ** 3 / 6 if n_steps % 2 else 0.0
+    np.testing.assert_allclose(w.sum(), T, rtol=1e-14)
+    np.testing.assert_allclose(np.sum(w * f(t)), F(T) - F(0) - trapezoid_error, rtol=1e-13)
 
 
 def test_dt_1e3_is_silently_wrong_on_tracking(references):
