@@ -6,10 +6,12 @@ Both minimise the same loss (tuning.objective: relative ISE/fuel/TV cost + requi
 training set from the paper's gains, in the same log-parameters and bounds, under the same acceptance rule
 (feasible, RK4 no less trusted than at the start; CMA-ES sees a penalty of 1e3 otherwise). Two budgets:
 - simulated scenario-steps: one loss evaluation simulates B scenarios x N steps; one gradient evaluation is
-  charged at its measured cost in forward simulations (value-and-gradient time / forward time, measured here);
+  charged at its measured cost in forward simulations (value-and-gradient time / forward time, measured here),
+  each line-search candidate at one loss;
 - wall-clock seconds after compilation, with each optimiser batched as well as it can be: the gradient tuner
   one value-and-gradient program per iteration, CMA-ES one program per generation (the whole population x the
   training set in one vmapped simulation). CMA-ES gets the gradient run's loop time.
+The gradient tuner runs twice: with its default line search and without it (a step halved on each rejection).
 Prints the best training loss each reaches, the held-out ISE and fuel of each result, and the budget each needs
 to reach the other's loss. Both run with the batch split over 2 host devices (as the CLI does).
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 from setup_devices import parse_and_configure  # bench/ is sys.path[0] when run as a script
 
@@ -87,18 +90,27 @@ def main() -> None:
           f"{steps_per_eval:.3g} scenario-steps ({t_fwd:.3f} s); one gradient = {grad_cost:.1f} losses "
           f"({t_grad:.3f} s, measured)", flush=True)
 
-    result = tune(config, train, base)
-    evaluations = 1 + sum(1 + row["rejected"] for row in result.history)
     start_loss = float(loss_fn(jnp.asarray(theta0))[0])
-    spent, seconds = grad_cost * steps_per_eval, 0.0        # the initial evaluation
-    grad_curve, grad_clock = [(spent, start_loss)], [(0.0, start_loss)]
-    for row in result.history:
-        spent += grad_cost * steps_per_eval * (1 + row["rejected"])
-        seconds += row["seconds"]
-        grad_curve.append((spent, row["loss"]))
-        grad_clock.append((seconds, row["loss"]))
-    budget, wall_budget = spent, seconds
+
+    def gradient_run(cfg):
+        """tune() with ``cfg``; its curves of (scenario-steps, loss) and (loop seconds, loss)."""
+        res = tune(cfg, train, base)
+        spent, seconds = grad_cost * steps_per_eval, 0.0        # the initial evaluation
+        curve, clock_curve = [(spent, start_loss)], [(0.0, start_loss)]
+        for row in res.history:
+            spent += steps_per_eval * (grad_cost * row["gradients"] + row["losses"])   # line-search losses: 1 each
+            seconds += row["seconds"]
+            curve.append((spent, row["loss"]))
+            clock_curve.append((seconds, row["loss"]))
+        return res, curve, clock_curve
+
+    # without the line search first: its compile is not charged to the default run either way (per-row seconds)
+    halving, halving_curve, halving_clock = gradient_run(replace(config, line_search=()))
+    result, grad_curve, grad_clock = gradient_run(config)
+    budget, wall_budget = grad_curve[-1][0], grad_clock[-1][0]
+    evaluations = sum(row["gradients"] for row in result.history)
     grad_best = min(loss for _, loss in grad_curve)
+    halving_best = min(loss for _, loss in halving_curve)
 
     sizes = config.spec.sizes(base)
     lo = np.log([config.spec.bounds[n][0] for n, s in zip(config.spec.free, sizes) for _ in range(s)])
@@ -130,10 +142,11 @@ def main() -> None:
 
     cma_steps_best, cma_clock_best = best_within(cma_curve, budget), best_within(cma_clock, wall_budget)
     rows = {}
-    for name, gains in (("paper", base), ("gradient", result.gains),
+    for name, gains in (("paper", base), ("gradient", result.gains), ("halving", halving.gains),
                         ("cma-es", jax.tree.map(np.asarray, config.spec.unflatten(jnp.asarray(best_theta), base64)))):
         rows[name] = set_summary(gains, heldout, run)
-    print(f"\nbudgets: {budget:.3g} scenario-steps ({evaluations} gradient evaluations) and {wall_budget:.0f} s "
+    print(f"\nbudgets: {budget:.3g} scenario-steps ({evaluations} gradient evaluations + "
+          f"{sum(row['losses'] for row in result.history)} line-search losses) and {wall_budget:.0f} s "
           f"(the gradient run's loop); CMA-ES ran {len(cma_curve)} losses, {clock:.0f} s")
     print("\n| optimiser | best training loss (steps budget) | (wall-clock budget) | held-out ISE | held-out fuel | "
           "held-out violations | scenario-steps to reach the other's best | seconds to reach it |")
@@ -142,7 +155,10 @@ def main() -> None:
     print(f"| paper's gains | {start_loss:.4f} | {start_loss:.4f} | {paper['ise']:.4g} | {paper['fuel']:.4g} | "
           f"{paper['violations']} | - | - |")
     for name, label, steps_best, clock_best, curve, clk, other in (
-            ("gradient", "gradient (clip + Adam)", grad_best, grad_best, grad_curve, grad_clock,
+            ("gradient", "gradient (clip + Adam + line search, default)", grad_best, grad_best, grad_curve,
+             grad_clock, min(cma_steps_best, cma_clock_best)),
+            ("halving", f"gradient without line search ({halving_curve[-1][0]:.3g} steps, "
+             f"{halving_clock[-1][0]:.0f} s)", halving_best, halving_best, halving_curve, halving_clock,
              min(cma_steps_best, cma_clock_best)),
             ("cma-es", f"CMA-ES (`cma`, popsize {args.popsize})", cma_steps_best, cma_clock_best, cma_curve,
              cma_clock, grad_best)):

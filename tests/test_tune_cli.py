@@ -61,12 +61,18 @@ def test_tune_refuses_to_overwrite_and_bad_resume(tmp_path, capsys):
     ({"heldout_seed": 0, "train_seed": 0}, r"heldout_seed"),
     ({"train": {"onset": [15.0, 5.0]}}, r"tune.train.onset"),
     ({"learning_rate": 0.0}, r"learning_rate"),
+    ({"line_search": [1.0, 8.0]}, r"tune.line_search.*\(0, 4\]"),
     ({"time_model": "sampled", "controller_period": 7e-4}, r"controller_period"),
     ({"time_model": "discrete"}, r"time_model"),
 ])
 def test_tune_config_errors(table, pattern):
     with pytest.raises(ValueError, match=pattern):
         tune_run_from_table(table)
+
+
+def test_line_search_from_toml():
+    assert tune_run_from_table({"line_search": []}).tune.line_search == ()
+    assert tune_run_from_table({"line_search": [1, 0.5]}).tune.line_search == (1.0, 0.5)
 
 
 def test_accurate_check_estimates_the_set_change():

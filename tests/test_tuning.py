@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import elppc_jax as ej
-from tuning.objective import ObjectiveConfig, evaluate
+from tuning.objective import ObjectiveConfig, evaluate, requirement_margins
 from tuning.parameters import ParameterSpec
 from tuning.tune import (TuneConfig, ascent_reason, chaos_reason, cost_scale, make_value_and_grad, probe_reason,
                          tune)
@@ -80,13 +80,39 @@ def test_short_run_lowers_the_loss_and_stays_feasible():
     assert fuel(result.gains) <= fuel(ej.paper_gains()) * (1 + 1e-9)
 
 
-def test_bad_steps_are_rejected():
-    """A learning rate of 3 in log space (gains x 20 per step) lands infeasible or untrusted: those candidates are
-    rejected and retried with smaller steps, and every accepted iterate is feasible and trusted."""
-    config = TuneConfig(sim=ej.SimConfig(horizon=2.0), iterations=3, learning_rate=3.0, clip_norm=100.0)
+@pytest.mark.parametrize("line_search", [(), (2.0, 1.0, 0.5, 0.25, 0.125, 0.0625)])
+def test_bad_steps_are_rejected(line_search):
+    """A learning rate of 3 in log space (gains x 20 per step) lands infeasible or untrusted: without a line
+    search those candidates are rejected and retried with smaller steps; the line search instead picks a step
+    shorter than the optimiser's. Every accepted iterate is feasible and trusted."""
+    config = TuneConfig(sim=ej.SimConfig(horizon=2.0), iterations=3, learning_rate=3.0, clip_norm=100.0,
+                        line_search=line_search)
     result = tune(config, _scenarios())
-    assert sum(row["rejected"] for row in result.history) > 0
+    if line_search:
+        assert all(row["step_scale"] < 1 for row in result.history)
+    else:
+        assert sum(row["rejected"] for row in result.history) > 0
     assert all(row["feasible"] and row["trust"] == 0 for row in result.history if row["rejected"] <= 5)
+
+
+def test_line_search_takes_the_lowest_acceptable_loss():
+    """Of the candidates of one line search, the acceptable ones (finite, feasible, trusted, not above the best
+    loss by more than the tolerance) are tried lowest loss first."""
+    from tuning.objective import Evaluation
+    from tuning.tune import line_search_order, line_search_reason
+
+    loss = np.array([0.5, 0.9, 1.2, 0.8, 0.95])
+    feasible = np.array([False, True, True, True, True])
+    trust = np.zeros((5, 3, 2))
+    trust[3, 1, 0] = 1e-2                          # RK4 chatters on a training scenario there
+    one = np.ones(5)
+    evs = Evaluation(loss, one, one, one, one, one, np.where(feasible, 0.1, -0.1), feasible, trust, one)
+    config = TuneConfig()
+    assert line_search_order(evs, np.zeros((3, 2)), config, best_loss=1.0) == [1, 4]   # 1.2: 20 % above best
+    assert "infeasible" in line_search_reason(Evaluation(*[np.asarray(x)[:1] for x in evs]), np.zeros((3, 2)),
+                                              config, 1.0)
+    with pytest.raises(ValueError, match="tune.line_search"):
+        TuneConfig(line_search=(1.0, 1.0))
 
 
 def test_acceptance_rules():
@@ -100,6 +126,10 @@ def test_acceptance_rules():
     assert "2 of 3" in probe_reason(np.array([[0.0, 1e-7], [3e-4, 1e-7], [1e-3, 1e-7]]), start, tol)
     assert "1 of 3" in probe_reason(np.array([[0.0, 5e-3], [0.0, 1e-7], [5e-4, 1e-7]]), start, tol)
     assert not probe_reason(np.array([[0.0, 5e-5], [1e-4, 1e-7], [6e-4, 1e-7]]), start, tol)
+    # the requirement on the probe set: lost where the initial gains met it -> rejected; never met -> ignored
+    met0 = np.array([True, True, False])
+    assert "requirement violated on 1 of 3" in probe_reason(start, start, tol, np.array([True, False, False]), met0)
+    assert not probe_reason(start, start, tol, np.array([True, True, False]), met0)
 
 
 @pytest.mark.slow
@@ -111,13 +141,19 @@ def test_trust_probe_holds_for_the_result():
 
     sim = ej.SimConfig(horizon=1.0)
     probe = sample_scenarios(ScenarioDistribution(), 5, range(4), ej.paper_gains())
-    config = TuneConfig(sim=sim, iterations=3, learning_rate=3.0, clip_norm=100.0)
+    config = TuneConfig(sim=sim, iterations=3, learning_rate=3.0, clip_norm=100.0, line_search=())
     result = tune(config, _scenarios(), trust_probe=probe)
-    def trust(gains):
-        m = ej.simulate(gains, probe, sim, record=False).metrics
-        return np.stack([np.asarray(m.x2_sign_change_fraction), np.asarray(m.fuel_quadrature_gap)], axis=-1)
 
-    assert np.all(trust(result.gains) <= trust(ej.paper_gains()) + config.trust_tolerances)
+    def trust_and_requirement(gains):
+        r = ej.simulate(gains, probe, sim, record=True)
+        m = r.metrics
+        margin = np.min(np.asarray(requirement_margins(r.trajectory, config.objective)), axis=(1, 2))
+        met = (margin > 0) & ~np.asarray(m.violated)
+        return np.stack([np.asarray(m.x2_sign_change_fraction), np.asarray(m.fuel_quadrature_gap)], axis=-1), met
+
+    (trust, met), (trust0, met0) = trust_and_requirement(result.gains), trust_and_requirement(ej.paper_gains())
+    assert np.all(trust <= trust0 + config.trust_tolerances)
+    assert np.all(met | ~met0)
     assert sum(row["rejected"] for row in result.history) > 0
 
 

@@ -41,11 +41,15 @@ FUEL_TOLERANCE = 1e-9   # the start re-simulated by another program may differ f
 @dataclass(frozen=True)
 class ObjectiveConfig:
     """Weights, aggregate and the requirement envelope. Defaults: the paper's envelope alpha0 = 4,
-    alpha_inf = 0.1, gamma = 0.3 with margin m = 0.05; ISE, fuel and TV weighted 1, 1, 0.2 relative to the paper's
-    gains: a tuned gain that halves ISE but doubles fuel does not pay."""
+    alpha_inf = 0.1, gamma = 0.3 with margin m = 0.05; ISE, fuel and TV weighted 1, 0.3, 0.2 relative to the
+    paper's gains. The fuel budget (``fuel_cap``, a hard constraint on every accepted iterate) is what keeps the
+    torque at most the paper gains'; within it the fuel weight only ranks points, and at 1 (the earlier default,
+    chosen before the budget existed) the tuner spent its steps on fuel it did not need to save (bench/tuning's
+    setting: held-out fuel -27 to -41 % at ISE -9 %). At 0.3, ISE is the main aim: default run -37.7 % ISE at
+    -1.3 % fuel (README, Tuning)."""
 
     w_ise: float = 1.0
-    w_fuel: float = 1.0
+    w_fuel: float = 0.3
     w_tv: float = 0.2
     aggregate: str = "mean"
     cvar_level: float = 0.8

@@ -2,11 +2,15 @@
 
 Adam (optax) on theta = log(gains), gradients clipped by global norm and the iterate projected onto the
 log-bounds; reverse-mode gradients over checkpointed blocks of steps by default (see ``resolve_mode``), forward
-mode (jacfwd) on request. A candidate step is accepted only if its
-loss is finite, it is feasible (hard margin > 0, the controller's barrier never crossed) and RK4 is trusted on
-every training scenario (chatter fraction 0, see elppc_jax.metrics); otherwise it is retried with half the step,
-so the tuner cannot exploit discretisation artefacts. A gradient that is not finite, or whose norm jumps by more
-than ``explode_factor`` over the running median, is reported as not trusted and only its clipped direction used.
+mode (jacfwd) on request. Each iteration line-searches along Adam's step: several step lengths are simulated in
+one vmapped forward program and the acceptable one with the lowest loss is taken (``_line_search``; without a
+line search the step is halved on each rejection). A candidate is acceptable only if its loss is finite and
+within ``ascent_tolerance`` of the best, it is feasible (hard margin > 0, the controller's barrier never
+crossed, fuel within the budget), RK4 is no less trusted than at the start on every training and trust-probe
+scenario, the requirement still holds on every probe scenario where it held at the start, and its own gradient
+is not chaotic; so the tuner cannot exploit discretisation artefacts. A current gradient that is not finite, or
+whose norm jumps by more than ``explode_factor`` over the running median, is reported as not trusted and only
+its clipped direction used.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from functools import partial
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, NamedTuple, Optional
@@ -27,13 +32,13 @@ from elppc_jax import TWO_LINK, Gains, Scenario, SimConfig, paper_gains, simulat
 from elppc_jax.simulate import cast_tree
 
 from .checks import is_count, require
-from .objective import CostScale, Evaluation, ObjectiveConfig, evaluate, trust_metrics
+from .objective import CostScale, Evaluation, ObjectiveConfig, evaluate, requirement_margins, trust_metrics
 from .outputs import atomic_open
 from .parameters import ParameterSpec
 
 GRADIENT_MODES = ("auto", "forward", "reverse")
 HISTORY_FIELDS = ("iteration", "loss", "cost", "ise", "fuel", "tv", "hard_margin", "soft_margin", "feasible",
-                  "trust", "gap", "grad_norm", "grad_trusted", "step_scale", "rejected", "reasons", "seconds")
+                  "trust", "gap", "grad_norm", "grad_trusted", "step_scale", "rejected", "reasons", "gradients", "losses", "seconds")
 
 
 @dataclass(frozen=True)
@@ -44,7 +49,7 @@ class TuneConfig:
     spec: ParameterSpec = field(default_factory=ParameterSpec)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
     iterations: int = 30
-    learning_rate: float = 0.2
+    learning_rate: float = 0.3
     clip_norm: float = 1.0
     tolerance: float = 1e-4
     patience: int = 3
@@ -55,6 +60,7 @@ class TuneConfig:
     gap_tolerance: float = 1e-3
     ascent_tolerance: float = 0.01
     chaos_factor: float = 100.0
+    line_search: tuple = (2.0, 1.0, 0.5, 0.25, 0.125, 0.0625)
 
     def __post_init__(self):
         if self.gradient_mode not in GRADIENT_MODES:
@@ -63,6 +69,10 @@ class TuneConfig:
         require(self, "tune", ("learning_rate", "clip_norm", "explode_factor", "chaos_factor"), lambda v: v > 0,
                 "> 0")
         require(self, "tune", ("trust_tolerance", "gap_tolerance", "ascent_tolerance"), lambda v: v >= 0, ">= 0")
+        object.__setattr__(self, "line_search", tuple(float(f) for f in self.line_search))
+        if any(not (0 < f <= 4) for f in self.line_search) or len(set(self.line_search)) != len(self.line_search):
+            raise ValueError(f"tune.line_search = {list(self.line_search)}: distinct step factors in (0, 4] "
+                             "(or empty: one candidate per value-and-gradient, halved on rejection)")
 
     @property
     def trust_tolerances(self) -> np.ndarray:
@@ -114,6 +124,38 @@ def make_value_and_grad(config: TuneConfig, base: Gains, scenarios: Scenario, sc
     return jax.jit(differentiate(loss, has_aux=True))
 
 
+def make_candidate_losses(config: TuneConfig, base: Gains, scenarios: Scenario, scale: CostScale):
+    """jit(thetas (K, n) -> Evaluation with a leading axis K): the loss and acceptance data of K candidate
+    iterates in one vmapped forward simulation (no gradient), for the line search along the optimiser's step."""
+    sim = replace(config.sim, checkpoint=False)
+    scen, base = cast_tree(scenarios, jnp.float64), cast_tree(base, jnp.float64)
+
+    def one(theta):
+        tr, m = simulate_batch(config.spec.unflatten(theta, base), scen, plant=TWO_LINK, config=sim, record=True)
+        return evaluate(tr, m, scale, config.objective)
+
+    return jax.jit(jax.vmap(one))
+
+
+def line_search_order(evs: Evaluation, trust0: np.ndarray, config: TuneConfig, best_loss: float) -> list[int]:
+    """Indices of the acceptable candidates of a line search (``rejection_reason`` and ``ascent_reason`` pass),
+    lowest loss first; ties keep the larger step (candidates are ordered by decreasing step)."""
+    ok = []
+    for j in range(int(np.shape(evs.loss)[0])):
+        ev = jax.tree.map(lambda x: np.asarray(x)[j], evs)
+        if not (rejection_reason(ev, trust0, config.trust_tolerances)
+                or ascent_reason(float(ev.loss), best_loss, config.ascent_tolerance)):
+            ok.append(j)
+    return sorted(ok, key=lambda j: float(np.asarray(evs.loss)[j]))
+
+
+def line_search_reason(evs: Evaluation, trust0: np.ndarray, config: TuneConfig, best_loss: float) -> str:
+    """Why no candidate of a line search was acceptable: the reasons of its smallest step."""
+    ev = jax.tree.map(lambda x: np.asarray(x)[-1], evs)
+    return (rejection_reason(ev, trust0, config.trust_tolerances)
+            or ascent_reason(float(ev.loss), best_loss, config.ascent_tolerance) or "no acceptable step")
+
+
 def _row(iteration: int, ev: Evaluation, grad_norm: float, trusted: bool, scale: float, rejected: int,
          seconds: float) -> dict:
     f = lambda x: float(np.asarray(x))  # noqa: E731
@@ -121,7 +163,7 @@ def _row(iteration: int, ev: Evaluation, grad_norm: float, trusted: bool, scale:
                 hard_margin=f(ev.hard_margin), soft_margin=f(ev.soft_margin), feasible=bool(ev.feasible),
                 trust=float(np.max(np.asarray(ev.trust)[:, 0])), gap=float(np.max(np.asarray(ev.trust)[:, 1])),
                 grad_norm=grad_norm, grad_trusted=trusted,
-                step_scale=scale, rejected=rejected, reasons="", seconds=seconds)
+                step_scale=scale, rejected=rejected, reasons="", gradients=0, losses=0, seconds=seconds)
 
 
 def worse_trust(trust: np.ndarray, trust0: np.ndarray, tolerance) -> np.ndarray:
@@ -189,25 +231,121 @@ def load_checkpoint(path: Path) -> dict:
 
 
 def make_trust_probe(config: TuneConfig, base: Gains, probe: Optional[Scenario]):
-    """jit(theta -> RK4's trust metrics (B, 2) per probe scenario), metrics only; None without a probe set."""
+    """jit(theta -> (RK4's trust metrics (B, 2), requirement met (B,))) per probe scenario; None without a probe
+    set. "Requirement met": the hard requirement margin on the output grid is > 0 and the controller's barrier
+    was never crossed (the same test as the training set's feasibility, per scenario)."""
     if probe is None:
         return None
     sim, scen, base = config.sim, cast_tree(probe, jnp.float64), cast_tree(base, jnp.float64)
 
     def trust(theta):
-        return trust_metrics(simulate_batch(config.spec.unflatten(theta, base), scen, plant=TWO_LINK, config=sim,
-                                            record=False)[1])
+        tr, m = simulate_batch(config.spec.unflatten(theta, base), scen, plant=TWO_LINK, config=sim, record=True)
+        margin = jnp.min(requirement_margins(tr, config.objective), axis=(1, 2))
+        return trust_metrics(m), (margin > 0) & ~m.violated & m.finite
 
     return jax.jit(trust)
 
 
-def probe_reason(trust: np.ndarray, trust0: np.ndarray, tolerance) -> str:
+def probe_reason(trust: np.ndarray, trust0: np.ndarray, tolerance, met: Optional[np.ndarray] = None,
+                 met0: Optional[np.ndarray] = None) -> str:
     """'' unless RK4 is less trusted on some trust-probe scenario than at the initial gains (+ ``tolerance``,
-    see ``worse_trust``)."""
+    see ``worse_trust``), or (given ``met``, ``met0``) the requirement envelope is violated on a probe scenario
+    on which the initial gains met it. Why the second rule: the training set is 12 scenarios; feasible on all of
+    them, default runs still left the requirement on 3 and 6 of the 200 held-out scenarios (learning rate 0.3,
+    and weight 0.3 on fuel) - the probe's 64 further scenarios of the same distribution guard the constraint
+    as they guard RK4's trust."""
     worse = worse_trust(trust, trust0, tolerance)
     if worse.size:
         return f"RK4 not trusted on {worse.size} of {len(trust)} trust-probe scenario(s)"
+    if met is not None:
+        lost = np.flatnonzero(np.asarray(met0) & ~np.asarray(met))
+        if lost.size:
+            return f"requirement violated on {lost.size} of {len(trust)} trust-probe scenario(s)"
     return ""
+
+
+def _accept_reason(config: TuneConfig, new_grad, new_ev: Evaluation, candidate: np.ndarray, state: dict,
+                   trust0: np.ndarray, median: float, probe_trust, probe_trust0) -> str:
+    """'' if a candidate whose value and gradient are known is accepted; else why not (cheapest check first)."""
+    reason = (rejection_reason(new_ev, trust0, config.trust_tolerances)
+              or ascent_reason(float(new_ev.loss), state["best_loss"], config.ascent_tolerance)
+              or chaos_reason(np.asarray(new_grad), median, config.chaos_factor))
+    if not reason and probe_trust is not None:
+        reason = _probe(probe_trust, candidate, probe_trust0, config)
+    return reason
+
+
+def _probe(probe_trust, candidate: np.ndarray, probe0: tuple, config: TuneConfig) -> str:
+    """``probe_reason`` of a candidate on the trust-probe set (``probe0``: the initial gains' result)."""
+    trust, met = jax.device_get(probe_trust(jnp.asarray(candidate)))
+    return probe_reason(trust, probe0[0], config.trust_tolerances, met, probe0[1])
+
+
+def _halving_search(config: TuneConfig, base: Gains, theta: np.ndarray, updates: np.ndarray, state: dict,
+                    value_and_grad, trust0, median, probe_trust, probe_trust0):
+    """Without a line search: the step at ``step_scale``, halved on each rejection (one value-and-gradient per
+    try). Returns (candidate, its gradient, its Evaluation, rejections, reasons, (value-and-gradients, forward
+    losses) spent)."""
+    rejected, reasons = 0, []
+    while True:
+        candidate = config.spec.project(theta + state["step_scale"] * updates, base)
+        new_grad, new_ev = value_and_grad(jnp.asarray(candidate))
+        reason = _accept_reason(config, new_grad, new_ev, candidate, state, trust0, median, probe_trust,
+                                probe_trust0)
+        if not reason:
+            break
+        reasons.append(reason)
+        rejected += 1
+        state["step_scale"] *= 0.5
+        if rejected > config.max_rejections:
+            break
+    if not rejected:
+        state["step_scale"] = min(1.0, state["step_scale"] * 1.5)
+    return candidate, new_grad, new_ev, rejected, reasons, (rejected + (rejected <= config.max_rejections), 0)
+
+
+def _line_search(candidate_losses, config: TuneConfig, base: Gains, theta: np.ndarray, updates: np.ndarray,
+                 state: dict, value_and_grad, trust0, median, probe_trust, probe_trust0):
+    """Line search along the optimiser's step: the steps ``step_scale * f`` for f in ``config.line_search`` are
+    simulated together in one vmapped forward program (a loss each, no gradient), and the acceptable one with
+    the lowest loss goes on to the trust probe, then to the value-and-gradient and the chaos rule (the next
+    acceptable one if it fails). Why: the loss is rough on scales far below the steps (the exact gradient is
+    the local slope, not the trend a step away), so the step length is chosen on the loss itself, at a fraction
+    of a gradient's cost (six losses in one program; see the README for the measured cost).
+    The next search is centred on the accepted step (capped at the optimiser's own step): centred on the
+    largest-but-one factor instead, the searches shrank the step 16x whenever the smallest won and "converged"
+    on steps of 1e-3 (bench/tuning's setting, loss 1.603). A rejection (no acceptable step, or the chosen one
+    rejected) costs one search; after one, the next search starts below the smallest step tried. Returns as
+    ``_halving_search``."""
+    rejected, reasons, gradients, losses = 0, [], 0, 0
+    while rejected <= config.max_rejections:
+        scales = [state["step_scale"] * f for f in config.line_search]
+        candidates = np.stack([config.spec.project(theta + sc * updates, base) for sc in scales])
+        evs = candidate_losses(jnp.asarray(candidates))
+        losses += len(scales)
+        order = line_search_order(evs, trust0, config, state["best_loss"])
+        if not order:
+            reasons.append(line_search_reason(evs, trust0, config, state["best_loss"]))
+        for j in order:
+            # the trust probe (a forward run, ~0.3 s) before the value-and-gradient (~3 s at the default size)
+            reason = "" if probe_trust is None else _probe(probe_trust, candidates[j], probe_trust0, config)
+            new_grad, new_ev = None, None
+            if not reason:
+                new_grad, new_ev = value_and_grad(jnp.asarray(candidates[j]))
+                gradients += 1
+                reason = _accept_reason(config, new_grad, new_ev, candidates[j], state, trust0, median, None, None)
+            if not reason:     # the next search centred (geometrically) on this step, at most the optimiser's step
+                middle = math.sqrt(max(config.line_search) * min(config.line_search))
+                state["step_scale"] = min(1.0, scales[j] / middle)
+                return candidates[j], new_grad, new_ev, rejected, reasons, (gradients, losses)
+            reasons.append(reason)
+            rejected += 1
+            if rejected > config.max_rejections:
+                return candidates[j], new_grad, new_ev, rejected, reasons, (gradients, losses)
+        if not order:
+            rejected += 1
+        state["step_scale"] = min(scales) / 2
+    return candidates[-1], None, None, rejected, reasons, (gradients, losses)
 
 
 def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
@@ -225,12 +363,14 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
     theta0 = config.spec.flatten(base)
     mode = resolve_mode(config, theta0.size)
     value_and_grad = make_value_and_grad(config, base, scenarios, scale, mode)
+    candidate_losses = make_candidate_losses(config, base, scenarios, scale) if config.line_search else None
     probe_trust = make_trust_probe(config, base, trust_probe)
-    probe_trust0 = None if probe_trust is None else np.asarray(probe_trust(jnp.asarray(theta0)))
+    probe_trust0 = None if probe_trust is None else jax.device_get(probe_trust(jnp.asarray(theta0)))
     # Cosine decay to 10 %: the near-sign terms of eq. (28) make the loss surface rough at small scales, so late
-    # iterations must take small steps or Adam keeps bouncing. Peak rate 0.2 (log space): on bench/tuning's
-    # setting (6 scenarios x 10 s, 30 iterations) 0.08 ended at loss 1.943 after 15 iterations, 0.2 at 1.626
-    # after 30 (1.708 after 15), 0.3 stalled at 1.700 (steps rejected) and 0.4 climbed back after iteration 5.
+    # iterations must take small steps or Adam keeps bouncing. Peak rate 0.3 (log space), with the line search:
+    # on bench/tuning's setting (6 scenarios x 10 s, 30 iterations) 0.2 reached loss 1.563, 0.3 1.543 and 0.4
+    # 1.593 (chaotic-gradient rejections); without the line search 0.08 ended at 1.943 after 15 iterations,
+    # 0.2 at 1.626 after 30, 0.3 stalled at 1.700 and 0.4 climbed back after iteration 5.
     schedule = optax.cosine_decay_schedule(config.learning_rate, max(1, config.iterations), alpha=0.1)
     optimiser = optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(schedule))
 
@@ -265,23 +405,10 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
             elif not trusted:
                 g = g / norm            # direction only; clip_by_global_norm bounds the step anyway
             updates, new_opt_state = optimiser.update(jnp.asarray(g), opt_state, jnp.asarray(theta))
-            rejected, reasons = 0, []
-            while True:
-                candidate = config.spec.project(theta + state["step_scale"] * np.asarray(updates), base)
-                new_grad, new_ev = value_and_grad(jnp.asarray(candidate))
-                reason = (rejection_reason(new_ev, trust0, config.trust_tolerances)
-                          or ascent_reason(float(new_ev.loss), state["best_loss"], config.ascent_tolerance)
-                          or chaos_reason(np.asarray(new_grad), median, config.chaos_factor))
-                if not reason and probe_trust is not None:
-                    reason = probe_reason(np.asarray(probe_trust(jnp.asarray(candidate))), probe_trust0,
-                                          config.trust_tolerances)
-                if not reason:
-                    break
-                reasons.append(reason)
-                rejected += 1
-                state["step_scale"] *= 0.5
-                if rejected > config.max_rejections:
-                    break
+            search = _halving_search if not config.line_search else partial(_line_search, candidate_losses)
+            found = search(config, base, theta, np.asarray(updates), state, value_and_grad, trust0, median,
+                           probe_trust, probe_trust0)
+            candidate, new_grad, new_ev, rejected, reasons, (n_gradients, n_losses) = found
             if rejected > config.max_rejections:
                 state["status"] = "stalled"
                 row = _row(state["iteration"] + 1, ev, norm, trusted, state["step_scale"], rejected,
@@ -290,12 +417,11 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
                 improvement = abs(float(ev.loss) - float(new_ev.loss)) / max(abs(float(ev.loss)), 1e-12)
                 state["stable"] = state["stable"] + 1 if improvement < config.tolerance else 0
                 theta, grad, ev, opt_state = candidate, new_grad, new_ev, new_opt_state
-                state["step_scale"] = min(1.0, state["step_scale"] * (1.5 if rejected == 0 else 1.0))
                 row = _row(state["iteration"] + 1, ev, norm, trusted, state["step_scale"], rejected,
                            time.perf_counter() - t0)
                 if state["stable"] >= config.patience:
                     state["status"] = "converged"
-            row["reasons"] = "; ".join(dict.fromkeys(reasons))
+            row.update(reasons="; ".join(dict.fromkeys(reasons)), gradients=n_gradients, losses=n_losses)
             if trusted:
                 state["grad_norms"] = (state["grad_norms"] + [norm])[-20:]
             state["iteration"] += 1

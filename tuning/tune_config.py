@@ -1,15 +1,16 @@
 """The ``[tune]`` table of a TOML config -> ``TuneRunConfig``. Unknown keys are errors naming the table.
 
     [tune]
-    iterations = 30            learning_rate = 0.2      gradient_mode = "auto"    # or "forward", "reverse"
+    iterations = 30            learning_rate = 0.3      gradient_mode = "auto"    # or "forward", "reverse"
     free = ["K1", "K2", "gamma", "sigma0"]
     n_train_random = 9         train_seed = 0           n_heldout = 200           heldout_seed = 1
     n_accurate = 64   n_accurate_sample = 8   validation_tolerance = 0.01   accurate_rtol = 1e-6   accurate_atol = 1e-8
     n_trust_probe = 64         trust_tolerance = 1e-4   gap_tolerance = 1e-3   ascent_tolerance = 0.01   chaos_factor = 100
+    line_search = [2.0, 1.0, 0.5, 0.25, 0.125, 0.0625]       # step factors tried at once; [] = halving
     horizon = 20.0             dt = 5e-4
     time_model = "sampled"     controller_period = 1e-3  # tune for a controller running every Ts (ZOH)
-    [tune.bounds]              K2 = [1.0, 1000.0]   ...
-    [tune.objective]           w_ise = 1.0  w_fuel = 1.0  w_tv = 0.2  aggregate = "mean"  margin = 0.05 ...
+    [tune.bounds]              K2 = [1.0, 1000.0]   gamma = [0.3, 3.0]   ...
+    [tune.objective]           w_ise = 1.0  w_fuel = 0.3  w_tv = 0.2  aggregate = "mean"  margin = 0.05 ...
     [tune.train]               the scenario distribution (tuning.sampling), for training and held-out sets
 """
 
@@ -30,7 +31,7 @@ from .tune_run import TuneRunConfig
 
 _TUNE_KEYS = ("iterations", "learning_rate", "clip_norm", "tolerance", "patience", "max_rejections",
               "gradient_mode", "explode_factor", "trust_tolerance", "gap_tolerance", "ascent_tolerance",
-              "chaos_factor")
+              "chaos_factor", "line_search")
 _RUN_KEYS = ("n_train_random", "train_seed", "n_heldout", "heldout_seed", "n_trust_probe", "n_accurate",
              "n_accurate_sample",
              "validation_tolerance",
