@@ -94,3 +94,12 @@ def test_accurate_check_estimates_the_set_change():
     np.testing.assert_allclose(check["change_ise"], slow["ise"] / fast["ise"] - 1, rtol=1e-6, atol=1e-15)
     np.testing.assert_allclose(check["change_fuel"], slow["fuel"] / fast["fuel"] - 1, rtol=1e-6, atol=1e-15)
     assert abs(check["change_ise"]) < 1e-5 and abs(check["change_fuel"]) < 1e-5 and check["validated"]
+
+
+def test_envelope_warning_when_gamma_may_go_below_the_requirement():
+    from tuning.tune_run import envelope_warning
+
+    assert envelope_warning(tune_run_from_table({}).tune) == ""
+    loose = envelope_warning(tune_run_from_table({"bounds": {"gamma": [0.1, 3.0]}}).tune)
+    assert "tune.bounds.gamma" in loose and "requirement_gamma = 0.3" in loose
+    assert envelope_warning(tune_run_from_table({"bounds": {"gamma": [0.1, 3.0]}, "free": ["K1", "K2"]}).tune) == ""

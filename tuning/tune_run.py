@@ -223,6 +223,21 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
     return "\n".join(lines) + "\n"
 
 
+def envelope_warning(tune: TuneConfig) -> str:
+    """A warning if gamma may be tuned below the requirement's rate (``tune.bounds.gamma``'s low end <
+    ``objective.requirement_gamma``) on a joint: the controller's own envelope may then be looser than the
+    requirement, which only the sampled scenarios check (measured: runs feasible on all 12 training and 64 probe
+    scenarios left the requirement on 3-6 of 200 held-out ones). '' otherwise."""
+    if "gamma" not in tune.spec.free:
+        return ""
+    low, rate = tune.spec.bounds["gamma"][0], tune.objective.requirement_gamma
+    if low < rate:
+        return (f"warning: tune.bounds.gamma allows {low:g} < objective.requirement_gamma = {rate:g}: the "
+                "controller's envelope may end up looser than the requirement, which then holds only where "
+                f"scenarios were sampled; set tune.bounds.gamma = [{rate:g}, ...] to keep it inside")
+    return ""
+
+
 def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> dict:
     """Tune, validate and write the run directory; an existing checkpoint in ``out_dir`` is resumed."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -232,6 +247,8 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
     probe = trust_probe_set(run, base, heldout)
     write_atomic(out_dir / "config.json", json.dumps(asdict(run), indent=2, default=str))
     ckpt = out_dir / "checkpoint.npz"
+    if envelope_warning(run.tune):
+        progress(envelope_warning(run.tune))
     if ckpt.exists():
         progress(f"resuming from {ckpt}")
     progress(f"tuning {', '.join(run.tune.spec.free)} on {train.p0.shape[0]} training scenarios "
