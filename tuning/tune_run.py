@@ -23,6 +23,7 @@ from .diagnostics import GAP_THRESHOLD
 from .objective import requirement_envelope, requirement_margins
 from .outputs import atomic_open, write_atomic
 from .sampling import ScenarioDistribution, overlapping_rows, sample_scenarios
+from .sweep import clopper_pearson_upper
 from .toml_dump import gains_toml
 from .tune import HISTORY_FIELDS, TuneConfig, TuneResult, tune
 
@@ -207,9 +208,10 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
                      f"{fmt(s['peak_u'])} | {fmt(s['hard_margin'])} | {s['violations']} | {s['chattering']} |")
     before, after = rows[("held-out", "initial")], rows[("held-out", "tuned")]
     lines += ["", f"On the held-out set the tuned gains change ISE by {100 * (after['ise'] / before['ise'] - 1):+.1f} % "
-              f"and fuel by {100 * (after['fuel'] / before['fuel'] - 1):+.1f} %, with {after['violations']} violations.",
+              f"and fuel by {100 * (after['fuel'] / before['fuel'] - 1):+.1f} %, with {after['violations']} violations "
+              f"({violation_bound(after['violations'], run.n_heldout)}).",
               "", "Accurate-integrator check (Kvaerno5) of the tuned gains on the held-out set: "
-              f"{check['checked']} scenarios on which RK4 is not trusted (of {check.get('chattering', 0)}: x2 "
+              f"{check['checked']} of the {check.get('chattering', 0)} scenarios on which RK4 is not trusted (x2 "
               f"chatters, or fuel quadrature gap > {GAP_THRESHOLD:g}) and a random "
               f"sample of {check['sampled']} of the others, standing for the rest. Estimated relative change of the "
               f"set's mean ISE {check['change_ise']:+.2e}, mean fuel {check['change_fuel']:+.2e}, hard margin "
@@ -221,6 +223,12 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
               "Figures: `history.png` (loss and margin per iteration), `worst_heldout.png` (errors of the worst "
               "held-out scenario before and after, against the requirement)."]
     return "\n".join(lines) + "\n"
+
+
+def violation_bound(k: int, n: int) -> str:
+    """The held-out violation count as a rate bound: with 0 of 200 the requirement can still fail on up to 1.5 %
+    of the distribution (exact one-sided 95 % Clopper-Pearson bound, as in the sweeps)."""
+    return f"violation rate <= {clopper_pearson_upper(k, n):.2g} at 95 % confidence"
 
 
 def envelope_warning(tune: TuneConfig) -> str:
@@ -288,7 +296,7 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
                    fuel_change=a["fuel"] / b["fuel"] - 1, violations=a["violations"], validated=check["validated"],
                    seconds=elapsed)
     progress(f"held-out: ISE {100 * summary['ise_change']:+.1f} %, fuel {100 * summary['fuel_change']:+.1f} %, "
-             f"{a['violations']} violations; accurate check: {'validated' if check['validated'] else 'NOT validated'}")
+             f"{a['violations']} violations ({violation_bound(a['violations'], run.n_heldout)}); accurate check: {'validated' if check['validated'] else 'NOT validated'}")
     if not check["validated"]:
         progress("warning: the accurate integrator disagrees with RK4 on the tuned gains beyond the tolerance; "
                  "the result may be a discretisation artefact (see report.md)")
