@@ -92,10 +92,10 @@ Progress = Callable[[dict], None]
 
 
 def resolve_mode(config: TuneConfig, n_params: int) -> str:
-    """"auto" is reverse mode over checkpointed blocks: measured (bench/gradient.py, batch 64, 20 s, one device)
-    at 6.1x the forward simulation against 31.6x for jacfwd with 7 tangents (before the per-joint fast path;
-    reverse is 9.3x now), and at the tuner's size (12 scenarios x 2 s) reverse 9.3x against jacfwd 10.3x.
-    Forward mode remains selectable."""
+    """"auto" is reverse mode over checkpointed blocks (and checkpointed RK4 stages inside them): measured
+    (bench/gradient.py, 20 s) at 6.2x the forward simulation on one device at batch 64 and 5.8x on two at the
+    tuner's 12 scenarios, against 15.5x for jacfwd with 7 tangents (batch 64, 5 s). Forward mode remains
+    selectable."""
     if config.gradient_mode != "auto":
         return config.gradient_mode
     return "reverse"
