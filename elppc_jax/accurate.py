@@ -59,9 +59,8 @@ def integrate_adaptive(plant: Plant, config: SimConfig, gains: Gains, scenario: 
 
     m, alive = lax.scan(observe, m0, jnp.arange(1, config.n_samples))
     metrics = finalize(m, jax.tree.map(lambda leaf: leaf[-1], sol.ys).costs,
-                       jnp.max(jnp.abs(sig.p_e[-1])), onset, ts[-1], config.n_steps)
-    metrics = metrics._replace(x2_sign_change_fraction=jnp.zeros_like(metrics.x2_sign_change_fraction),
-                               fuel_quadrature_gap=jnp.zeros_like(metrics.fuel_quadrature_gap))
+                       jnp.max(jnp.abs(sig.p_e[-1])), onset, ts[-1], config.n_steps, node_quadrature=False)
+    metrics = metrics._replace(x2_sign_change_fraction=jnp.zeros_like(metrics.x2_sign_change_fraction))
     trajectory = None
     if record:
         alive = jnp.concatenate([jnp.ones((1,), bool), alive])

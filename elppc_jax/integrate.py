@@ -231,9 +231,8 @@ def integrate_fixed_step(plant: Plant, config: SimConfig, gains: Gains, scenario
     if not sampled:
         m = observe_control(m, ex_end.t, s_end.u, s_end.x2, scenario.faults.onset,
                             simpson_weights(jnp.asarray(n_steps, jnp.int32), config.dt, grid, n_steps, x0.costs.dtype))
-    metrics = finalize(m, x.costs, jnp.max(jnp.abs(s_end.p_e)), scenario.faults.onset, ex_end.t, n_steps)
-    if sampled:     # u is held between samples: its jumps make a node quadrature meaningless there
-        metrics = metrics._replace(fuel_quadrature_gap=jnp.zeros_like(metrics.fuel_quadrature_gap))
+    metrics = finalize(m, x.costs, jnp.max(jnp.abs(s_end.p_e)), scenario.faults.onset, ex_end.t, n_steps,
+                       node_quadrature=not sampled)
     trajectory = None
     if record:
         last = _snapshot(ex_end.t, x, s_end, m.alive)

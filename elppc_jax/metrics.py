@@ -143,8 +143,11 @@ def observe_state(m: MetricsCarry, t: Array, p_e: PerJoint, alpha: PerJoint, sta
         last_exceed_post=jnp.where(alive & (t >= onset) & (err > SETTLING_TOLERANCES[0]), t, m.last_exceed_post))
 
 
-def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, t_end: Array, n_steps: int) -> Metrics:
-    """Metrics from the carry at T. A run that ended early, or whose error at T is above a tolerance, never settled."""
+def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, t_end: Array, n_steps: int,
+             node_quadrature: bool = True) -> Metrics:
+    """Metrics from the carry at T. A run that ended early, or whose error at T is above a tolerance, never settled.
+    ``node_quadrature``: the carry holds the step nodes' Simpson sum (continuous-time RK4); without it (adaptive
+    path, sampled-data mode, where u is held between samples) the fuel quadrature gap is not defined: 0."""
     dtype = m.margin.dtype
     inf = jnp.asarray(jnp.inf, dtype)
     settled = [m.alive & (final_error <= tol) for tol in SETTLING_TOLERANCES]
@@ -161,7 +164,8 @@ def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, t_
         settling_pre_fault_005=jnp.where(onset >= t_end, settling_005, pre_fault),
         recovery_time_005=jnp.where(settled[0], recovery, inf).astype(dtype),
         x2_sign_change_fraction=m.sign_changes / n_steps,
-        fuel_quadrature_gap=quadrature_gap(costs[2], m.fuel_nodes, m.alive),
+        fuel_quadrature_gap=(quadrature_gap(costs[2], m.fuel_nodes, m.alive) if node_quadrature
+                             else jnp.zeros_like(costs[2])),
         finite=m.finite, violated=~m.alive)
 
 

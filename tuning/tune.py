@@ -137,23 +137,25 @@ def make_candidate_losses(config: TuneConfig, base: Gains, scenarios: Scenario, 
     return jax.jit(jax.vmap(one))
 
 
+def loss_reason(ev: Evaluation, trust0: np.ndarray, config: TuneConfig, best_loss: float) -> str:
+    """The checks that need only the candidate's Evaluation: ``rejection_reason``, then ``ascent_reason``."""
+    return (rejection_reason(ev, trust0, config.trust_tolerances)
+            or ascent_reason(float(ev.loss), best_loss, config.ascent_tolerance))
+
+
 def line_search_order(evs: Evaluation, trust0: np.ndarray, config: TuneConfig, best_loss: float) -> list[int]:
-    """Indices of the acceptable candidates of a line search (``rejection_reason`` and ``ascent_reason`` pass),
-    lowest loss first; ties keep the larger step (candidates are ordered by decreasing step)."""
-    ok = []
-    for j in range(int(np.shape(evs.loss)[0])):
-        ev = jax.tree.map(lambda x: np.asarray(x)[j], evs)
-        if not (rejection_reason(ev, trust0, config.trust_tolerances)
-                or ascent_reason(float(ev.loss), best_loss, config.ascent_tolerance)):
-            ok.append(j)
-    return sorted(ok, key=lambda j: float(np.asarray(evs.loss)[j]))
+    """Indices of the acceptable candidates of a line search (``loss_reason`` passes), lowest loss first; ties
+    keep the larger step (candidates are ordered by decreasing step)."""
+    evs = jax.device_get(evs)
+    ok = [j for j in range(len(evs.loss))
+          if not loss_reason(jax.tree.map(lambda x: x[j], evs), trust0, config, best_loss)]
+    return sorted(ok, key=lambda j: float(evs.loss[j]))
 
 
 def line_search_reason(evs: Evaluation, trust0: np.ndarray, config: TuneConfig, best_loss: float) -> str:
     """Why no candidate of a line search was acceptable: the reasons of its smallest step."""
     ev = jax.tree.map(lambda x: np.asarray(x)[-1], evs)
-    return (rejection_reason(ev, trust0, config.trust_tolerances)
-            or ascent_reason(float(ev.loss), best_loss, config.ascent_tolerance) or "no acceptable step")
+    return loss_reason(ev, trust0, config, best_loss) or "no acceptable step"
 
 
 def _row(iteration: int, ev: Evaluation, grad_norm: float, trusted: bool, scale: float, rejected: int,
@@ -267,8 +269,7 @@ def probe_reason(trust: np.ndarray, trust0: np.ndarray, tolerance, met: Optional
 def _accept_reason(config: TuneConfig, new_grad, new_ev: Evaluation, candidate: np.ndarray, state: dict,
                    trust0: np.ndarray, median: float, probe_trust, probe_trust0) -> str:
     """'' if a candidate whose value and gradient are known is accepted; else why not (cheapest check first)."""
-    reason = (rejection_reason(new_ev, trust0, config.trust_tolerances)
-              or ascent_reason(float(new_ev.loss), state["best_loss"], config.ascent_tolerance)
+    reason = (loss_reason(new_ev, trust0, config, state["best_loss"])
               or chaos_reason(np.asarray(new_grad), median, config.chaos_factor))
     if not reason and probe_trust is not None:
         reason = _probe(probe_trust, candidate, probe_trust0, config)
@@ -318,6 +319,7 @@ def _line_search(candidate_losses, config: TuneConfig, base: Gains, theta: np.nd
     rejected) costs one search; after one, the next search starts below the smallest step tried. Returns as
     ``_halving_search``."""
     rejected, reasons, gradients, losses = 0, [], 0, 0
+    middle = math.sqrt(max(config.line_search) * min(config.line_search))
     while rejected <= config.max_rejections:
         scales = [state["step_scale"] * f for f in config.line_search]
         candidates = np.stack([config.spec.project(theta + sc * updates, base) for sc in scales])
@@ -335,7 +337,6 @@ def _line_search(candidate_losses, config: TuneConfig, base: Gains, theta: np.nd
                 gradients += 1
                 reason = _accept_reason(config, new_grad, new_ev, candidates[j], state, trust0, median, None, None)
             if not reason:     # the next search centred (geometrically) on this step, at most the optimiser's step
-                middle = math.sqrt(max(config.line_search) * min(config.line_search))
                 state["step_scale"] = min(1.0, scales[j] / middle)
                 return candidates[j], new_grad, new_ev, rejected, reasons, (gradients, losses)
             reasons.append(reason)

@@ -160,13 +160,13 @@ def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunCon
     trust = after["per_trust"]
     suspect = (trust > 0) | (after["per_gap"] > GAP_THRESHOLD)
     order = np.lexsort((-after["per_gap"], -trust))       # most chattering first, then the largest gaps
-    chattering = order[suspect[order]][:run.n_accurate]
-    rest = np.setdiff1d(np.arange(trust.size), chattering)
+    checked = order[suspect[order]][:run.n_accurate]
+    rest = np.setdiff1d(np.arange(trust.size), checked)
     rng = np.random.default_rng(run.heldout_seed)
     sample = np.sort(rng.choice(rest, min(run.n_accurate_sample, rest.size), replace=False)) if rest.size else rest
-    chosen = np.concatenate([chattering, sample]).astype(int)
+    chosen = np.concatenate([checked, sample]).astype(int)
     accurate = set_summary(gains, jax.tree.map(lambda x: np.asarray(x)[chosen], heldout), run, integrator="kvaerno5")
-    weight = np.concatenate([np.ones(chattering.size), np.full(sample.size, rest.size / max(sample.size, 1))])
+    weight = np.concatenate([np.ones(checked.size), np.full(sample.size, rest.size / max(sample.size, 1))])
 
     def set_change(key: str) -> float:
         diff = accurate["per_" + key] - after["per_" + key][chosen]
@@ -181,7 +181,7 @@ def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunCon
     per_scenario = np.abs(fast_cost - slow_cost) / np.maximum(np.abs(slow_cost), 1e-12)
     change_ise, change_fuel = set_change("ise"), set_change("fuel")
     tol = run.validation_tolerance
-    return dict(checked=int(chattering.size), sampled=int(sample.size), chattering=int(np.sum(suspect)),
+    return dict(checked=int(checked.size), sampled=int(sample.size), untrusted=int(np.sum(suspect)),
                 indices=chosen.tolist(), change_ise=change_ise, change_fuel=change_fuel, change_margin=change_margin,
                 max_change_scenario=float(per_scenario.max()), worst_scenario=int(chosen[np.argmax(per_scenario)]),
                 validated=bool(abs(change_ise) <= tol and abs(change_fuel) <= tol and change_margin <= tol))
@@ -211,7 +211,7 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
               f"and fuel by {100 * (after['fuel'] / before['fuel'] - 1):+.1f} %, with {after['violations']} violations "
               f"({violation_bound(after['violations'], run.n_heldout)}).",
               "", "Accurate-integrator check (Kvaerno5) of the tuned gains on the held-out set: "
-              f"{check['checked']} of the {check.get('chattering', 0)} scenarios on which RK4 is not trusted (x2 "
+              f"{check['checked']} of the {check.get('untrusted', 0)} scenarios on which RK4 is not trusted (x2 "
               f"chatters, or fuel quadrature gap > {GAP_THRESHOLD:g}) and a random "
               f"sample of {check['sampled']} of the others, standing for the rest. Estimated relative change of the "
               f"set's mean ISE {check['change_ise']:+.2e}, mean fuel {check['change_fuel']:+.2e}, hard margin "
@@ -255,8 +255,9 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
     probe = trust_probe_set(run, base, heldout)
     write_atomic(out_dir / "config.json", json.dumps(asdict(run), indent=2, default=str))
     ckpt = out_dir / "checkpoint.npz"
-    if envelope_warning(run.tune):
-        progress(envelope_warning(run.tune))
+    warning = envelope_warning(run.tune)
+    if warning:
+        progress(warning)
     if ckpt.exists():
         progress(f"resuming from {ckpt}")
     progress(f"tuning {', '.join(run.tune.spec.free)} on {train.p0.shape[0]} training scenarios "
