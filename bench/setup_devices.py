@@ -1,5 +1,6 @@
-"""Shared start of the benchmarks: parse the flags (with ``--devices``), expose that many XLA host devices
-before jax is imported (the batch is sharded over them), and put the repository on sys.path."""
+"""Shared start of the benchmarks: parse the flags (with ``--devices`` and ``--vector-width``), set XLA_FLAGS
+as the CLI does before jax is imported (that many host devices, the batch sharded over them; XLA's preferred CPU
+vector width), and put the repository on sys.path."""
 
 from __future__ import annotations
 
@@ -14,8 +15,13 @@ def parse_and_configure(ap: argparse.ArgumentParser) -> argparse.Namespace:
     """``ap`` plus ``--devices N`` (default: every core); sets XLA_FLAGS and sys.path; returns the parsed flags.
     Call before importing jax."""
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices to shard over")
+    ap.add_argument("--vector-width", type=int, default=None, metavar="BITS",
+                    help="XLA's preferred CPU vector width (default: the CLI's, tuning.cli.VECTOR_WIDTH; "
+                         "256 is XLA's own default)")
     args = ap.parse_args()
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                               f" --xla_force_host_platform_device_count={args.devices}").strip()
     sys.path.insert(0, ROOT)
+    from tuning.cli import VECTOR_WIDTH_FLAG, set_host_xla_flags     # imports no jax
+    if args.vector_width:
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {VECTOR_WIDTH_FLAG}={args.vector_width}"
+    set_host_xla_flags(os.environ, args.devices)
     return args

@@ -1,16 +1,18 @@
 """Throughput of the batched simulator against baselines measured in the same run.
 
-    python bench/throughput.py [--quick] [--devices N]
+    python bench/throughput.py [--quick] [--devices N] [--vector-width 256|512]
 
 Prints (markdown) scenario-steps per second of elppc_jax.simulate (20 s horizon, dt = 5e-4, metrics only) for
 batch 1, 64, 512, 4096 in float64 and float32, compile time for growing horizons, and the same 20 s scenarios
 run by scipy's solve_ivp (LSODA, one at a time) and by a plain NumPy RK4 loop (tests/reference_model.py).
-The batch axis is sharded over N host devices (default: every core), set before jax is imported.
+The batch axis is sharded over N host devices (default: every core), set before jax is imported, as is XLA's
+preferred CPU vector width (default the CLI's 512; ``--vector-width 256`` measures XLA's own default).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 from setup_devices import parse_and_configure  # bench/ is sys.path[0] when run as a script
@@ -125,8 +127,9 @@ def baselines(horizon: float) -> dict:
 def main() -> None:
     horizon = 5.0 if ARGS.quick else 20.0
     batches = (1, 64, 512) if ARGS.quick else (1, 64, 512, 4096)
+    width = [f for f in os.environ.get("XLA_FLAGS", "").split() if "prefer_vector_width" in f]
     print(f"# elppc-jax throughput: {jax.device_count()} {jax.devices()[0].platform} device(s), dt = {DT}, "
-          f"horizon {horizon} s, jax {jax.__version__}", flush=True)
+          f"horizon {horizon} s, jax {jax.__version__}, {' '.join(width) or 'XLA default vector width'}", flush=True)
     rows = simulator_rates(batches, horizon)
     ratios = fast_path_ratios(horizon)
     compiles = compile_times((1.0, 5.0, 20.0))

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from elppc_jax import METRIC_NAMES, SimConfig, Trajectory
-from tuning.cli import DEVICE_COUNT_FLAG, main, set_host_device_count
+from tuning.cli import DEVICE_COUNT_FLAG, VECTOR_WIDTH_FLAG, main, set_host_xla_flags
 from tuning.config import load_config
 from tuning.diagnostics import scenario_warnings
 from tuning.report import PAPER_CLAIMS
@@ -28,16 +28,16 @@ def _keep_environment(monkeypatch):
     monkeypatch.delenv("XLA_FLAGS", raising=False)
 
 
-def test_host_device_count_flag_is_appended_only_when_absent():
+def test_host_xla_flags_are_appended_only_when_absent():
     env = {}
-    set_host_device_count(env, 4)
-    assert env["XLA_FLAGS"] == f"{DEVICE_COUNT_FLAG}=4"
+    set_host_xla_flags(env, 4)
+    assert env["XLA_FLAGS"] == f"{DEVICE_COUNT_FLAG}=4 {VECTOR_WIDTH_FLAG}=512"
     env = {"XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}
-    set_host_device_count(env, 2)
-    assert env["XLA_FLAGS"] == f"--xla_cpu_enable_fast_math=false {DEVICE_COUNT_FLAG}=2"
-    env = {"XLA_FLAGS": f"{DEVICE_COUNT_FLAG}=1"}
-    set_host_device_count(env, 8)
-    assert env["XLA_FLAGS"] == f"{DEVICE_COUNT_FLAG}=1"
+    set_host_xla_flags(env, 2)
+    assert env["XLA_FLAGS"] == f"--xla_cpu_enable_fast_math=false {DEVICE_COUNT_FLAG}=2 {VECTOR_WIDTH_FLAG}=512"
+    env = {"XLA_FLAGS": f"{DEVICE_COUNT_FLAG}=1 {VECTOR_WIDTH_FLAG}=256"}
+    set_host_xla_flags(env, 8)
+    assert env["XLA_FLAGS"] == f"{DEVICE_COUNT_FLAG}=1 {VECTOR_WIDTH_FLAG}=256"
 
 
 def check_outputs(out: Path) -> None:

@@ -1,8 +1,9 @@
 """The ``elppc`` command line: ``elppc simulate``, ``elppc reproduce`` and ``elppc tune``.
 
 Only ``main`` reads flags. Before jax is imported it sets ``XLA_FLAGS`` so that XLA exposes one host device per
-CPU core (the batch is sharded over them by ``elppc_jax.simulate``); that is why jax, elppc_jax and the modules of
-this package that import them are imported inside the functions below, never at the top of this module.
+CPU core (the batch is sharded over them by ``elppc_jax.simulate``) and vectorises for 512-bit registers
+(``set_host_xla_flags``); that is why jax, elppc_jax and the modules of this package that import them are imported
+inside the functions below, never at the top of this module.
 """
 
 from __future__ import annotations
@@ -14,13 +15,23 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
+VECTOR_WIDTH_FLAG = "--xla_cpu_prefer_vector_width"
+VECTOR_WIDTH = 512
+"""XLA's CPU backend vectorises for 256-bit registers unless told otherwise; on a CPU with AVX-512 (this one) the
+simulator's fused loops run 13-37 % faster with 512 (bench/throughput.py: float64 batch 512 8.0e6 -> 9.6e6
+scenario-steps/s, float32 1.37e7 -> 1.88e7; the value-and-gradient 13 % faster), with bitwise identical results
+(elementwise IEEE arithmetic, no reassociation). Where the CPU has no 512-bit vectors LLVM ignores the preference."""
 
 
-def set_host_device_count(environ=os.environ, count: Optional[int] = None) -> None:
-    """Append ``--xla_force_host_platform_device_count=<cores>`` to XLA_FLAGS unless the user set that flag."""
+def set_host_xla_flags(environ=os.environ, count: Optional[int] = None) -> None:
+    """XLA_FLAGS for the host: append ``--xla_force_host_platform_device_count=<cores>`` (the batch is sharded
+    over the devices) and ``--xla_cpu_prefer_vector_width=512`` (``VECTOR_WIDTH``), each unless the user set it."""
     flags = environ.get("XLA_FLAGS", "")
     if DEVICE_COUNT_FLAG not in flags:
-        environ["XLA_FLAGS"] = f"{flags} {DEVICE_COUNT_FLAG}={count or os.cpu_count() or 1}".strip()
+        flags = f"{flags} {DEVICE_COUNT_FLAG}={count or os.cpu_count() or 1}"
+    if VECTOR_WIDTH_FLAG not in flags:
+        flags = f"{flags} {VECTOR_WIDTH_FLAG}={VECTOR_WIDTH}"
+    environ["XLA_FLAGS"] = flags.strip()
 
 
 class _Parser(argparse.ArgumentParser):
@@ -262,7 +273,7 @@ def _sweep(args: argparse.Namespace):
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of the ``elppc`` console script. Exit status 0 on success, 2 on bad input."""
     args = build_parser().parse_args(argv)
-    set_host_device_count()
+    set_host_xla_flags()
     import jax
 
     jax.config.update("jax_enable_x64", True)
