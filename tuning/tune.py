@@ -93,7 +93,7 @@ Progress = Callable[[dict], None]
 
 def resolve_mode(config: TuneConfig, n_params: int) -> str:
     """"auto" is reverse mode over checkpointed blocks (and checkpointed RK4 stages inside them): measured
-    (bench/gradient.py, 20 s) at 6.2x the forward simulation on one device at batch 64 and 5.8x on two at the
+    (bench/gradient.py, 20 s) at 6.2x the forward simulation on one device at batch 64 and 6.8x on two at the
     tuner's 12 scenarios, against 15.5x for jacfwd with 7 tangents (batch 64, 5 s). Forward mode remains
     selectable."""
     if config.gradient_mode != "auto":
