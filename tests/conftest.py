@@ -1,3 +1,12 @@
-import jax
+"""The suite runs as the CLI does: XLA_FLAGS set before jax is first used (2 host devices, so that the sharded
+paths are exercised on any machine; the CLI's vector width and collective timeout), float64 on."""
+
+import os
+
+from tuning.cli import set_host_xla_flags
+
+set_host_xla_flags(os.environ, 2)
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from elppc_jax import METRIC_NAMES, SimConfig, Trajectory
-from tuning.cli import DEVICE_COUNT_FLAG, VECTOR_WIDTH_FLAG, main, set_host_xla_flags
+from tuning.cli import COLLECTIVE_TIMEOUT_FLAG, DEVICE_COUNT_FLAG, VECTOR_WIDTH_FLAG, main, set_host_xla_flags
 from tuning.config import load_config
 from tuning.diagnostics import scenario_warnings
 from tuning.report import PAPER_CLAIMS
@@ -30,14 +30,15 @@ def _keep_environment(monkeypatch):
 
 def test_host_xla_flags_are_appended_only_when_absent():
     env = {}
+    timeout = f"{COLLECTIVE_TIMEOUT_FLAG}=600"
     set_host_xla_flags(env, 4)
-    assert env["XLA_FLAGS"] == f"{DEVICE_COUNT_FLAG}=4 {VECTOR_WIDTH_FLAG}=512"
+    assert env["XLA_FLAGS"] == f"{DEVICE_COUNT_FLAG}=4 {VECTOR_WIDTH_FLAG}=512 {timeout}"
     env = {"XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}
     set_host_xla_flags(env, 2)
-    assert env["XLA_FLAGS"] == f"--xla_cpu_enable_fast_math=false {DEVICE_COUNT_FLAG}=2 {VECTOR_WIDTH_FLAG}=512"
-    env = {"XLA_FLAGS": f"{DEVICE_COUNT_FLAG}=1 {VECTOR_WIDTH_FLAG}=256"}
+    assert env["XLA_FLAGS"] == f"--xla_cpu_enable_fast_math=false {DEVICE_COUNT_FLAG}=2 {VECTOR_WIDTH_FLAG}=512 {timeout}"
+    env = {"XLA_FLAGS": f"{DEVICE_COUNT_FLAG}=1 {VECTOR_WIDTH_FLAG}=256 {COLLECTIVE_TIMEOUT_FLAG}=60"}
     set_host_xla_flags(env, 8)
-    assert env["XLA_FLAGS"] == f"{DEVICE_COUNT_FLAG}=1 {VECTOR_WIDTH_FLAG}=256"
+    assert env["XLA_FLAGS"] == f"{DEVICE_COUNT_FLAG}=1 {VECTOR_WIDTH_FLAG}=256 {COLLECTIVE_TIMEOUT_FLAG}=60"
 
 
 def check_outputs(out: Path) -> None:

@@ -23,14 +23,23 @@ scenario-steps/s, float32 1.37e7 -> 1.88e7; the value-and-gradient 13 % faster),
 (elementwise IEEE arithmetic, no reassociation). Where the CPU has no 512-bit vectors LLVM ignores the preference."""
 
 
+COLLECTIVE_TIMEOUT_FLAG = "--xla_cpu_collective_call_terminate_timeout_seconds"
+COLLECTIVE_TIMEOUT = 600
+"""XLA ends the process (SIGABRT, "Termination timeout ... exceeded") when a host device has waited 40 s for the
+others at a collective, such as the reduction of a batch sharded over the devices. On this loaded 2-core machine
+that killed one full test run out of several (a fresh-clone ``.ci/run``; never reproduced since); 600 s turns a
+slow peer into a delay instead."""
+
+
 def set_host_xla_flags(environ=os.environ, count: Optional[int] = None) -> None:
     """XLA_FLAGS for the host: append ``--xla_force_host_platform_device_count=<cores>`` (the batch is sharded
-    over the devices) and ``--xla_cpu_prefer_vector_width=512`` (``VECTOR_WIDTH``), each unless the user set it."""
+    over the devices), ``--xla_cpu_prefer_vector_width=512`` (``VECTOR_WIDTH``) and the collective timeout
+    (``COLLECTIVE_TIMEOUT``), each unless the user set it."""
     flags = environ.get("XLA_FLAGS", "")
-    if DEVICE_COUNT_FLAG not in flags:
-        flags = f"{flags} {DEVICE_COUNT_FLAG}={count or os.cpu_count() or 1}"
-    if VECTOR_WIDTH_FLAG not in flags:
-        flags = f"{flags} {VECTOR_WIDTH_FLAG}={VECTOR_WIDTH}"
+    for flag, value in ((DEVICE_COUNT_FLAG, count or os.cpu_count() or 1), (VECTOR_WIDTH_FLAG, VECTOR_WIDTH),
+                        (COLLECTIVE_TIMEOUT_FLAG, COLLECTIVE_TIMEOUT)):
+        if flag not in flags:
+            flags = f"{flags} {flag}={value}"
     environ["XLA_FLAGS"] = flags.strip()
 
 
