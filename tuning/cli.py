@@ -26,9 +26,10 @@ scenario-steps/s, float32 1.37e7 -> 1.88e7; the value-and-gradient 13 % faster),
 COLLECTIVE_TIMEOUT_FLAG = "--xla_cpu_collective_call_terminate_timeout_seconds"
 COLLECTIVE_TIMEOUT = 600
 """XLA ends the process (SIGABRT, "Termination timeout ... exceeded") when a host device has waited 40 s for the
-others at a collective, such as the reduction of a batch sharded over the devices. On this loaded 2-core machine
-that killed one full test run out of several (a fresh-clone ``.ci/run``; never reproduced since); 600 s turns a
-slow peer into a delay instead."""
+others at a collective, such as the reduction of a batch sharded over the devices. One fresh-clone test run on
+this 2-core machine died of a SIGABRT inside such a reduction (``jnp.mean`` of a sharded result), with no Python
+error - this timeout's symptom, though its message was lost in pytest's captured stderr - and five reruns did not
+reproduce it; 600 s turns a slow peer into a delay instead of a dead process."""
 
 
 def set_host_xla_flags(environ=os.environ, count: Optional[int] = None) -> None:
