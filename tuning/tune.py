@@ -286,7 +286,7 @@ def _halving_search(config: TuneConfig, base: Gains, theta: np.ndarray, updates:
                     value_and_grad, trust0, median, probe_trust, probe_trust0):
     """Without a line search: the step at ``step_scale``, halved on each rejection (one value-and-gradient per
     try). Returns (candidate, its gradient, its Evaluation, rejections, reasons, (value-and-gradients, forward
-    losses) spent)."""
+    losses) spent, stalled: more than ``max_rejections`` tries failed)."""
     rejected, reasons = 0, []
     while True:
         candidate = config.spec.project(theta + state["step_scale"] * updates, base)
@@ -302,7 +302,8 @@ def _halving_search(config: TuneConfig, base: Gains, theta: np.ndarray, updates:
             break
     if not rejected:
         state["step_scale"] = min(1.0, state["step_scale"] * 1.5)
-    return candidate, new_grad, new_ev, rejected, reasons, (rejected + (rejected <= config.max_rejections), 0)
+    stalled = rejected > config.max_rejections
+    return candidate, new_grad, new_ev, rejected, reasons, (rejected + (not stalled), 0), stalled
 
 
 def _line_search(candidate_losses, config: TuneConfig, base: Gains, theta: np.ndarray, updates: np.ndarray,
@@ -315,12 +316,15 @@ def _line_search(candidate_losses, config: TuneConfig, base: Gains, theta: np.nd
     of a gradient's cost (six losses in one program; see the README for the measured cost).
     The next search is centred on the accepted step (capped at the optimiser's own step): centred on the
     largest-but-one factor instead, the searches shrank the step 16x whenever the smallest won and "converged"
-    on steps of 1e-3 (bench/tuning's setting, loss 1.603). A rejection (no acceptable step, or the chosen one
-    rejected) costs one search; after one, the next search starts below the smallest step tried. Returns as
-    ``_halving_search``."""
-    rejected, reasons, gradients, losses = 0, [], 0, 0
+    on steps of 1e-3 (bench/tuning's setting, loss 1.603). Candidates the trust probe rejects (cheap) pass the
+    turn to the next one of the same search; a search fails when none is left or one fails after its
+    value-and-gradient (expensive), and the next search starts below its smallest step. The run stalls after
+    more than ``max_rejections`` failed searches: counted per candidate instead, one search whose six steps all
+    chattered on a probe scenario ended the default run at its fourth iteration (held-out ISE -32.5 %).
+    Returns as ``_halving_search`` (rejections: candidates)."""
+    rejected, failed_searches, reasons, gradients, losses = 0, 0, [], 0, 0
     middle = math.sqrt(max(config.line_search) * min(config.line_search))
-    while rejected <= config.max_rejections:
+    while failed_searches <= config.max_rejections:
         scales = [state["step_scale"] * f for f in config.line_search]
         candidates = np.stack([config.spec.project(theta + sc * updates, base) for sc in scales])
         evs = candidate_losses(jnp.asarray(candidates))
@@ -338,15 +342,16 @@ def _line_search(candidate_losses, config: TuneConfig, base: Gains, theta: np.nd
                 reason = _accept_reason(config, new_grad, new_ev, candidates[j], state, trust0, median, None, None)
             if not reason:     # the next search centred (geometrically) on this step, at most the optimiser's step
                 state["step_scale"] = min(1.0, scales[j] / middle)
-                return candidates[j], new_grad, new_ev, rejected, reasons, (gradients, losses)
+                return candidates[j], new_grad, new_ev, rejected, reasons, (gradients, losses), False
             reasons.append(reason)
             rejected += 1
-            if rejected > config.max_rejections:
-                return candidates[j], new_grad, new_ev, rejected, reasons, (gradients, losses)
+            if new_grad is not None:
+                break
         if not order:
             rejected += 1
+        failed_searches += 1
         state["step_scale"] = min(scales) / 2
-    return candidates[-1], None, None, rejected, reasons, (gradients, losses)
+    return candidates[-1], None, None, rejected, reasons, (gradients, losses), True
 
 
 def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
@@ -409,8 +414,8 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
             search = _halving_search if not config.line_search else partial(_line_search, candidate_losses)
             found = search(config, base, theta, np.asarray(updates), state, value_and_grad, trust0, median,
                            probe_trust, probe_trust0)
-            candidate, new_grad, new_ev, rejected, reasons, (n_gradients, n_losses) = found
-            if rejected > config.max_rejections:
+            candidate, new_grad, new_ev, rejected, reasons, (n_gradients, n_losses), stalled = found
+            if stalled:
                 state["status"] = "stalled"
                 row = _row(state["iteration"] + 1, ev, norm, trusted, state["step_scale"], rejected,
                            time.perf_counter() - t0)
