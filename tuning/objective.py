@@ -45,8 +45,8 @@ class ObjectiveConfig:
     paper's gains. The fuel budget (``fuel_cap``, a hard constraint on every accepted iterate) is what keeps the
     torque at most the paper gains'; within it the fuel weight only ranks points, and at 1 (the earlier default,
     chosen before the budget existed) the tuner spent its steps on fuel it did not need to save (bench/tuning's
-    setting: held-out fuel -27 to -41 % at ISE -9 %). At 0.3, ISE is the main aim: default run -34.9 % ISE at
-    -2.1 % fuel (README, Tuning)."""
+    setting: held-out fuel -27 to -41 % at ISE -9 %). At 0.3, ISE is the main aim: default run -39.1 % ISE at
+    -1.7 % fuel (README, Tuning)."""
 
     w_ise: float = 1.0
     w_fuel: float = 0.3
