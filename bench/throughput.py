@@ -149,10 +149,14 @@ def main() -> None:
           ", ".join(f"{h:g} s horizon: {c:.2f} s" for h, c in compiles.items()))
     print("per-joint fast path / vector form, batch 512 (same process): " +
           ", ".join(f"{d} {r[0]:.2f}x (metrics within {r[2]:.0e})" for d, r in ratios.items()))
+    large = lambda dtype, goal: [f"{b}: {'met' if r[0] >= goal else 'NOT met'}"  # noqa: E731
+                                 for (d, b), r in sorted(rows.items()) if d == dtype and b >= 512]
+    print("throughput targets per batch >= 512: float64 >= 8e6 " + ", ".join(large("float64", 8e6)) +
+          "; float32 >= 2e7 " + ", ".join(large("float32", 2e7)))
     targets = [
-        ("float64 >= 8e6 scenario-steps/s at batch >= 512",
+        ("float64 >= 8e6 scenario-steps/s at batch >= 512 (best batch)",
          max(r[0] for (d, b), r in rows.items() if d == "float64" and b >= 512) >= 8e6),
-        ("float32 >= 2e7 scenario-steps/s at batch >= 512",
+        ("float32 >= 2e7 scenario-steps/s at batch >= 512 (best batch)",
          max(r[0] for (d, b), r in rows.items() if d == "float32" and b >= 512) >= 2e7),
         ("single 20 s scenario <= 0.3 s", steps_20s / single[0] <= 0.3),
         ("per-scenario throughput >= 100x LSODA",
