@@ -33,6 +33,7 @@ jax.config.update("jax_enable_x64", True)
 
 import elppc_jax as ej  # noqa: E402
 from elppc_jax.simulate import cast_tree, simulate_batch  # noqa: E402
+from tuning.cli import VECTOR_WIDTH_FLAG  # noqa: E402
 from tests.reference_model import RefParams, rk4_numpy, solve_reference  # noqa: E402
 
 DT = 5e-4
@@ -127,7 +128,7 @@ def baselines(horizon: float) -> dict:
 def main() -> None:
     horizon = 5.0 if ARGS.quick else 20.0
     batches = (1, 64, 512) if ARGS.quick else (1, 64, 512, 4096)
-    width = [f for f in os.environ.get("XLA_FLAGS", "").split() if "prefer_vector_width" in f]
+    width = [f for f in os.environ.get("XLA_FLAGS", "").split() if f.startswith(VECTOR_WIDTH_FLAG)]
     print(f"# elppc-jax throughput: {jax.device_count()} {jax.devices()[0].platform} device(s), dt = {DT}, "
           f"horizon {horizon} s, jax {jax.__version__}, {' '.join(width) or 'XLA default vector width'}", flush=True)
     rows = simulator_rates(batches, horizon)

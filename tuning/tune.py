@@ -330,8 +330,9 @@ def _line_search(candidate_losses, config: TuneConfig, base: Gains, theta: np.nd
         evs = candidate_losses(jnp.asarray(candidates))
         losses += len(scales)
         order = line_search_order(evs, trust0, config, state["best_loss"])
-        if not order:
+        if not order:        # no candidate passed the loss checks: the search counts as one rejected trial
             reasons.append(line_search_reason(evs, trust0, config, state["best_loss"]))
+            rejected += 1
         for j in order:
             # the trust probe (a forward run, ~0.3 s) before the value-and-gradient (~3 s at the default size)
             reason = "" if probe_trust is None else _probe(probe_trust, candidates[j], probe_trust0, config)
@@ -347,8 +348,6 @@ def _line_search(candidate_losses, config: TuneConfig, base: Gains, theta: np.nd
             rejected += 1
             if new_grad is not None:
                 break
-        if not order:
-            rejected += 1
         failed_searches += 1
         state["step_scale"] = min(scales) / 2
     return candidates[-1], None, None, rejected, reasons, (gradients, losses), True
@@ -417,16 +416,14 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
             candidate, new_grad, new_ev, rejected, reasons, (n_gradients, n_losses), stalled = found
             if stalled:
                 state["status"] = "stalled"
-                row = _row(state["iteration"] + 1, ev, norm, trusted, state["step_scale"], rejected,
-                           time.perf_counter() - t0)
             else:
                 improvement = abs(float(ev.loss) - float(new_ev.loss)) / max(abs(float(ev.loss)), 1e-12)
                 state["stable"] = state["stable"] + 1 if improvement < config.tolerance else 0
                 theta, grad, ev, opt_state = candidate, new_grad, new_ev, new_opt_state
-                row = _row(state["iteration"] + 1, ev, norm, trusted, state["step_scale"], rejected,
-                           time.perf_counter() - t0)
                 if state["stable"] >= config.patience:
                     state["status"] = "converged"
+            row = _row(state["iteration"] + 1, ev, norm, trusted, state["step_scale"], rejected,
+                       time.perf_counter() - t0)
             row.update(reasons="; ".join(dict.fromkeys(reasons)), gradients=n_gradients, losses=n_losses)
             if trusted:
                 state["grad_norms"] = (state["grad_norms"] + [norm])[-20:]
