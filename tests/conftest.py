@@ -1,6 +1,7 @@
 """The suite runs as the CLI does: XLA_FLAGS set before jax is first used (2 host devices, so that the sharded
-paths are exercised on any machine; the CLI's vector width, collective timeout and single-threaded Eigen pool),
-float64 on. The CLI's persistent compilation cache is off (every test compiles what it runs, and nothing is
+paths are exercised on any machine; the CLI's vector width, collective timeout, single-threaded Eigen pool and
+multi-output fusion), float64 on. The CPU backend is started here, while those flags are in the environment (it
+reads them once, when first used; test_cli's tests remove XLA_FLAGS from the environment). The CLI's persistent compilation cache is off (every test compiles what it runs, and nothing is
 written to the user's cache); test_cli checks the cache in a subprocess of its own."""
 
 import os
@@ -14,3 +15,4 @@ set_host_xla_flags(os.environ, 2)
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+jax.devices()   # starts the CPU backend with the flags above

@@ -4,16 +4,19 @@ batch size), plus subprocess runs for the error path of the real entry point and
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from elppc_jax import METRIC_NAMES, SimConfig, Trajectory
-from tuning.cli import COLLECTIVE_TIMEOUT_FLAG, DEVICE_COUNT_FLAG, MULTI_THREAD_EIGEN_FLAG, VECTOR_WIDTH_FLAG, \
-    compilation_cache_dir, enable_compilation_cache, main, set_host_xla_flags
+from tuning.cli import BACKEND_OPTIONS_FLAG, COLLECTIVE_TIMEOUT_FLAG, DEVICE_COUNT_FLAG, MULTI_THREAD_EIGEN_FLAG, \
+    VECTOR_WIDTH_FLAG, compilation_cache_dir, enable_compilation_cache, main, set_host_xla_flags
 from tuning.config import load_config
 from tuning.diagnostics import scenario_warnings
 from tuning.report import PAPER_CLAIMS
@@ -31,16 +34,27 @@ def _keep_environment(monkeypatch):
 
 def test_host_xla_flags_are_appended_only_when_absent():
     env = {}
-    rest = f"{COLLECTIVE_TIMEOUT_FLAG}=600 {MULTI_THREAD_EIGEN_FLAG}=false"
+    rest = (f"{COLLECTIVE_TIMEOUT_FLAG}=600 {MULTI_THREAD_EIGEN_FLAG}=false "
+            f"{BACKEND_OPTIONS_FLAG}=xla_cpu_use_multi_output_fusion")
     set_host_xla_flags(env, 4)
     assert env["XLA_FLAGS"] == f"{DEVICE_COUNT_FLAG}=4 {VECTOR_WIDTH_FLAG}=512 {rest}"
     env = {"XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}
     set_host_xla_flags(env, 2)
     assert env["XLA_FLAGS"] == f"--xla_cpu_enable_fast_math=false {DEVICE_COUNT_FLAG}=2 {VECTOR_WIDTH_FLAG}=512 {rest}"
-    user = f"{DEVICE_COUNT_FLAG}=1 {VECTOR_WIDTH_FLAG}=256 {COLLECTIVE_TIMEOUT_FLAG}=60 {MULTI_THREAD_EIGEN_FLAG}=true"
+    user = (f"{DEVICE_COUNT_FLAG}=1 {VECTOR_WIDTH_FLAG}=256 {COLLECTIVE_TIMEOUT_FLAG}=60 "
+            f"{MULTI_THREAD_EIGEN_FLAG}=true {BACKEND_OPTIONS_FLAG}=xla_cpu_flatten_after_fusion")
     env = {"XLA_FLAGS": user}
     set_host_xla_flags(env, 8)
     assert env["XLA_FLAGS"] == user
+
+
+def test_multi_output_fusion_reaches_xla():
+    """The suite runs with the host flags (conftest). XLA ignores a backend option it does not know, so check
+    that the option acts: two results sharing sin(x) come out of one kernel with two outputs (without it, two
+    single-output kernels that each compute the shared part)."""
+    two = jax.jit(lambda x: (jnp.sin(x) * x + 1, jnp.sin(x) * 3 - x))
+    text = two.lower(jnp.ones(256, jnp.float32)).compile().as_text()
+    assert re.search(r"= \(f32\[256\]\{0\}, f32\[256\]\{0\}\) fusion\(", text), text
 
 
 def check_outputs(out: Path) -> None:

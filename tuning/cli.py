@@ -44,14 +44,29 @@ hanging). Off here: results bitwise identical (paper cases, both dtypes), throug
 within this machine's noise. Whether it removes our hang is not proven (it is too rare to A/B in a session)."""
 
 
+BACKEND_OPTIONS_FLAG = "--xla_backend_extra_options"
+MULTI_OUTPUT_FUSION = "xla_cpu_use_multi_output_fusion"
+"""XLA:CPU's fusion pass, by default, copies a cheap producer into every kernel that uses it, so that each kernel
+has one output: the two outputs of the 2 x 2 solve were two kernels that each recomputed both angles' sin/cos, M,
+C, G and u, and the transposed RK4 step of reverse mode recomputed the controller law ~8.5 times (README,
+Gradients). With this backend option (``--xla_backend_extra_options=xla_cpu_use_multi_output_fusion``) the pass
+stops duplicating and a second pass merges sibling kernels into kernels with several outputs. Measured on this
+2-core CPU (paired runs, same day): float32 batch 512 1.85e7 -> 2.0e7 scenario-steps/s, float64 9.6e6 -> 9.2e6,
+compile 3.05 -> 2.27 s, reverse-mode value-and-gradient 24-28 % faster (bench/gradient.py, 5 s: ratio 6.5 -> 4.9
+at batch 12, 6.7 -> 4.7 at 64); results equal to rounding (paper cases: 9e-16 rad in p in float64, 3.6e-7 in
+float32; gradients 3e-16 relative), not bitwise: the kernels' floating-point contraction differs."""
+
+
 def set_host_xla_flags(environ=os.environ, count: Optional[int] = None) -> None:
     """XLA_FLAGS for the host: append ``--xla_force_host_platform_device_count=<cores>`` (the batch is sharded
     over the devices), ``--xla_cpu_prefer_vector_width=512`` (``VECTOR_WIDTH``), the collective timeout
-    (``COLLECTIVE_TIMEOUT``) and ``--xla_cpu_multi_thread_eigen=false`` (``MULTI_THREAD_EIGEN``), each unless the
-    user set it."""
+    (``COLLECTIVE_TIMEOUT``), ``--xla_cpu_multi_thread_eigen=false`` (``MULTI_THREAD_EIGEN``) and XLA:CPU's
+    multi-output fusion (``MULTI_OUTPUT_FUSION``, as ``--xla_backend_extra_options``), each unless the user set
+    that flag."""
     flags = environ.get("XLA_FLAGS", "")
     for flag, value in ((DEVICE_COUNT_FLAG, count or os.cpu_count() or 1), (VECTOR_WIDTH_FLAG, VECTOR_WIDTH),
-                        (COLLECTIVE_TIMEOUT_FLAG, COLLECTIVE_TIMEOUT), (MULTI_THREAD_EIGEN_FLAG, MULTI_THREAD_EIGEN)):
+                        (COLLECTIVE_TIMEOUT_FLAG, COLLECTIVE_TIMEOUT), (MULTI_THREAD_EIGEN_FLAG, MULTI_THREAD_EIGEN),
+                        (BACKEND_OPTIONS_FLAG, MULTI_OUTPUT_FUSION)):
         if flag not in flags:
             flags = f"{flags} {flag}={value}"
     environ["XLA_FLAGS"] = flags.strip()
