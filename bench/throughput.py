@@ -1,12 +1,15 @@
 """Throughput of the batched simulator against baselines measured in the same run.
 
-    python bench/throughput.py [--quick] [--devices N] [--vector-width 256|512]
+    python bench/throughput.py [--quick] [--devices N] [--vector-width 256|512] [--fusion xla-default]
 
 Prints (markdown) scenario-steps per second of elppc_jax.simulate (20 s horizon, dt = 5e-4, metrics only) for
 batch 1, 64, 512, 4096 in float64 and float32, compile time for growing horizons, and the same 20 s scenarios
-run by scipy's solve_ivp (LSODA, one at a time) and by a plain NumPy RK4 loop (tests/reference_model.py).
-The batch axis is sharded over N host devices (default: every core), set before jax is imported, as is XLA's
-preferred CPU vector width (default the CLI's 512; ``--vector-width 256`` measures XLA's own default).
+run by scipy's solve_ivp (LSODA, one at a time) and by a plain NumPy RK4 loop (tests/reference_model.py); in
+the same process, the per-joint fast path against the vector form (batch 512) and a device's share of the batch
+in chunks against one vmap (batch 4096, 5 s). The batch axis is sharded over N host devices (default: every
+core), set before jax is imported, as are XLA's preferred CPU vector width (default the CLI's 512;
+``--vector-width 256`` measures XLA's own default) and its fusion (default the CLI's multi-output fusion;
+``--fusion xla-default`` measures XLA's single-output kernels: a separate process, the flags are read once).
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ jax.config.update("jax_enable_x64", True)
 
 import elppc_jax as ej  # noqa: E402
 from elppc_jax.simulate import cast_tree, simulate_batch  # noqa: E402
-from tuning.cli import VECTOR_WIDTH_FLAG  # noqa: E402
+from tuning.cli import BACKEND_OPTIONS_FLAG, VECTOR_WIDTH_FLAG  # noqa: E402
 from tests.reference_model import RefParams, rk4_numpy, solve_reference  # noqa: E402
 
 DT = 5e-4
@@ -69,27 +72,27 @@ def simulator_rates(batches, horizon: float) -> dict:
     return rows
 
 
-def fast_path_ratios(horizon: float, size: int = 512) -> dict:
-    """Per-joint vector field (default) against the vector form (SimConfig.vector_field = "vector"), same batch,
-    same process: scenario-steps/s ratio per dtype, and the largest difference of the metrics between them."""
+def paired_ratios(horizon: float, size: int, field: str, default, baseline) -> dict:
+    """SimConfig.<field> = default against = baseline, same batch, same process: scenario-steps/s ratio per dtype,
+    the baseline's rate, and the largest relative difference of the metrics between them."""
     gains = ej.paper_gains()
     scen = paper_batch(size)
     out = {}
     for dtype in ("float64", "float32"):
         rates, metrics = {}, {}
-        for form in ("per-joint", "vector"):
-            config = ej.SimConfig(dt=DT, horizon=horizon, dtype=dtype, vector_field=form)
+        for value in (default, baseline):
+            config = ej.SimConfig(dt=DT, horizon=horizon, dtype=dtype, **{field: value})
             run = lambda: ej.simulate(gains, scen, config, record=False).metrics  # noqa: E731
             timed(run)
-            rates[form] = size * config.n_steps / timed(run, repeats=2)
-            metrics[form] = run()
-        rel = max(float(np.max(np.abs(np.asarray(getattr(metrics["per-joint"], k)) -
-                                      np.asarray(getattr(metrics["vector"], k))) /
-                               np.maximum(np.abs(np.asarray(getattr(metrics["vector"], k))), 1e-300)))
+            rates[value] = size * config.n_steps / timed(run, repeats=2 if size <= 512 else 1)
+            metrics[value] = run()
+        rel = max(float(np.max(np.abs(np.asarray(getattr(metrics[default], k)) -
+                                      np.asarray(getattr(metrics[baseline], k))) /
+                               np.maximum(np.abs(np.asarray(getattr(metrics[baseline], k))), 1e-300)))
                   for k in ("ise", "fuel", "margin"))
-        out[dtype] = (rates["per-joint"] / rates["vector"], rates["vector"], rel)
-        print(f"  {dtype} batch {size}: per-joint / vector form = {out[dtype][0]:.2f} "
-              f"(vector form {rates['vector']:.3g} scenario-steps/s; metrics differ by <= {rel:.1e} relative)",
+        out[dtype] = (rates[default] / rates[baseline], rates[baseline], rel)
+        print(f"  {dtype} batch {size}, {horizon:g} s: {field} {default} / {baseline} = {out[dtype][0]:.2f} "
+              f"({baseline}: {rates[baseline]:.3g} scenario-steps/s; metrics differ by <= {rel:.1e} relative)",
               flush=True)
     return out
 
@@ -128,11 +131,13 @@ def baselines(horizon: float) -> dict:
 def main() -> None:
     horizon = 5.0 if ARGS.quick else 20.0
     batches = (1, 64, 512) if ARGS.quick else (1, 64, 512, 4096)
-    width = [f for f in os.environ.get("XLA_FLAGS", "").split() if f.startswith(VECTOR_WIDTH_FLAG)]
+    width = [f for f in os.environ.get("XLA_FLAGS", "").split()
+             if f.startswith((VECTOR_WIDTH_FLAG, BACKEND_OPTIONS_FLAG))]
     print(f"# elppc-jax throughput: {jax.device_count()} {jax.devices()[0].platform} device(s), dt = {DT}, "
           f"horizon {horizon} s, jax {jax.__version__}, {' '.join(width) or 'XLA default vector width'}", flush=True)
     rows = simulator_rates(batches, horizon)
-    ratios = fast_path_ratios(horizon)
+    ratios = paired_ratios(horizon, 512, "vector_field", "per-joint", "vector")
+    chunked = paired_ratios(5.0, 4096, "device_chunk", ej.SimConfig().device_chunk, 4096)
     compiles = compile_times((1.0, 5.0, 20.0))
     base = baselines(horizon)
     steps_20s = int(round(20.0 / DT))
@@ -150,6 +155,8 @@ def main() -> None:
           ", ".join(f"{h:g} s horizon: {c:.2f} s" for h, c in compiles.items()))
     print("per-joint fast path / vector form, batch 512 (same process): " +
           ", ".join(f"{d} {r[0]:.2f}x (metrics within {r[2]:.0e})" for d, r in ratios.items()))
+    print(f"chunks of {ej.SimConfig().device_chunk} scenarios per device / one vmap of 2048, batch 4096, 5 s (same "
+          "process): " + ", ".join(f"{d} {r[0]:.2f}x (metrics within {r[2]:.0e})" for d, r in chunked.items()))
     large = lambda dtype, goal: [f"{b}: {'met' if r[0] >= goal else 'NOT met'}"  # noqa: E731
                                  for (d, b), r in sorted(rows.items()) if d == dtype and b >= 512]
     print("throughput targets per batch >= 512: float64 >= 8e6 " + ", ".join(large("float64", 8e6)) +

@@ -23,7 +23,9 @@ class SimConfig:
     controller: the control law (elppc_jax.CONTROLLERS by name): "paper" (the paper's, default), "log-ppc" (Bechlioulis-
     Rovithakis log-transformation PPC) or "pd" (PD + gravity compensation). vector_field: the form of the
     closed loop the continuous RK4 scan evaluates: "per-joint" (default, fast: elppc_jax.per_joint) or "vector"
-    (closed_loop.closed_loop_rates, the reference form; same results to rounding, about half the speed)."""
+    (closed_loop.closed_loop_rates, the reference form; same results to rounding, about half the speed).
+    device_chunk: most scenarios one device advances together in the fixed-step scan; a larger share of the batch
+    runs as a sequence of chunks of at most this many (``simulate.DEVICE_CHUNK`` says why; same results)."""
 
     dt: float = DEFAULT_DT
     horizon: float = 20.0
@@ -38,6 +40,7 @@ class SimConfig:
     checkpoint: bool = False
     controller: str = "paper"
     vector_field: str = "per-joint"
+    device_chunk: int = 256
 
     @property
     def n_steps(self) -> int:

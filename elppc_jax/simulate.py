@@ -32,6 +32,29 @@ def _simulate_one(plant: Plant, config: SimConfig, record: bool, gains: Gains, s
     return integrate_fixed_step(plant, config, gains, scenario, record)
 
 
+DEVICE_CHUNK = SimConfig().device_chunk
+"""Default of ``SimConfig.device_chunk``: most scenarios one device advances together in the fixed-step scan; a
+device's larger share of the batch runs as a sequence of such chunks (``lax.map``). Why: each RK4 step passes
+~100 per-scenario arrays between its kernels, which stay in the core's caches only while they are short.
+Measured (2 host devices, multi-output fusion, 2 s, scenario-steps per second at 256 / 512 / 1,024 / 2,048
+scenarios per device in one vmap): float32 1.93e7 / 1.92e7 / 1.84e7 / 1.76e7, float64 8.81e6 / 8.71e6 / 8.56e6
+/ 8.36e6; in chunks of 256, 2,048 per device ran at 2.04e7 / 9.27e6 (bench/throughput.py: the paired ratio)."""
+
+
+def _in_chunks(one_scenario, chunk: int, gains: Gains, scenarios: Scenario):
+    """``one_scenario(gains, scenario)`` vmapped over the scenarios, as ``lax.map`` over equal chunks of at most
+    ``chunk`` (the batch padded by repeating its last row to a multiple of the chunk length, then trimmed)."""
+    n = int(np.shape(scenarios.p0)[0])
+    vmapped = jax.vmap(one_scenario, in_axes=(None, 0))
+    if n <= chunk:
+        return vmapped(gains, scenarios)
+    size = -(-n // -(-n // chunk))           # equal chunks: ceil(n / number of chunks)
+    padded = _pad_batch(scenarios, n, size)
+    chunks = jax.tree.map(lambda x: x.reshape((-1, size) + x.shape[1:]), padded)
+    out = jax.lax.map(lambda chunk: vmapped(gains, chunk), chunks)
+    return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:])[:n], out)
+
+
 @partial(jax.jit, static_argnames=("plant", "config", "record"))
 def simulate_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: SimConfig,
                    record: bool) -> tuple[Optional[Trajectory], Metrics]:
@@ -39,13 +62,17 @@ def simulate_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: S
     Gains and scenarios are traced arrays: new values do not recompile.
 
     With several devices the fixed-step batch is split over them by ``shard_map`` (padded to a multiple of the
-    device count inside, trimmed on return): each device runs its own scan with no cross-device traffic inside it, and a
-    reverse-mode gradient with respect to the (replicated) gains is summed over the devices once, at the end.
-    Measured (2 host devices, 12 scenarios x 2 s): value-and-gradient 0.34 s, against 0.52 s on one device and
-    1.5 s when XLA's SPMD partitioner splits the differentiated scan itself."""
-    one_device = jax.vmap(partial(_simulate_one, plant, config, record), in_axes=(None, 0))
+    device count inside, trimmed on return): each device runs its own scan with no cross-device traffic inside
+    it, and a reverse-mode gradient with respect to the (replicated) gains is summed over the devices once, at the
+    end. Measured (2 host devices, 12 scenarios x 2 s): value-and-gradient 0.34 s, against 0.52 s on one device
+    and 1.5 s when XLA's SPMD partitioner splits the differentiated scan itself. A device's share of more than
+    ``config.device_chunk`` scenarios runs in chunks (``_in_chunks``, ``DEVICE_CHUNK``)."""
+    one_scenario = partial(_simulate_one, plant, config, record)
+    if config.integrator == "kvaerno5":         # one vmap: lineax's solves do not trace under shard_map
+        return jax.vmap(one_scenario, in_axes=(None, 0))(gains, scenarios)
+    one_device = partial(_in_chunks, one_scenario, config.device_chunk)
     devices = jax.devices()
-    if len(devices) == 1 or config.integrator == "kvaerno5":   # lineax's solves do not trace under shard_map
+    if len(devices) == 1:
         return one_device(gains, scenarios)
     n_batch = int(np.shape(scenarios.p0)[0])
     scenarios = _pad_batch(scenarios, n_batch, len(devices))

@@ -48,6 +48,8 @@ def validate_config(config: SimConfig) -> None:
     steps = config.horizon / config.dt
     if abs(steps - round(steps)) > 1e-6 * max(steps, 1):
         raise ValueError(f"horizon = {config.horizon}: must be a whole number of steps of dt = {config.dt}")
+    if not isinstance(config.device_chunk, int) or config.device_chunk < 1:
+        raise ValueError(f"device_chunk = {config.device_chunk!r}: allowed range is an integer >= 1 (scenarios)")
     if not isinstance(config.sample_every, int) or config.sample_every < 1:
         raise ValueError(f"sample_every = {config.sample_every!r}: allowed range is an integer >= 1 (steps)")
     if config.n_steps % config.sample_every:

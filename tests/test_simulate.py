@@ -25,6 +25,39 @@ def test_batch_equals_one_by_one():
         np.testing.assert_allclose(np.asarray(batch.trajectory.p[i]), np.asarray(single.trajectory.p), rtol=1e-12)
 
 
+def test_chunked_batch_equals_one_vmap():
+    """A device's share of the batch run as lax.map over chunks (SimConfig.device_chunk) gives the results of one
+    vmap: 7 scenarios on the suite's 2 devices are 4 per device (one padded), i.e. 2 chunks of 2 with
+    device_chunk = 3 and 4 chunks of 1 with device_chunk = 1; metrics, trajectories and a reverse-mode gradient."""
+    import jax
+    import jax.numpy as jnp
+    from elppc_jax.simulate import cast_tree, simulate_batch
+
+    gains = ej.paper_gains()
+    cases = [ej.paper_case(c) for c in ej.PAPER_CASES]
+    batch = ej.stack_scenarios([cases[i % 3] for i in range(7)])
+    batch = batch._replace(p0=batch.p0 * np.linspace(0.5, 1.0, 7)[:, None])
+    whole = ej.simulate(gains, batch, ej.SimConfig(horizon=0.5))
+    for chunk in (3, 1):
+        chunked = ej.simulate(gains, batch, ej.SimConfig(horizon=0.5, device_chunk=chunk))
+        for name in ej.METRIC_NAMES:
+            np.testing.assert_allclose(np.asarray(getattr(chunked.metrics, name)),
+                                       np.asarray(getattr(whole.metrics, name)), rtol=1e-12, atol=1e-14)
+        for name in ("p", "u", "mu_hat"):
+            np.testing.assert_allclose(np.asarray(getattr(chunked.trajectory, name)),
+                                       np.asarray(getattr(whole.trajectory, name)), rtol=1e-12, atol=1e-14)
+
+    def loss(K1, config):
+        metrics = simulate_batch(gains._replace(K1=K1), cast_tree(batch, jnp.float64), plant=ej.TWO_LINK,
+                                 config=config, record=False)[1]
+        return jnp.sum(metrics.ise + 1e-4 * metrics.fuel)
+
+    K1 = jnp.asarray(gains.K1, jnp.float64)
+    grads = [jax.grad(loss)(K1, ej.SimConfig(horizon=0.2, checkpoint=True, device_chunk=c)) for c in (256, 3)]
+    np.testing.assert_allclose(grads[1], grads[0], rtol=1e-10)
+    assert np.all(np.abs(grads[0]) > 0)
+
+
 def test_new_values_do_not_recompile():
     """Gains and scenario values are traced arrays: changing them reuses the compiled program."""
     config = ej.SimConfig(horizon=0.5)
@@ -117,6 +150,7 @@ BAD_INPUTS = [
     ({"config.horizon": 0.0}, r"horizon.*> 0"),
     ({"config.horizon": 1.00021}, r"horizon.*whole number"),
     ({"config.sample_every": 7}, r"sample_every"),
+    ({"config.device_chunk": 0}, r"device_chunk.*>= 1"),
     ({"config.dtype": "float16"}, r"dtype"),
     ({"config.integrator": "euler"}, r"integrator"),
     ({"config.time_model": "sampled", "config.controller_period": 7e-4}, r"controller_period.*multiple"),
