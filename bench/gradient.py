@@ -3,8 +3,9 @@
     python bench/gradient.py [--batches 64 512] [--horizon 20] [--devices N]
 
 For forward mode (jacfwd: one tangent per tunable number) and checkpointed reverse mode (jax.checkpoint per block
-of steps), prints value-and-gradient time / forward time and the compiled program's memory (XLA memory analysis:
-arguments + outputs + temporaries, per device), at each batch size. The batch is split over N host devices
+of steps), prints value-and-gradient time / forward time (marking the mode the tuner's "auto" picks) and the
+compiled program's memory (XLA memory analysis: arguments + outputs + temporaries, per device), at each batch
+size. The batch is split over N host devices
 (default: every core; the tuner does the same).
 """
 
@@ -32,7 +33,7 @@ import jax.numpy as jnp  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import elppc_jax as ej  # noqa: E402
-from tuning.tune import TuneConfig, cost_scale, make_value_and_grad  # noqa: E402
+from tuning.tune import TuneConfig, cost_scale, make_value_and_grad, resolve_mode  # noqa: E402
 from tuning.objective import evaluate  # noqa: E402
 from elppc_jax.simulate import cast_tree  # noqa: E402
 
@@ -78,6 +79,8 @@ def main() -> None:
             t = timed(vg, theta)
             mem = memory_bytes(vg.lower(theta).compile())
             label = "jacfwd" if mode == "forward" else "reverse, checkpointed blocks"
+            if mode == resolve_mode(config, int(theta.size), batch):
+                label += " (the tuner's choice)"
             print(f"| {batch} | {label} | {t_fwd:.2f} | {t:.2f} | {t / t_fwd:.1f} | {mem / 2**20:.0f} MiB |",
                   flush=True)
 

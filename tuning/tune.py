@@ -1,8 +1,8 @@
 """Gradient-based gain tuning through the batched simulation: ``tune(config, progress=...) -> TuneResult``.
 
 Adam (optax) on theta = log(gains), gradients clipped by global norm and the iterate projected onto the
-log-bounds; reverse-mode gradients over checkpointed blocks of steps by default (see ``resolve_mode``), forward
-mode (jacfwd) on request. Each iteration line-searches along Adam's step: several step lengths are simulated in
+log-bounds; gradients in forward mode (jacfwd) for few tunable numbers on small training sets, else in reverse
+mode over checkpointed blocks of steps (``resolve_mode``; either on request). Each iteration line-searches along Adam's step: several step lengths are simulated in
 one vmapped forward program and the acceptable one with the lowest loss is taken (``_line_search``; without a
 line search the step is halved on each rejection). A candidate is acceptable only if its loss is finite and
 within ``ascent_tolerance`` of the best, it is feasible (hard margin > 0, the controller's barrier never
@@ -91,13 +91,22 @@ class TuneResult(NamedTuple):
 Progress = Callable[[dict], None]
 
 
-def resolve_mode(config: TuneConfig, n_params: int) -> str:
-    """"auto" is reverse mode over checkpointed blocks (and checkpointed RK4 stages inside them): measured
-    (bench/gradient.py, 20 s) at 6.2x the forward simulation on one device at batch 64 and 6.8x on two at the
-    tuner's 12 scenarios, against 15.5x for jacfwd with 7 tangents (batch 64, 5 s). Forward mode remains
-    selectable."""
+FORWARD_MODE_MAX_PARAMS = 8
+FORWARD_MODE_MAX_SCENARIOS = 64
+
+
+def resolve_mode(config: TuneConfig, n_params: int, n_scenarios: int) -> str:
+    """"auto": forward mode (jacfwd, one tangent per tunable number) for at most ``FORWARD_MODE_MAX_PARAMS``
+    tunable numbers on at most ``FORWARD_MODE_MAX_SCENARIOS`` training scenarios, else reverse mode over
+    checkpointed blocks (and checkpointed RK4 stages inside them). Measured with XLA:CPU's multi-output fusion
+    (``tuning.cli.MULTI_OUTPUT_FUSION``; bench/gradient.py, 20 s, 2 devices, 7 tunable numbers), value-and-gradient
+    / forward simulation: jacfwd 3.4 / 3.2 / 3.7 / 5.1 at batch 12 / 24 / 64 / 512, reverse 5.1 / 4.7 / 4.7 / 4.4:
+    each tangent adds ~0.35x at small batches (~0.6x at 512), reverse mode costs the same whatever the count.
+    (With XLA's default single-output fusion jacfwd was 34x at batch 64: every kernel recomputed the primal.)"""
     if config.gradient_mode != "auto":
         return config.gradient_mode
+    if n_params <= FORWARD_MODE_MAX_PARAMS and n_scenarios <= FORWARD_MODE_MAX_SCENARIOS:
+        return "forward"
     return "reverse"
 
 
@@ -366,7 +375,7 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
     base = base if base is not None else paper_gains()
     scale = cost_scale(base, scenarios, config.sim)
     theta0 = config.spec.flatten(base)
-    mode = resolve_mode(config, theta0.size)
+    mode = resolve_mode(config, theta0.size, int(np.shape(scenarios.p0)[0]))
     value_and_grad = make_value_and_grad(config, base, scenarios, scale, mode)
     candidate_losses = make_candidate_losses(config, base, scenarios, scale) if config.line_search else None
     probe_trust = make_trust_probe(config, base, trust_probe)
