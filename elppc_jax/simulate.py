@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from functools import partial
+from functools import partial, wraps
 from typing import NamedTuple, Optional
 
 import jax
@@ -55,11 +55,19 @@ def _in_chunks(one_scenario, chunk: int, gains: Gains, scenarios: Scenario):
     return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:])[:n], out)
 
 
-@partial(jax.jit, static_argnames=("plant", "config", "record"))
-def simulate_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: SimConfig,
-                   record: bool) -> tuple[Optional[Trajectory], Metrics]:
-    """Jitted, vmapped over the leading axis of ``scenarios``; inputs must already have the config's dtype.
-    Gains and scenarios are traced arrays: new values do not recompile.
+ACCURATE_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+"""XLA options for the programs of the accurate path (Kvaerno5): XLA:CPU's current fusion emitters abort the
+process while compiling diffrax's solve when multi-output fusion is on (the CLI's host flags,
+``tuning.cli.MULTI_OUTPUT_FUSION``: "symbolic_map.cc: Check failed: GetNumDims() == other.GetNumResults()",
+jax 0.10.2); its legacy emitters compile it. A per-program option (XLA reads the fusion flag once per
+process), so the fast RK4 programs keep the fusion emitters (0.68x without them)."""
+
+
+def _simulate_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: SimConfig,
+                    record: bool) -> tuple[Optional[Trajectory], Metrics]:
+    """Jitted (``simulate_batch``; the Kvaerno5 path ``simulate_batch_accurate``), vmapped over the leading axis
+    of ``scenarios``; inputs must already have the config's dtype. Gains and scenarios are traced arrays: new
+    values do not recompile.
 
     With several devices the fixed-step batch is split over them by ``shard_map`` (padded to a multiple of the
     device count inside, trimmed on return): each device runs its own scan with no cross-device traffic inside
@@ -80,6 +88,24 @@ def simulate_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: S
     split = jax.shard_map(one_device, mesh=jax.sharding.Mesh(np.array(devices), ("batch",)),
                           in_specs=(jax.sharding.PartitionSpec(), batch), out_specs=batch, check_vma=False)
     return jax.tree.map(lambda x: x[:n_batch], split(gains, scenarios))
+
+
+def _fast_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: SimConfig, record: bool):
+    if config.integrator == "kvaerno5":
+        raise ValueError("integrator = 'kvaerno5': use elppc_jax.simulate, or simulate_batch_accurate (compiled "
+                         "with ACCURATE_COMPILER_OPTIONS), not simulate_batch")
+    return _simulate_batch(gains, scenarios, plant=plant, config=config, record=record)
+
+
+_STATIC = ("plant", "config", "record")
+simulate_batch = wraps(_simulate_batch)(jax.jit(_fast_batch, static_argnames=_STATIC))
+simulate_batch_accurate = jax.jit(_simulate_batch, static_argnames=_STATIC, compiler_options=ACCURATE_COMPILER_OPTIONS)
+
+
+def batch_program(config: SimConfig):
+    """The jitted batch simulation for ``config``: ``simulate_batch``, or ``simulate_batch_accurate`` for
+    Kvaerno5."""
+    return simulate_batch_accurate if config.integrator == "kvaerno5" else simulate_batch
 
 
 def cast_tree(tree, dtype):
@@ -146,8 +172,8 @@ def simulate(gains: Gains, scenarios: Scenario, config: SimConfig = SimConfig(),
     if validate:
         validate_inputs(gains, scenarios, config, plant)
     scen, n_batch = _device_batch(scenarios, config)
-    trajectory, metrics = _local(simulate_batch(cast_tree(gains, config.dtype), scen, plant=plant, config=config,
-                                                record=record))
+    trajectory, metrics = _local(batch_program(config)(cast_tree(gains, config.dtype), scen, plant=plant,
+                                                       config=config, record=record))
     trim = lambda tree: jax.tree.map(lambda x: x[:n_batch], tree)  # noqa: E731
     trajectory, metrics = trim(trajectory), trim(metrics)
     if single:
@@ -155,11 +181,15 @@ def simulate(gains: Gains, scenarios: Scenario, config: SimConfig = SimConfig(),
     return SimResult(trajectory, metrics)
 
 
-@partial(jax.jit, static_argnames=("plant", "config"))
-def _simulate_gain_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: SimConfig) -> Metrics:
+def _gain_batch(gains: Gains, scenarios: Scenario, *, plant: Plant, config: SimConfig) -> Metrics:
     """Metrics (G, B) of every gains row (leading axis G) on every scenario: vmap over gains of the batch run."""
     one = partial(_simulate_one, plant, config, False)
     return jax.vmap(lambda g: jax.vmap(one, in_axes=(None, 0))(g, scenarios)[1])(gains)
+
+
+_simulate_gain_batch = jax.jit(_gain_batch, static_argnames=("plant", "config"))
+_simulate_gain_batch_accurate = jax.jit(_gain_batch, static_argnames=("plant", "config"),
+                                        compiler_options=ACCURATE_COMPILER_OPTIONS)
 
 
 def simulate_gains(gains: Gains, scenarios: Scenario, config: SimConfig = SimConfig(), plant: Plant = TWO_LINK,
@@ -172,7 +202,8 @@ def simulate_gains(gains: Gains, scenarios: Scenario, config: SimConfig = SimCon
         for g in range(int(np.shape(gains.K1)[0])):
             validate_inputs(jax.tree.map(lambda x: np.asarray(x)[g], gains), scenarios, config, plant)
     scen, n_batch = _device_batch(scenarios, config)
-    metrics = _local(_simulate_gain_batch(cast_tree(gains, config.dtype), scen, plant=plant, config=config))
+    program = _simulate_gain_batch_accurate if config.integrator == "kvaerno5" else _simulate_gain_batch
+    metrics = _local(program(cast_tree(gains, config.dtype), scen, plant=plant, config=config))
     return jax.tree.map(lambda x: x[:, :n_batch], metrics)
 
 

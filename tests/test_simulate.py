@@ -21,7 +21,7 @@ def test_batch_equals_one_by_one():
         single = ej.simulate(gains, ej.paper_case(case), SHORT)
         for name in ej.METRIC_NAMES:
             np.testing.assert_allclose(np.asarray(getattr(batch.metrics, name)[i]),
-                                       np.asarray(getattr(single.metrics, name)), rtol=1e-12)
+                                       np.asarray(getattr(single.metrics, name)), rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(np.asarray(batch.trajectory.p[i]), np.asarray(single.trajectory.p), rtol=1e-12)
 
 

@@ -32,12 +32,13 @@ def _numbers(text: str) -> np.ndarray:
 
 
 def test_chunk_size_invariance_and_resume(tmp_path):
-    """Same scenarios and metrics whatever the chunk size (to 1e-12: XLA compiles each batch size separately, so
-    the last bits may differ), and bit-for-bit the same results after a resume."""
+    """Same scenarios and metrics whatever the chunk size (to 1e-12 relative, 1e-14 absolute for the near-zero
+    ones such as the fuel quadrature gap, a difference of two integrals: XLA compiles each batch size
+    separately, so the last bits may differ), and bit-for-bit the same results after a resume."""
     by_two = _run(tmp_path / "a", chunk=2)
     by_five = _run(tmp_path / "b", chunk=5)
     assert by_two.splitlines()[0] == by_five.splitlines()[0]
-    np.testing.assert_allclose(_numbers(by_two), _numbers(by_five), rtol=1e-12, atol=1e-300, equal_nan=True)
+    np.testing.assert_allclose(_numbers(by_two), _numbers(by_five), rtol=1e-12, atol=1e-14, equal_nan=True)
     assert len(by_two.strip().splitlines()) == 6
     # a sweep killed before its last chunk: resume writes the same results as the uninterrupted run
     (tmp_path / "a" / "chunks" / "chunk_000000004.csv").unlink()
