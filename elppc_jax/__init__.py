@@ -20,7 +20,7 @@ from .reference import Reference, reference
 from .rk4 import rk4_step, rk4_step_inputs
 from .scenario import PAPER_CASES, Scenario, batch_size, paper_case, scenario_at, stack_scenarios
 from .sim_config import DEFAULT_DT, SimConfig
-from .simulate import SimResult, simulate, simulate_batch, simulate_gains, stack_gains
+from .simulate import SimResult, batch_program, simulate, simulate_batch, simulate_batch_accurate, simulate_gains, stack_gains
 from .validation import validate_inputs
 
 __all__ = [
@@ -31,5 +31,5 @@ __all__ = [
     "actual_torque", "additive_fault", "batch_size", "closed_loop_rates", "envelope", "fault_regime",
     "initial_state", "integrate_fixed_step", "lagrangian_plant", "lugre", "normalised_error", "paper_case",
     "paper_controller", "paper_gains", "planar_arm", "reference", "rk4_step", "scenario_at", "simulate",
-    "simulate_batch", "simulate_gains", "stack_gains", "stack_scenarios", "steady_state_friction", "stribeck", "validate_inputs", "virtual_control",
+    "batch_program", "simulate_batch", "simulate_batch_accurate", "simulate_gains", "stack_gains", "stack_scenarios", "steady_state_friction", "stribeck", "validate_inputs", "virtual_control",
 ]

@@ -58,6 +58,19 @@ def test_chunked_batch_equals_one_vmap():
     assert np.all(np.abs(grads[0]) > 0)
 
 
+def test_fast_program_refuses_the_accurate_path():
+    """Kvaerno5 programs need ACCURATE_COMPILER_OPTIONS (XLA's fusion emitters abort on them under the host
+    flags): simulate_batch says so instead of compiling one; simulate and batch_program route to the right one."""
+    from elppc_jax.simulate import cast_tree
+
+    accurate = ej.SimConfig(horizon=0.5, integrator="kvaerno5")
+    assert ej.batch_program(accurate) is ej.simulate_batch_accurate
+    assert ej.batch_program(SHORT) is ej.simulate_batch
+    with pytest.raises(ValueError, match="simulate_batch_accurate"):
+        ej.simulate_batch(cast_tree(ej.paper_gains(), "float64"), cast_tree(_paper_batch(), "float64"),
+                          plant=ej.TWO_LINK, config=accurate, record=False)
+
+
 def test_new_values_do_not_recompile():
     """Gains and scenario values are traced arrays: changing them reuses the compiled program."""
     config = ej.SimConfig(horizon=0.5)
