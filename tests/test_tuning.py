@@ -16,7 +16,7 @@ import elppc_jax as ej
 from tuning.objective import ObjectiveConfig, evaluate, requirement_margins
 from tuning.parameters import ParameterSpec
 from tuning.tune import (TuneConfig, ascent_reason, chaos_reason, cost_scale, make_value_and_grad, probe_reason,
-                         tune)
+                         resolve_mode, tune)
 
 SHORT = ej.SimConfig(horizon=1.5)
 
@@ -54,6 +54,17 @@ def test_forward_reverse_and_finite_differences_agree(gradient_setup):
     fd = np.array([(loss(theta.at[i].add(eps)) - loss(theta.at[i].add(-eps))) / (2 * eps) for i in range(theta.size)])
     assert np.all(np.isfinite(np.asarray(g_fwd)))
     np.testing.assert_allclose(np.asarray(g_fwd), fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
+
+
+def test_auto_gradient_mode():
+    """"auto": forward mode for few tunable numbers on few scenarios (the default problem: 7 on 12), reverse
+    otherwise (bench/gradient.py measures the crossover); an explicit mode is kept."""
+    auto = TuneConfig()
+    assert resolve_mode(auto, 7, 12) == "forward"
+    assert resolve_mode(auto, 7, 512) == "reverse"
+    assert resolve_mode(auto, 20, 12) == "reverse"
+    assert resolve_mode(replace(auto, gradient_mode="reverse"), 7, 12) == "reverse"
+    assert resolve_mode(replace(auto, gradient_mode="forward"), 20, 512) == "forward"
 
 
 def test_gradient_finite_near_the_envelope():

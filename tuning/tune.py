@@ -1,16 +1,16 @@
 """Gradient-based gain tuning through the batched simulation: ``tune(config, progress=...) -> TuneResult``.
 
-Adam (optax) on theta = log(gains), gradients clipped by global norm and the iterate projected onto the
-log-bounds; gradients in forward mode (jacfwd) for few tunable numbers on small training sets, else in reverse
-mode over checkpointed blocks of steps (``resolve_mode``; either on request). Each iteration line-searches along Adam's step: several step lengths are simulated in
-one vmapped forward program and the acceptable one with the lowest loss is taken (``_line_search``; without a
-line search the step is halved on each rejection). A candidate is acceptable only if its loss is finite and
-within ``ascent_tolerance`` of the best, it is feasible (hard margin > 0, the controller's barrier never
-crossed, fuel within the budget), RK4 is no less trusted than at the start on every training and trust-probe
-scenario, the requirement still holds on every probe scenario where it held at the start, and its own gradient
-is not chaotic; so the tuner cannot exploit discretisation artefacts. A current gradient that is not finite, or
-whose norm jumps by more than ``explode_factor`` over the running median, is reported as not trusted and only
-its clipped direction used.
+Adam (optax) on theta = log(gains), gradients clipped by global norm and the iterate projected onto the log-bounds;
+gradients in forward mode (jacfwd) for few tunable numbers on small training sets, else in reverse mode over
+checkpointed blocks of steps (``resolve_mode``; either on request). Each iteration line-searches along Adam's step:
+several step lengths are simulated in one vmapped forward program and the acceptable one with the lowest loss is
+taken (``_line_search``; without a line search the step is halved on each rejection). A candidate is acceptable
+only if its loss is finite and within ``ascent_tolerance`` of the best, it is feasible (hard margin > 0, the
+controller's barrier never crossed, fuel within the budget), RK4 is no less trusted than at the start on every
+training and trust-probe scenario, the requirement still holds on every probe scenario where it held at the start,
+and its own gradient is not chaotic; so the tuner cannot exploit discretisation artefacts. A current gradient that
+is not finite, or whose norm jumps by more than ``explode_factor`` over the running median, is reported as not
+trusted and only its clipped direction used.
 """
 
 from __future__ import annotations
@@ -99,10 +99,11 @@ def resolve_mode(config: TuneConfig, n_params: int, n_scenarios: int) -> str:
     """"auto": forward mode (jacfwd, one tangent per tunable number) for at most ``FORWARD_MODE_MAX_PARAMS``
     tunable numbers on at most ``FORWARD_MODE_MAX_SCENARIOS`` training scenarios, else reverse mode over
     checkpointed blocks (and checkpointed RK4 stages inside them). Measured with XLA:CPU's multi-output fusion
-    (``tuning.cli.MULTI_OUTPUT_FUSION``; bench/gradient.py, 20 s, 2 devices, 7 tunable numbers), value-and-gradient
-    / forward simulation: jacfwd 3.4 / 3.2 / 3.7 / 5.1 at batch 12 / 24 / 64 / 512, reverse 5.1 / 4.7 / 4.7 / 4.4:
-    each tangent adds ~0.35x at small batches (~0.6x at 512), reverse mode costs the same whatever the count.
-    (With XLA's default single-output fusion jacfwd was 34x at batch 64: every kernel recomputed the primal.)"""
+    (``tuning.cli.MULTI_OUTPUT_FUSION``; bench/gradient.py, 20 s, 2 devices, 7 tunable numbers),
+    value-and-gradient / forward simulation: jacfwd 3.4 / 3.2 / 3.7 / 5.1 at batch 12 / 24 / 64 / 512, reverse
+    5.1 / 4.7 / 4.7 / 4.4: each tangent adds ~0.35x at small batches (~0.6x at 512), reverse mode costs the same
+    whatever the count. (With XLA's default single-output fusion jacfwd was 34x at batch 64: every kernel
+    recomputed the primal.)"""
     if config.gradient_mode != "auto":
         return config.gradient_mode
     if n_params <= FORWARD_MODE_MAX_PARAMS and n_scenarios <= FORWARD_MODE_MAX_SCENARIOS:
