@@ -35,7 +35,7 @@ import numpy as np  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import elppc_jax as ej  # noqa: E402
-from elppc_jax.simulate import cast_tree, simulate_batch  # noqa: E402
+from elppc_jax.simulate import DEVICE_CHUNK, cast_tree, simulate_batch  # noqa: E402
 from tuning.cli import BACKEND_OPTIONS_FLAG, VECTOR_WIDTH_FLAG  # noqa: E402
 from tests.reference_model import RefParams, rk4_numpy, solve_reference  # noqa: E402
 
@@ -137,7 +137,7 @@ def main() -> None:
           f"horizon {horizon} s, jax {jax.__version__}, {' '.join(width) or 'XLA default vector width'}", flush=True)
     rows = simulator_rates(batches, horizon)
     ratios = paired_ratios(horizon, 512, "vector_field", "per-joint", "vector")
-    chunked = paired_ratios(5.0, 4096, "device_chunk", ej.SimConfig().device_chunk, 4096)
+    chunked = paired_ratios(5.0, 4096, "device_chunk", DEVICE_CHUNK, 4096)
     compiles = compile_times((1.0, 5.0, 20.0))
     base = baselines(horizon)
     steps_20s = int(round(20.0 / DT))
@@ -155,7 +155,7 @@ def main() -> None:
           ", ".join(f"{h:g} s horizon: {c:.2f} s" for h, c in compiles.items()))
     print("per-joint fast path / vector form, batch 512 (same process): " +
           ", ".join(f"{d} {r[0]:.2f}x (metrics within {r[2]:.0e})" for d, r in ratios.items()))
-    print(f"chunks of {ej.SimConfig().device_chunk} scenarios per device / one vmap of 2048, batch 4096, 5 s (same "
+    print(f"chunks of {DEVICE_CHUNK} scenarios per device / one vmap of 2048, batch 4096, 5 s (same "
           "process): " + ", ".join(f"{d} {r[0]:.2f}x (metrics within {r[2]:.0e})" for d, r in chunked.items()))
     large = lambda dtype, goal: [f"{b}: {'met' if r[0] >= goal else 'NOT met'}"  # noqa: E731
                                  for (d, b), r in sorted(rows.items()) if d == dtype and b >= 512]

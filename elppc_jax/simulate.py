@@ -102,10 +102,15 @@ simulate_batch = wraps(_simulate_batch)(jax.jit(_fast_batch, static_argnames=_ST
 simulate_batch_accurate = jax.jit(_simulate_batch, static_argnames=_STATIC, compiler_options=ACCURATE_COMPILER_OPTIONS)
 
 
+def _for_integrator(config: SimConfig, fast, accurate):
+    """``accurate`` (compiled with ACCURATE_COMPILER_OPTIONS) for the Kvaerno5 path, else ``fast``."""
+    return accurate if config.integrator == "kvaerno5" else fast
+
+
 def batch_program(config: SimConfig):
     """The jitted batch simulation for ``config``: ``simulate_batch``, or ``simulate_batch_accurate`` for
     Kvaerno5."""
-    return simulate_batch_accurate if config.integrator == "kvaerno5" else simulate_batch
+    return _for_integrator(config, simulate_batch, simulate_batch_accurate)
 
 
 def cast_tree(tree, dtype):
@@ -202,7 +207,7 @@ def simulate_gains(gains: Gains, scenarios: Scenario, config: SimConfig = SimCon
         for g in range(int(np.shape(gains.K1)[0])):
             validate_inputs(jax.tree.map(lambda x: np.asarray(x)[g], gains), scenarios, config, plant)
     scen, n_batch = _device_batch(scenarios, config)
-    program = _simulate_gain_batch_accurate if config.integrator == "kvaerno5" else _simulate_gain_batch
+    program = _for_integrator(config, _simulate_gain_batch, _simulate_gain_batch_accurate)
     metrics = _local(program(cast_tree(gains, config.dtype), scen, plant=plant, config=config))
     return jax.tree.map(lambda x: x[:, :n_batch], metrics)
 

@@ -1,8 +1,9 @@
 """The suite runs as the CLI does: XLA_FLAGS set before jax is first used (2 host devices, so that the sharded
 paths are exercised on any machine; the CLI's vector width, collective timeout, single-threaded Eigen pool and
 multi-output fusion), float64 on. The CPU backend is started here, while those flags are in the environment (it
-reads them once, when first used; test_cli's tests remove XLA_FLAGS from the environment). The CLI's persistent compilation cache is off (every test compiles what it runs, and nothing is
-written to the user's cache); test_cli checks the cache in a subprocess of its own."""
+reads them once, when first used; test_cli's tests remove XLA_FLAGS from the environment). The CLI's persistent
+compilation cache is off (every test compiles what it runs, and nothing is written to the user's cache);
+test_cli checks the cache in a subprocess of its own."""
 
 import os
 

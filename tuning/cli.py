@@ -1,10 +1,10 @@
-"""The ``elppc`` command line: ``elppc simulate``, ``elppc reproduce`` and ``elppc tune``.
+"""The ``elppc`` command line: ``elppc simulate``, ``elppc reproduce``, ``elppc tune`` and ``elppc sweep``.
 
 Only ``main`` reads flags. Before jax is imported it sets ``XLA_FLAGS`` so that XLA exposes one host device per
-CPU core (the batch is sharded over them by ``elppc_jax.simulate``) and vectorises for 512-bit registers
-(``set_host_xla_flags``), which is why jax, elppc_jax and the modules of this package that import them are
-imported inside the functions below, never at the top of this module; then it turns on JAX's persistent
-compilation cache (``enable_compilation_cache``).
+CPU core (the batch is sharded over them by ``elppc_jax.simulate``), vectorises for 512-bit registers and uses
+multi-output fusion, among the host flags of ``set_host_xla_flags``; that is why jax, elppc_jax and the modules
+of this package that import them are imported inside the functions below, never at the top of this module. Then
+it turns on JAX's persistent compilation cache (``enable_compilation_cache``).
 """
 
 from __future__ import annotations
