@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: tune reproduce test test-slow bench clean
+.PHONY: tune reproduce test test-slow bench bench-docs clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,11 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/throughput.py
+
+# Rewrites docs/benchmarks.md from today's measurements (each bench replaces its own section).
+bench-docs: $(STAMP)
+	$(BIN)/python bench/throughput.py --markdown
+	$(BIN)/python bench/gradient.py --batches 12 64 512 --markdown
 
 clean:
 	rm -rf $(VENV) runs

@@ -1,5 +1,5 @@
 """How much tracking error can the gains buy at no more fuel, where the fast path is trusted? A grid over
-(K1, K2, gamma) on the tuner's default training set, each grid one compiled program (elppc_jax.simulate_gains),
+(K1, K2, gamma) on the tuner's default training set, each grid one compiled program (elppc_jax.simulate with gains_axis=True),
 then the best trusted, feasible setting re-evaluated on the held-out set like `elppc tune` evaluates its result.
 
     python bench/frontier.py [--points 7] [--devices N]
@@ -46,7 +46,7 @@ def main() -> None:
                                   np.geomspace(0.3, 1.2, k)))
     settings = [paper._replace(K1=np.full(2, k1), K2=np.full(2, k2), gamma=np.full(2, g)) for k1, k2, g in grid]
     start = time.perf_counter()
-    m = jax.tree.map(np.asarray, ej.simulate_gains(ej.stack_gains(settings), train, sim))
+    m = jax.tree.map(np.asarray, ej.simulate(ej.stack_gains(settings), train, sim, gains_axis=True, record=False).metrics)
     print(f"{len(settings)} settings x {ej.batch_size(train)} training scenarios in {time.perf_counter() - start:.0f} s")
     base = set_summary(paper, train, run)
     trusted = np.all(m.x2_sign_change_fraction == 0, axis=1)

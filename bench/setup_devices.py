@@ -16,14 +16,15 @@ def parse_and_configure(ap: argparse.ArgumentParser) -> argparse.Namespace:
     Call before importing jax."""
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices to shard over")
     ap.add_argument("--vector-width", type=int, default=None, metavar="BITS",
-                    help="XLA's preferred CPU vector width (default: the CLI's, tuning.cli.VECTOR_WIDTH; "
+                    help="XLA's preferred CPU vector width (default: the CLI's, tuning.host.VECTOR_WIDTH; "
                          "256 is XLA's own default)")
     ap.add_argument("--fusion", choices=("multi-output", "xla-default"), default="multi-output",
-                    help="XLA:CPU's fusion: with the CLI's multi-output option (tuning.cli.MULTI_OUTPUT_FUSION, "
+                    help="XLA:CPU's fusion: with the CLI's multi-output option (tuning.host.MULTI_OUTPUT_FUSION, "
                          "default) or XLA's own single-output kernels")
+    ap.add_argument("--markdown", action="store_true", help="also write this bench's tables into docs/benchmarks.md")
     args = ap.parse_args()
     sys.path.insert(0, ROOT)
-    from tuning.cli import BACKEND_OPTIONS_FLAG, VECTOR_WIDTH_FLAG, set_host_xla_flags     # imports no jax
+    from tuning.host import BACKEND_OPTIONS_FLAG, VECTOR_WIDTH_FLAG, set_host_xla_flags     # imports no jax
     if args.vector_width:
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {VECTOR_WIDTH_FLAG}={args.vector_width}"
     if args.fusion == "xla-default":    # in place of ours, a backend option XLA:CPU does not know, which it ignores

@@ -39,7 +39,7 @@ import numpy as np  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import elppc_jax as ej  # noqa: E402
-from tuning.cli import enable_compilation_cache  # noqa: E402
+from tuning.host import enable_compilation_cache  # noqa: E402
 from tuning.sampling import sample_scenarios  # noqa: E402
 from tuning.sweep import SweepConfig, sweep  # noqa: E402
 

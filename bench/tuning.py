@@ -68,7 +68,7 @@ def main() -> None:
     scen64, base64 = cast_tree(train, jnp.float64), cast_tree(base, jnp.float64)
 
     def loss_and_trust(theta):
-        tr, m = ej.simulate_batch(config.spec.unflatten(theta, base64), scen64, plant=ej.TWO_LINK, config=sim,
+        tr, m = ej.simulate_batch(config.spec.unflatten(theta, base64), scen64, config=sim,
                                   record=True)
         ev = evaluate(tr, m, scale, config.objective)
         return ev.loss, ev.trust

@@ -1,9 +1,14 @@
 """The closed loop of section IV as one vector field: plant (3) + LuGre (49) + faults (2, 50) + controller
 (15, 28, 29) + tracking differentiator (30), plus the running cost integrands (ISE, IAE, fuel).
 
+The state and every signal are in per-joint form (``joints.split``: each per-joint vector a tuple of n values), so
+that under vmap each joint's value is one (B,)-long row and nothing is stacked inside the integration steps: XLA
+on CPU evaluates every ``jnp.stack`` inside a fused loop element by element, choosing an operand each time
+(docs/numerics.md, "Throughput and gradients"). Integrators whose state must be an array (the adaptive path) convert at their
+boundary with ``joints.split`` / ``joints.join``.
+
 The signals that depend on time only (reference, envelope, fault regime) are an explicit input, ``Exogenous``:
-the integrators compute them for many steps at once, where their sin/exp run vectorised (inside the vector field
-XLA evaluated them in several kernels each; hoisting them halved the cost of an evaluation).
+the fixed-step integrators compute them for many steps at once, where their transcendentals run vectorised.
 """
 
 from __future__ import annotations
@@ -13,19 +18,20 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
-from .controller import ControllerLaw, ControllerOutput, ControllerState, paper_controller_law
+from .controllers import ControllerLaw, ControllerOutput, ControllerState
 from .envelope import envelope
 from .faults import actual_torque, fault_regime
-from .friction import lugre
+from .friction import LuGreParams, lugre
 from .gains import Gains
-from .norms import joint_sum
+from .joints import join, split
+from .norms import PerJoint
 from .plant import Plant, acceleration
 from .reference import reference
 from .scenario import Scenario
 
 
 class PlantState(NamedTuple):
-    """Joint angles p, velocities p' and LuGre bristle states w, each (n,)."""
+    """Joint angles p, velocities p' and LuGre bristle states w, each per joint."""
 
     p: Array
     pdot: Array
@@ -33,7 +39,7 @@ class PlantState(NamedTuple):
 
 
 class LoopState(NamedTuple):
-    """Everything RK4 integrates: 5n + 2 closed-loop states and the three running cost integrals
+    """Everything the integrators advance: 5n + 2 closed-loop states and the three running cost integrals
     costs = (int ||p_e||^2, int sum |p_e,i|, int ||u||^2), kept in float64 even when the loop runs in float32."""
 
     plant: PlantState
@@ -67,60 +73,57 @@ class Signals(NamedTuple):
 
 
 def exogenous(t: Array, gains: Gains, scenario: Scenario, faulted: Array) -> Exogenous:
-    """Reference, envelope and the fault regime ``faulted`` at time t."""
+    """Reference, envelope and the fault regime ``faulted`` at time t, as (n,) arrays (vectorised over t by the
+    integrators, then split per joint)."""
     pd, pd_dot = reference(t, scenario.reference)
     alpha, alpha_dot = envelope(t, gains.alpha0, gains.alpha_inf, gains.gamma)
     B, u_b, b_low = fault_regime(t, scenario.faults, faulted)
     return Exogenous(t, pd, pd_dot, alpha, alpha_dot, B, u_b, b_low)
 
 
-def initial_state(gains: Gains, scenario: Scenario, cost_dtype, law: ControllerLaw = paper_controller_law) -> LoopState:
-    """p(0), p'(0) from the scenario; w(0) = 0; z1(0) = v(0), z2(0) = 0 (NOTES.md); mu_hat(0) from the gains.
-    (v does not depend on the gravity input of the law, which is passed as zeros here.)"""
+def initial_state(gains: Gains, scenario: Scenario, cost_dtype, law: ControllerLaw) -> LoopState:
+    """x(0) as (n,) arrays: p(0), p'(0) from the scenario; w(0) = 0; z1(0) = v(0), z2(0) = 0; mu_hat(0) from the
+    gains (docs/model.md). v(0) does not depend on the gravity the law is given (zeros here)."""
     p, pdot = scenario.p0, scenario.pdot0
-    t0 = jnp.zeros_like(p[0])
-    pd, pd_dot = reference(t0, scenario.reference)
-    alpha, alpha_dot = envelope(t0, gains.alpha0, gains.alpha_inf, gains.gamma)
-    out, _ = law(p, pdot, pd, pd_dot, alpha, alpha_dot, scenario.faults.b_low_before, jnp.zeros_like(p),
-                 ControllerState(jnp.zeros_like(p), jnp.zeros_like(p), gains.mu_hat0), gains)
-    return LoopState(PlantState(p, pdot, jnp.zeros_like(p)),
-                     ControllerState(out.v, jnp.zeros_like(p), gains.mu_hat0.astype(p.dtype)),
+    ex = exogenous(jnp.zeros_like(p[0]), gains, scenario, jnp.asarray(False))
+    zeros = jnp.zeros_like(p)
+    out, _ = law(p, pdot, ex.pd, ex.pd_dot, ex.alpha, ex.alpha_dot, scenario.faults.b_low_before, lambda: zeros,
+                 ControllerState(zeros, zeros, gains.mu_hat0), gains)
+    return LoopState(PlantState(p, pdot, zeros), ControllerState(jnp.stack(out.v), zeros, gains.mu_hat0.astype(p.dtype)),
                      jnp.zeros(3, dtype=cost_dtype))
 
 
-def plant_rates(plant: Plant, state: PlantState, u_actual: Array, scenario: Scenario) -> PlantState:
-    """p'' from eq. (3) with tau = u_actual + tau_d, and the bristle rate w' of eq. (49)."""
-    w_dot, tau_d = lugre(state.pdot, state.w, scenario.friction)
-    pddot = acceleration(plant, state.p, state.pdot, u_actual + tau_d, scenario.plant)
-    return PlantState(state.pdot, pddot, w_dot)
+def plant_rates(plant: Plant, state: PlantState, u_actual: PerJoint, scenario: Scenario) -> PlantState:
+    """p'' from eq. (3) with tau = u_actual + tau_d, and the bristle rates w' of eq. (49), per joint."""
+    n = plant.n_joints
+    friction = [lugre(state.pdot[i], state.w[i], LuGreParams(*(f[i] for f in scenario.friction))) for i in range(n)]
+    tau = tuple(u_actual[i] + friction[i][1] for i in range(n))
+    pddot = acceleration(plant, state.p, state.pdot, tau, scenario.plant)
+    return PlantState(tuple(state.pdot), tuple(pddot), tuple(f[0] for f in friction))
 
 
-def cost_rates(p_e: Array, u: Array, dtype) -> Array:
+def cost_rates(p_e: PerJoint, u: PerJoint, dtype) -> tuple[Array, Array, Array]:
     """Integrands of ISE, IAE and fuel: (||p_e||^2, sum |p_e,i|, ||u||^2), cast to the accumulator dtype."""
-    return jnp.stack([joint_sum(p_e ** 2), joint_sum(jnp.abs(p_e)), joint_sum(u ** 2)]).astype(dtype)
+    return (sum(e ** 2 for e in p_e).astype(dtype), sum(jnp.abs(e) for e in p_e).astype(dtype),
+            sum(v ** 2 for v in u).astype(dtype))
 
 
-def controller_signals(plant: Plant, plant_state: PlantState, ctrl: ControllerState, ex: Exogenous, gains: Gains,
-                       scenario: Scenario, law: ControllerLaw = paper_controller_law,
-                       ) -> tuple[ControllerOutput, ControllerState, Signals]:
+def controller_signals(plant: Plant, law: ControllerLaw, state: PlantState, ctrl: ControllerState, ex: Exogenous,
+                       gains: Gains, scenario: Scenario) -> tuple[ControllerOutput, ControllerState, Signals]:
     """Output of the controller ``law`` for the exogenous signals ``ex``, its state rates, and the recorded
-    signals. The law is given the gravity G(p) of the scenario's own plant (XLA drops it for laws that ignore it)."""
-    gravity = plant.gravity(plant_state.p, scenario.plant)
-    out, rates = law(plant_state.p, plant_state.pdot, ex.pd, ex.pd_dot, ex.alpha, ex.alpha_dot, ex.b_low, gravity,
-                     ctrl, gains)
-    u_actual = actual_torque(out.u, ex.B, ex.u_b)
-    return out, rates, Signals(ex.pd, out.p_e, out.alpha, out.u, u_actual, out.x2)
+    signals. The law may ask for the gravity G(p) of the scenario's own plant (PD + gravity compensation)."""
+    n = plant.n_joints
+    gravity = lambda: split(plant.gravity(jnp.stack(state.p), join(scenario.plant)))  # noqa: E731
+    out, rates = law(state.p, state.pdot, ex.pd, ex.pd_dot, ex.alpha, ex.alpha_dot, ex.b_low, gravity, ctrl, gains)
+    u_actual = tuple(actual_torque(out.u[i], ex.B[i], ex.u_b[i]) for i in range(n))
+    return out, rates, Signals(tuple(ex.pd[i] for i in range(n)), out.p_e, out.alpha, out.u, u_actual, out.x2)
 
 
-def closed_loop_rates(plant: Plant, x: LoopState, ex: Exogenous, gains: Gains, scenario: Scenario,
-                      law: ControllerLaw = paper_controller_law) -> tuple[LoopState, Signals]:
-    """dx/dt of the continuous-time closed loop at the state x and exogenous signals ex, and the signals there."""
-    out, ctrl_rates, signals = controller_signals(plant, x.plant, x.ctrl, ex, gains, scenario, law)
-    return (LoopState(plant_rates(plant, x.plant, signals.u_actual, scenario), ctrl_rates,
-                      cost_rates(out.p_e, out.u, x.costs.dtype)), signals)
-
-
-def closed_loop_rates_at(plant: Plant, t: Array, x: LoopState, gains: Gains, scenario: Scenario,
-                         faulted: Array, law: ControllerLaw = paper_controller_law) -> tuple[LoopState, Signals]:
-    """``closed_loop_rates`` at time t in the fault regime ``faulted`` (for adaptive integrators)."""
-    return closed_loop_rates(plant, x, exogenous(t, gains, scenario, faulted), gains, scenario, law)
+def closed_loop_rates(plant: Plant, law: ControllerLaw, x: LoopState, ex: Exogenous, gains: Gains,
+                      scenario: Scenario) -> tuple[LoopState, Signals]:
+    """dx/dt of the continuous-time closed loop at the state x and the exogenous signals ex, and the signals
+    there; x, ex and the scenario in per-joint form (``joints.split``)."""
+    out, ctrl_rates, signals = controller_signals(plant, law, x.plant, x.ctrl, ex, gains, scenario)
+    rates = LoopState(plant_rates(plant, x.plant, signals.u_actual, scenario), ctrl_rates,
+                      cost_rates(out.p_e, out.u, x.costs[0].dtype))
+    return rates, signals

@@ -1,14 +1,12 @@
-"""sin and cos of one angle from one shared range reduction, in plain arithmetic that XLA vectorises.
+"""sin and cos of one angle from one shared range reduction, in plain arithmetic that XLA vectorises (XLA:CPU
+evaluates float64 ``sin``/``cos`` by scalar library calls; docs/numerics.md, "Fast sin/cos").
 
-Why: on CPU, XLA evaluates float64 ``sin``/``cos`` by scalar library calls (11.7 ns per sin + cos here); they were
-60 % of the time of an RK4 step of a per-joint prototype of the closed loop (README, Throughput). Here the angle is reduced to
-r in [-pi/4, pi/4] by k = round(2 x / pi) with pi/2 split in three parts (Cody-Waite; exact for |k| < 2^20,
-i.e. |x| < 1.6e6 rad), and sin r, cos r are fdlibm's minimax polynomials (error below 1 ulp on that interval);
-the quadrant k mod 4 picks the signs. Measured against ``jnp.sin``/``jnp.cos``: within 2.3e-16 absolute for
-|x| <= 100 (tests/test_per_joint.py); 7.8x faster per sin + cos. float32 inputs get the same scheme with cephes'
-float32 constants and polynomials (within 9.2e-8 absolute for |x| <= 100, jnp's float32 is within 3.2e-8 of the
-exact value; 5x faster than XLA's float32 sin + cos here). Derivatives are exact by construction (custom JVP:
-sin' = cos, cos' = -sin).
+The angle is reduced to r in [-pi/4, pi/4] by k = round(2 x / pi) with pi/2 split in three parts (Cody-Waite;
+exact for |k| < 2^20, i.e. |x| < 1.6e6 rad), and sin r, cos r are fdlibm's minimax polynomials (error below 1
+ulp on that interval); the quadrant k mod 4 picks the signs. float32 inputs get the same scheme with cephes'
+float32 constants and polynomials. Accuracy against ``jnp.sin``/``jnp.cos``, asserted by
+tests/test_closed_loop.py: within 4.5e-16 absolute for |x| <= 100 in float64, 1.2e-7 in float32. Derivatives are
+exact by construction (custom JVP: sin' = cos, cos' = -sin).
 """
 
 from __future__ import annotations

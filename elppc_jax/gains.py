@@ -33,7 +33,7 @@ TUNABLE_FIELDS = ("K1", "K2", "gamma", "sigma0")
 
 def paper_gains(n_joints: int = 2) -> Gains:
     """Section IV-B: K1 = 0.1, K2 = 100, gamma = 0.3, sigma0 = 0.001, alpha0 = 4, alpha_inf = 0.1, mu_hat(0) = 1;
-    TD constants c0 = 50, c1 = 1, c2 = 2 (our choice, NOTES.md)."""
+    TD constants c0 = 50, c1 = 1, c2 = 2 (our choice, docs/model.md)."""
     full = lambda value: np.full(n_joints, value, dtype=np.float64)  # noqa: E731
     return Gains(K1=full(0.1), K2=full(100.0), gamma=full(0.3), sigma0=np.float64(1e-3),
                  alpha0=full(4.0), alpha_inf=full(0.1), c0=np.float64(50.0), c1=np.float64(1.0),

@@ -1,12 +1,11 @@
 """Per-scenario metrics, accumulated step by step inside the scan (nothing is stored per step).
 
-Node quantities use every RK4 node (finer than the 0.01 s output grid): the envelope margin
+Node quantities use every integration node (finer than the 0.01 s output grid): the envelope margin
 min_{t,i} (1 - |p_e,i| / alpha_i), the first violation time, settling times, total variation and peak of u, and
-the trust metric: the fraction of steps at which some component of x2 changes sign for the second step in a row,
-i.e. chatters across x2 = 0 under the near-sign terms of eq. (28). Isolated zero crossings of a physical
-transient are not counted (the paper's cases have 4-9 of them); measured: exactly 0 on the paper's three cases
-at dt = 5e-4 and 2e-4, and > 0 on each of them at K1 = gamma = 1 and 2 at dt = 2e-4, where RK4 is 10-3000 %
-off an LSODA integration in fuel.
+the trust metrics of the fixed-step path: the fraction of steps at which some component of x2 changes sign for
+the second step in a row (chatter across x2 = 0 under the near-sign terms of eq. 28; isolated zero crossings of
+a physical transient are not counted), and the fuel quadrature gap (``quadrature_gap``). What they detect and
+their thresholds: docs/numerics.md, "Trust metrics".
 """
 
 from __future__ import annotations
@@ -170,13 +169,9 @@ def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, t_
 
 
 def quadrature_gap(fuel: Array, fuel_nodes: Array, alive: Array) -> Array:
-    """|fuel - fuel_nodes| / fuel: RK4's fuel integral (it uses u at the RK4 stages) against Simpson's rule on
-    u at the step nodes. Where the steps resolve u both are accurate to O(dt^4) (measured 7e-8 to 2e-7 on the
-    paper's cases); a gap means u at the intermediate stages differs from what the nodes say, i.e. a step near
-    its stability limit: RK4's state is then suspect too. It catches what the x2 sign-change metric misses:
-    measured at tuned gains on held-out scenarios with no x2 chatter, gaps of 7.9e-3 and 3.3e-4 where RK4's fuel
-    was 5.2 % and 1.1 % off Kvaerno5's, against 6e-7 where it agreed. (A trapezoid on the nodes gave 2.6e-4 on
-    paper-a, where RK4 is exact: its own error on the initial transient.) inf for a run that ended early or is
-    not finite."""
+    """|fuel - fuel_nodes| / fuel: RK4's fuel integral (it uses u at the RK4 stages) against Simpson's rule on u
+    at the step nodes. Where the steps resolve u both are accurate to O(dt^4); a gap means u at the intermediate
+    stages differs from what the nodes say, i.e. a step near its stability limit, and RK4's state is then suspect
+    too. inf for a run that ended early or is not finite."""
     gap = jnp.abs(fuel - fuel_nodes) / jnp.maximum(jnp.abs(fuel), jnp.finfo(fuel.dtype).tiny)
     return jnp.where(alive & jnp.isfinite(gap), gap, jnp.inf).astype(fuel.dtype)

@@ -1,8 +1,6 @@
-"""Sums and norms over the (few) joints, written as unrolled adds; and the Euclidean norm with a finite
-gradient at 0 (double-where), for ||x2||, ||p'||, ||v|| in eqs. (28)-(29).
-
-Why unrolled: under vmap a reduction over a length-2 axis ends an XLA fusion (24 -> 20 kernels per evaluation of
-the vector field with unrolled adds; the measured speed-up is within noise, about 0-5 %).
+"""Sums and norms over the (few) joints, written as unrolled adds (a reduction over a length-2 axis ends an XLA
+fusion under vmap); and the Euclidean norm with a finite gradient at 0 (double-where), for ||x2||, ||p'||, ||v||
+in eqs. (28)-(29).
 """
 
 from __future__ import annotations

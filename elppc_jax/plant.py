@@ -14,6 +14,8 @@ import jax.numpy as jnp
 from jax import Array
 
 from .fast_trig import sincos
+from .joints import join, split
+from .norms import PerJoint
 
 
 class PlantParams(NamedTuple):
@@ -33,7 +35,7 @@ class Plant:
     mass: Callable[[Array, PlantParams], Array]
     coriolis: Callable[[Array, Array, PlantParams], Array]
     gravity: Callable[[Array, PlantParams], Array]
-    acceleration_per_joint: Optional[Callable] = None   # p'' from per-joint p, p', tau (the fast path, per_joint.py)
+    acceleration_per_joint: Optional[Callable] = None   # matrix-free p'' from per-joint p, p', tau (``acceleration``)
 
 
 class TwoLinkTerms(NamedTuple):
@@ -97,14 +99,15 @@ def solve_2x2(m00: Array, m01: Array, m10: Array, m11: Array, r0: Array, r1: Arr
     return (m11 * r0 - m01 * r1) / det, (m00 * r1 - m10 * r0) / det
 
 
-def solve_mass(M: Array, rhs: Array) -> Array:
-    """M^{-1} rhs; the closed-form inverse for n = 2 (a batched LU is much slower on CPU)."""
-    if M.shape == (2, 2):
-        return jnp.stack(solve_2x2(M[0, 0], M[0, 1], M[1, 0], M[1, 1], rhs[0], rhs[1]))
-    return jnp.linalg.solve(M, rhs)
-
-
-def acceleration(plant: Plant, p: Array, pdot: Array, tau: Array, params: PlantParams) -> Array:
-    """p'' = M(p)^{-1} (tau - C(p, p') p' - G(p)), eq. (3) with tau = B u + u_b + tau_d."""
+def acceleration(plant: Plant, p: PerJoint, pdot: PerJoint, tau: PerJoint, params: PlantParams) -> tuple:
+    """p'' = M(p)^{-1} (tau - C(p, p') p' - G(p)), eq. (3) with tau = B u + u_b + tau_d, per joint (tuples of
+    per-joint values; (n,) arrays work too): the plant's matrix-free closed form where it has one, else built
+    from M, C and G (by the closed-form 2 x 2 inverse for n = 2: a batched LU is much slower on CPU)."""
+    if plant.acceleration_per_joint is not None:
+        return tuple(plant.acceleration_per_joint(p, pdot, tau, params))
+    p, pdot, tau, params = jnp.stack(p), jnp.stack(pdot), jnp.stack(tau), join(params)
     rhs = tau - jnp.sum(plant.coriolis(p, pdot, params) * pdot, axis=-1) - plant.gravity(p, params)
-    return solve_mass(plant.mass(p, params), rhs)
+    M = plant.mass(p, params)
+    if M.shape == (2, 2):
+        return solve_2x2(M[0, 0], M[0, 1], M[1, 0], M[1, 1], rhs[0], rhs[1])
+    return tuple(split(jnp.linalg.solve(M, rhs)))

@@ -1,57 +1,63 @@
-"""Static simulation settings (hashable: a jit static argument; changing them recompiles, changing gains or
-scenario values does not)."""
+"""The static settings of a simulation, in two kinds (both hashable: jit static arguments; changing them
+recompiles, changing gains or scenario values does not):
+
+- ``SimConfig``: what changes results (the integrator and its step or tolerances, horizon, output interval,
+  dtype, controller);
+- ``Execution``: what changes only speed and memory (scenarios per device chunk, gradient checkpointing).
+  Changing it changes results by rounding at most (tests/test_simulate.py runs the paper cases under two).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-INTEGRATORS = ("rk4", "kvaerno5")
-TIME_MODELS = ("continuous", "sampled")
-VECTOR_FIELDS = ("per-joint", "vector")
+from .integrators import RK4, Integrator
+from .integrators.rk4 import DEFAULT_DT
 
-DEFAULT_DT = 5e-4
+DTYPES = ("float64", "float32")
+
+__all__ = ["DEFAULT_DT", "DTYPES", "Execution", "SimConfig"]
 
 
 @dataclass(frozen=True)
 class SimConfig:
-    """dt: RK4 step (s). horizon: T (s). sample_every: output decimation in steps (default 20 = 0.01 s at the
-    default dt). dtype: "float64" or "float32". integrator: "rk4" (fixed-step, fast) or "kvaerno5" (diffrax,
-    implicit adaptive, accurate; continuous time model only). time_model: "continuous" (the paper's loop) or
-    "sampled" (controller, TD and adaptive laws updated every controller_period with zero-order hold, plant
-    integrated by RK4 substeps of dt). rtol/atol: tolerances of the adaptive integrator. checkpoint: wrap each
-    block of steps in jax.checkpoint, so reverse-mode gradients store one carry per block, not every step.
-    controller: the control law (elppc_jax.CONTROLLERS by name): "paper" (the paper's, default), "log-ppc" (Bechlioulis-
-    Rovithakis log-transformation PPC) or "pd" (PD + gravity compensation). vector_field: the form of the
-    closed loop the continuous RK4 scan evaluates: "per-joint" (default, fast: elppc_jax.per_joint) or "vector"
-    (closed_loop.closed_loop_rates, the reference form; same results to rounding, about half the speed).
-    device_chunk: most scenarios one device advances together in the fixed-step scan; a larger share of the batch
-    runs as a sequence of chunks of at most this many (``simulate.DEVICE_CHUNK`` says why; same results)."""
+    """integrator: ``RK4(dt)`` (fixed step, fast; default dt 5e-4 s), ``Sampled(period, substeps)`` (the
+    sampled-data controller with zero-order hold) or ``Kvaerno5(rtol, atol)`` (diffrax, implicit adaptive,
+    accurate). horizon: T (s). sample_interval: output interval (s), a whole number of the integrator's steps.
+    dtype: "float64" or "float32". controller: the control law by name (``elppc_jax.CONTROLLERS``): "paper"
+    (default), "log-ppc" (Bechlioulis-Rovithakis log-transformation PPC) or "pd" (PD + gravity compensation)."""
 
-    dt: float = DEFAULT_DT
+    integrator: Integrator = field(default_factory=RK4)
     horizon: float = 20.0
-    sample_every: int = 20
+    sample_interval: float = 0.01
     dtype: str = "float64"
-    integrator: str = "rk4"
-    time_model: str = "continuous"
-    controller_period: float = 1e-3
-    rtol: float = 1e-8
-    atol: float = 1e-10
-    max_adaptive_steps: int = 2_000_000
-    checkpoint: bool = False
     controller: str = "paper"
-    vector_field: str = "per-joint"
-    device_chunk: int = 256
+
+    @property
+    def dt(self) -> float:
+        """The integrator's step (its first step for Kvaerno5), s."""
+        return self.integrator.dt
 
     @property
     def n_steps(self) -> int:
-        return int(round(self.horizon / self.dt))
-
-    @property
-    def substeps(self) -> int:
-        """RK4 substeps per controller period in the sampled time model."""
-        return int(round(self.controller_period / self.dt))
+        return self.integrator.n_steps(self.horizon)
 
     @property
     def n_samples(self) -> int:
         """Output samples, including t = 0 and t = T."""
-        return self.n_steps // self.sample_every + 1
+        return int(round(self.horizon / self.sample_interval)) + 1
+
+    @property
+    def time_model(self) -> str:
+        return self.integrator.time_model
+
+
+@dataclass(frozen=True)
+class Execution:
+    """device_chunk: most scenarios one device advances together; a larger share of the batch runs as a
+    sequence of chunks of at most this many (``lax.map``; docs/numerics.md says why 256). checkpoint: wrap each
+    block of steps, and each RK4 stage, in ``jax.checkpoint``, so that reverse-mode gradients store one carry per
+    block instead of every step (the tuner sets it for reverse mode)."""
+
+    device_chunk: int = 256
+    checkpoint: bool = False

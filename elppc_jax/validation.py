@@ -11,9 +11,8 @@ from .gains import Gains
 from .plant import Plant
 from .scenario import Scenario
 from .controllers import CONTROLLER_NAMES
-from .sim_config import INTEGRATORS, TIME_MODELS, VECTOR_FIELDS, SimConfig
-
-_DTYPES = ("float64", "float32")
+from .integrators import INTEGRATORS
+from .sim_config import DTYPES, Execution, SimConfig
 
 
 def _where(index: tuple[int, ...], batched: bool) -> str:
@@ -42,40 +41,20 @@ def check_shape(name: str, value, shape: tuple[int, ...], what: str):
         raise ValueError(f"{name}: expected {what} (shape {shape}), got shape {got}")
 
 
-def validate_config(config: SimConfig) -> None:
-    check_range("dt", config.dt, lambda x: x > 0, "dt > 0 seconds")
-    check_range("horizon", config.horizon, lambda x: x > 0, "horizon > 0 seconds")
-    steps = config.horizon / config.dt
-    if abs(steps - round(steps)) > 1e-6 * max(steps, 1):
-        raise ValueError(f"horizon = {config.horizon}: must be a whole number of steps of dt = {config.dt}")
-    if not isinstance(config.device_chunk, int) or config.device_chunk < 1:
-        raise ValueError(f"device_chunk = {config.device_chunk!r}: allowed range is an integer >= 1 (scenarios)")
-    if not isinstance(config.sample_every, int) or config.sample_every < 1:
-        raise ValueError(f"sample_every = {config.sample_every!r}: allowed range is an integer >= 1 (steps)")
-    if config.n_steps % config.sample_every:
-        raise ValueError(f"sample_every = {config.sample_every} steps: must divide the {config.n_steps} steps "
-                         f"of the horizon")
-    for name, value, allowed in (("dtype", config.dtype, _DTYPES), ("integrator", config.integrator, INTEGRATORS),
-                                 ("time_model", config.time_model, TIME_MODELS),
-                                 ("controller", config.controller, CONTROLLER_NAMES),
-                                 ("vector_field", config.vector_field, VECTOR_FIELDS)):
+def validate_config(config: SimConfig, execution: Execution = Execution()) -> None:
+    """The settings of ``config`` (its integrator's included) and ``execution``."""
+    if not isinstance(config.integrator, tuple(INTEGRATORS.values())):
+        raise ValueError(f"integrator = {config.integrator!r}: allowed are {', '.join(INTEGRATORS)} "
+                         f"(elppc_jax.RK4, Sampled, Kvaerno5)")
+    check_range("horizon", config.horizon, lambda x: (x > 0) & np.isfinite(x), "horizon > 0 seconds (finite)")
+    check_range("sample_interval", config.sample_interval, lambda x: (x > 0) & np.isfinite(x),
+                "sample_interval > 0 seconds (finite)")
+    for name, value, allowed in (("dtype", config.dtype, DTYPES), ("controller", config.controller, CONTROLLER_NAMES)):
         if value not in allowed:
             raise ValueError(f"{name} = {value!r}: allowed values are {', '.join(allowed)}")
-    if config.time_model == "sampled":
-        check_range("controller_period", config.controller_period, lambda x: x > 0, "controller_period > 0 s")
-        ratio = config.controller_period / config.dt
-        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-            raise ValueError(f"controller_period = {config.controller_period}: must be a whole multiple of "
-                             f"dt = {config.dt}")
-        if config.sample_every % config.substeps or config.n_steps % config.substeps:
-            raise ValueError(f"sample_every = {config.sample_every} steps: must be a multiple of the "
-                             f"{config.substeps} steps of a controller period")
-        if config.integrator != "rk4":
-            raise ValueError("integrator: the sampled time model integrates the plant with RK4 substeps; "
-                             "use integrator = 'rk4'")
-    if config.integrator == "kvaerno5":
-        check_range("rtol", config.rtol, lambda x: (x > 0) & (x < 1), "0 < rtol < 1")
-        check_range("atol", config.atol, lambda x: x > 0, "atol > 0")
+    config.integrator.validate(config)
+    if not isinstance(execution.device_chunk, int) or execution.device_chunk < 1:
+        raise ValueError(f"device_chunk = {execution.device_chunk!r}: allowed range is an integer >= 1 (scenarios)")
 
 
 def validate_gains(gains: Gains, n: int) -> None:
@@ -143,7 +122,9 @@ def validate_scenarios(s: Scenario, n: int, gains: Gains) -> None:
                          f"must be < alpha0 = {alpha0[0, j]:g}; allowed range is |p0 - p_d(0)| < alpha0")
 
 
-def validate_inputs(gains: Gains, scenarios: Scenario, config: SimConfig, plant: Plant) -> None:
-    validate_config(config)
+def validate_inputs(gains: Gains, scenarios: Scenario, config: SimConfig, plant: Plant,
+                    execution: Execution = Execution()) -> None:
+    """Everything a simulation is given, before anything is traced (a ValueError names the first bad field)."""
+    validate_config(config, execution)
     validate_gains(gains, plant.n_joints)
     validate_scenarios(scenarios, plant.n_joints, gains)

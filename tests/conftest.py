@@ -9,7 +9,7 @@ import os
 
 os.environ["ELPPC_CACHE_DIR"] = "off"
 
-from tuning.cli import set_host_xla_flags
+from tuning.host import set_host_xla_flags
 
 set_host_xla_flags(os.environ, 2)
 

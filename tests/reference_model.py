@@ -1,4 +1,4 @@
-"""Independent NumPy implementation of the paper's closed loop (written from the paper and NOTES.md, sharing no
+"""Independent NumPy implementation of the paper's closed loop (written from the paper and docs/model.md, sharing no
 code with elppc_jax), integrated by scipy's stiff solvers with a restart at the fault onset. Test and benchmark
 reference only.
 

@@ -14,9 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from elppc_jax import METRIC_NAMES, SimConfig, Trajectory
-from tuning.cli import BACKEND_OPTIONS_FLAG, COLLECTIVE_TIMEOUT_FLAG, DEVICE_COUNT_FLAG, MULTI_THREAD_EIGEN_FLAG, \
-    VECTOR_WIDTH_FLAG, compilation_cache_dir, enable_compilation_cache, main, set_host_xla_flags
+from elppc_jax import METRIC_NAMES, Kvaerno5, SimConfig, Trajectory
+from tuning.cli import main
+from tuning.host import BACKEND_OPTIONS_FLAG, COLLECTIVE_TIMEOUT_FLAG, DEVICE_COUNT_FLAG, MULTI_THREAD_EIGEN_FLAG, \
+    VECTOR_WIDTH_FLAG, compilation_cache_dir, enable_compilation_cache, set_host_xla_flags
 from tuning.config import load_config
 from tuning.diagnostics import scenario_warnings
 from tuning.report import PAPER_CLAIMS
@@ -127,7 +128,7 @@ def test_trust_warning_names_the_scenario_and_kvaerno5():
     assert scenario_warnings("gappy", {**row, "x2_sign_change_fraction": 0.0, "fuel_quadrature_gap": 1e-7},
                              SimConfig()) == []
     assert scenario_warnings("gappy", {**row, "x2_sign_change_fraction": 0.0, "fuel_quadrature_gap": 8e-3},
-                             SimConfig(integrator="kvaerno5")) == []
+                             SimConfig(Kvaerno5())) == []
 
 
 @pytest.mark.parametrize("argv, needle", [

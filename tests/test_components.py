@@ -12,12 +12,20 @@ import scipy.linalg
 from jax import lax
 
 import elppc_jax as ej
+from elppc_jax.joints import join
 from elppc_jax.differentiator import td_rates, td_zoh_matrices
 
 # Eq. (49) constants (section IV-B), written here rather than imported.
 CHI0, CHI1, CHI2, FC, FS, PS = 280.0, 1.0, 0.017, 0.22, 0.39, 0.1
-# Tracking-differentiator constants of NOTES.md.
+# Tracking-differentiator constants (docs/model.md, our choices).
 C0, C1, C2 = 50.0, 1.0, 2.0
+
+
+def _paper_at(t, p, pdot, pd, pd_dot, b_low, state, gains):
+    """The paper's law at time t (the envelope of eq. 5 at t), outputs stacked into (n,) arrays."""
+    alpha, alpha_dot = ej.envelope(t, gains.alpha0, gains.alpha_inf, gains.gamma)
+    out, rates = ej.paper_law(p, pdot, pd, pd_dot, alpha, alpha_dot, b_low, lambda: jnp.zeros_like(p), state, gains)
+    return join(out), join(rates)
 
 
 def friction_params(n: int) -> ej.LuGreParams:
@@ -215,7 +223,7 @@ def test_controller_output_at_t0_by_hand(case):
 
     gains = jax.tree.map(jnp.asarray, ej.paper_gains(2))
     state = ej.ControllerState(jnp.asarray(ref["v"]), jnp.zeros(2), jnp.ones(2))
-    out, rates = ej.paper_controller(jnp.float64(0.0), jnp.asarray(p0), jnp.asarray(pdot0), jnp.asarray(pd),
+    out, rates = _paper_at(jnp.float64(0.0), jnp.asarray(p0), jnp.asarray(pdot0), jnp.asarray(pd),
                                      jnp.asarray(pd_dot), jnp.float64(1.0), state, gains)
     np.testing.assert_allclose(np.asarray(out.alpha), ref["alpha"], rtol=1e-15)
     np.testing.assert_allclose(np.asarray(out.p_e), ref["e"], rtol=1e-15)
@@ -230,7 +238,7 @@ def test_controller_output_at_t0_by_hand(case):
     np.testing.assert_allclose(np.asarray(rates.mu_hat), np.array(ref["drive"]) - 1, rtol=1e-13)
 
     # the recorded trajectory of the full simulation starts with the same commanded torque
-    res = ej.simulate(ej.paper_gains(2), ej.paper_case(case), ej.SimConfig(horizon=0.01, dt=5e-4, sample_every=20))
+    res = ej.simulate(ej.paper_gains(2), ej.paper_case(case), ej.SimConfig(ej.RK4(5e-4), horizon=0.01, sample_interval=0.01))
     tr = res.trajectory
     assert float(tr.t[0]) == 0.0
     np.testing.assert_allclose(np.asarray(tr.u[0]), ref["u"], rtol=1e-13)
@@ -264,7 +272,7 @@ def test_adaptive_laws_converge_exponentially_to_driving_term():
 
     def rate(t, mu):
         state = ej.ControllerState(jnp.zeros(2), jnp.asarray(z2), mu)
-        _, rates = ej.paper_controller(jnp.float64(t0), *args, jnp.float64(1.0), state, gains)
+        _, rates = _paper_at(jnp.float64(t0), *args, jnp.float64(1.0), state, gains)
         return rates.mu_hat, None
 
     h, n = 0.01, 800

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from elppc_jax import PAPER_CASES, SimConfig, paper_case, paper_gains
-from tuning.config import Experiment, experiment_from_dict, load_config, load_gains, sample_steps
+from tuning.config import Experiment, experiment_from_dict, load_config, load_gains, read_toml, sample_steps
 from tuning.toml_dump import dump_experiment
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -36,7 +36,10 @@ def test_dumped_config_reads_back_identical(case, tmp_path):
 
 
 def test_example_configs_load():
-    for path in sorted(CONFIGS.glob("*.toml")):
+    """The simulate configs of configs/ (the [tune] and [sweep] examples: tests/test_schema.py)."""
+    paths = [p for p in sorted(CONFIGS.glob("*.toml")) if not {"tune", "sweep"} & set(read_toml(p))]
+    assert len(paths) >= 2
+    for path in paths:
         load_config(path)
 
 
@@ -65,7 +68,7 @@ def test_no_case_starts_from_paper_a_and_inf_onset_parses(tmp_path):
 def test_simulation_settings_and_overrides():
     exp = experiment_from_dict({"simulation": {"dt": 2e-4, "horizon": 2.0, "sample_interval": 0.02,
                                                "dtype": "float32"}}, simulation={"horizon": 1.0, "dt": None})
-    assert (exp.sim.dt, exp.sim.horizon, exp.sim.sample_every, exp.sim.dtype) == (2e-4, 1.0, 100, "float32")
+    assert (exp.sim.dt, exp.sim.horizon, exp.sim.sample_interval, exp.sim.dtype) == (2e-4, 1.0, 0.02, "float32")
     assert sample_steps(0.01, 5e-4) == 20
 
 

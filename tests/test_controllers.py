@@ -22,7 +22,7 @@ def runs():
 
 
 def test_same_signature():
-    reference = inspect.signature(ej.paper_controller_law).parameters
+    reference = inspect.signature(ej.paper_law).parameters
     for name, law in ej.CONTROLLERS.items():
         assert list(inspect.signature(law).parameters) == list(reference), name
     assert tuple(ej.CONTROLLERS) == ej.CONTROLLER_NAMES

@@ -55,7 +55,7 @@ def test_fuel_quadrature_gap_flags_what_the_chatter_metric_misses():
                                       gamma=np.array([0.23368, 1.0151]), sigma0=np.float64(0.00242))
     scen = sample_scenarios(ScenarioDistribution(), 1, [13], ej.paper_gains())
     coarse = ej.simulate(gains, scen, ej.SimConfig(), record=False).metrics
-    fine = ej.simulate(gains, scen, ej.SimConfig(dt=1e-4, sample_every=100), record=False).metrics
+    fine = ej.simulate(gains, scen, ej.SimConfig(ej.RK4(1e-4)), record=False).metrics
     assert float(coarse.x2_sign_change_fraction[0]) == 0.0
     assert abs(float(coarse.fuel[0]) / float(fine.fuel[0]) - 1) > 0.01
     assert float(coarse.fuel_quadrature_gap[0]) > 1e-3
@@ -85,7 +85,7 @@ def test_simpson_weights_on_a_moved_onset_grid_are_exact_for_quadratics(n_steps)
 
 def test_dt_1e3_is_silently_wrong_on_tracking(references):
     """The documented reason for the default: RK4 at dt = 1e-3 is off by > 1e-2 rad on paper-c, unflagged."""
-    res = ej.simulate(ej.paper_gains(), ej.paper_case("paper-c"), ej.SimConfig(dt=1e-3, sample_every=10))
+    res = ej.simulate(ej.paper_gains(), ej.paper_case("paper-c"), ej.SimConfig(ej.RK4(1e-3)))
     err = np.max(np.abs(np.asarray(res.trajectory.p) - references["paper-c"][:, 0:2]))
     assert err > 1e-2 and not bool(res.metrics.violated)
 
@@ -117,24 +117,23 @@ def test_sampled_mode_converges_to_continuous(paper_run):
     """Sampled-data loop (zero-order-hold controller): first-order convergence to the continuous loop as
     Ts -> dt, and a too-slow controller (Ts = 2 ms) shows up as violation and exploding TV of u."""
     scen = ej.paper_case("paper-b")
-    base = dict(dt=2.5e-4, sample_every=40)
-    cont = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(**base))
+    cont = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(ej.RK4(2.5e-4)))
     errors = []
     for Ts in (1e-3, 5e-4, 2.5e-4):
-        res = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(**base, time_model="sampled", controller_period=Ts))
+        res = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(ej.Sampled(Ts, int(round(Ts / 2.5e-4)))))
         errors.append(np.max(np.abs(np.asarray(res.trajectory.p) - np.asarray(cont.trajectory.p))))
         assert not bool(res.metrics.violated)
     assert errors[-1] < 3e-4
     for coarse, fine in zip(errors, errors[1:]):
         assert 1.7 < coarse / fine < 2.3
-    slow = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(**base, time_model="sampled", controller_period=2e-3),
+    slow = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(ej.Sampled(2e-3, 8)),
                        record=False)
     assert bool(slow.metrics.violated) and float(slow.metrics.tv_total) > 10 * float(cont.metrics.tv_total)
 
 
 @pytest.mark.slow  # 22 s; the slow test_kvaerno5_matches_reference_on_all_paper_cases covers all three
 def test_kvaerno5_matches_reference_on_paper_b(references, paper_run):
-    res = ej.simulate(ej.paper_gains(), ej.paper_case("paper-b"), ej.SimConfig(integrator="kvaerno5"))
+    res = ej.simulate(ej.paper_gains(), ej.paper_case("paper-b"), ej.SimConfig(ej.Kvaerno5()))
     assert np.max(np.abs(np.asarray(res.trajectory.p) - references["paper-b"][:, 0:2])) <= 1e-6
     np.testing.assert_allclose(float(res.metrics.fuel), references["paper-b"][-1, 14], rtol=1e-6)
     assert float(res.metrics.margin) > 0
@@ -146,8 +145,8 @@ def test_kvaerno5_where_rk4_is_wrong():
     to 1e-5 relative. At the paper's gains the trust metric is exactly 0 (test above)."""
     gains = ej.paper_gains()._replace(K1=np.full(2, 1.0), gamma=np.full(2, 1.0))
     scen = ej.stack_scenarios([ej.paper_case(c) for c in ej.PAPER_CASES])
-    fast = ej.simulate(gains, scen, ej.SimConfig(dt=2e-4, sample_every=50), record=False).metrics
-    accurate = ej.simulate(gains, scen, ej.SimConfig(integrator="kvaerno5"), record=False).metrics
+    fast = ej.simulate(gains, scen, ej.SimConfig(ej.RK4(2e-4)), record=False).metrics
+    accurate = ej.simulate(gains, scen, ej.SimConfig(ej.Kvaerno5()), record=False).metrics
     for i, case in enumerate(ej.PAPER_CASES):
         ref = _reference(case, np.array([0.0, 20.0]), K1=np.full(2, 1.0), gamma=np.full(2, 1.0))[-1]
         np.testing.assert_allclose(float(accurate.fuel[i]), ref[14], rtol=1e-5)
@@ -159,6 +158,6 @@ def test_kvaerno5_where_rk4_is_wrong():
 @pytest.mark.slow
 def test_kvaerno5_matches_reference_on_all_paper_cases(references):
     scen = ej.stack_scenarios([ej.paper_case(c) for c in ej.PAPER_CASES])
-    res = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(integrator="kvaerno5"))
+    res = ej.simulate(ej.paper_gains(), scen, ej.SimConfig(ej.Kvaerno5()))
     for i, case in enumerate(ej.PAPER_CASES):
         assert np.max(np.abs(np.asarray(res.trajectory.p[i]) - references[case][:, 0:2])) <= 1e-6

@@ -157,7 +157,7 @@ def test_acceleration_solves_equation_of_motion(plant):
     inverse of M, n = 3 a linear solve."""
 
     def residual(p, pdot, params, tau):
-        pddot = ej.acceleration(plant, p, pdot, tau, params)
+        pddot = jnp.stack(ej.acceleration(plant, p, pdot, tau, params))
         return (plant.mass(p, params) @ pddot + plant.coriolis(p, pdot, params) @ pdot
                 + plant.gravity(p, params) - tau)
 
@@ -187,7 +187,7 @@ def _energy_drift(plant, x0, params, dt, potential):
 
     def rates(t, x, prm):
         p, pdot = x
-        return (pdot, ej.acceleration(plant, p, pdot, jnp.zeros_like(p), prm)), None
+        return (pdot, jnp.stack(ej.acceleration(plant, p, pdot, jnp.zeros_like(p), prm))), None
 
     def energy(x):
         p, pdot = x
@@ -238,7 +238,7 @@ def test_paper_controller_stabilises_three_link_arm():
     alpha(t) = 3.9 exp(-0.3 t) + 0.1 at every output sample (checked here independently of the metrics) and
     settles well before 10 s."""
     horizon = 10.0
-    res = ej.simulate(ej.paper_gains(3), three_link_scenario(), ej.SimConfig(horizon=horizon, dt=5e-4),
+    res = ej.simulate(ej.paper_gains(3), three_link_scenario(), ej.SimConfig(ej.RK4(5e-4), horizon=horizon),
                       plant=ej.planar_arm(3))
     m, tr = res.metrics, res.trajectory
     assert not bool(m.violated) and bool(m.finite)
@@ -263,7 +263,7 @@ def test_three_link_run_is_converged_in_dt():
     above is about the controller, not the integrator (the stiffest mode, K2 / lambda_min(M) ~ 2000 1/s, has
     h lambda ~ 1 at dt = 5e-4, inside RK4's stability region)."""
     runs = [ej.simulate(ej.paper_gains(3), three_link_scenario(),
-                        ej.SimConfig(horizon=10.0, dt=dt, sample_every=int(round(0.01 / dt))),
+                        ej.SimConfig(ej.RK4(dt), horizon=10.0),
                         plant=ej.planar_arm(3)).trajectory for dt in (5e-4, 2.5e-4)]
     np.testing.assert_allclose(np.asarray(runs[0].t), np.asarray(runs[1].t), atol=1e-12)
     np.testing.assert_allclose(np.asarray(runs[0].p), np.asarray(runs[1].p), rtol=0, atol=1e-7)

@@ -26,12 +26,12 @@ def test_batch_equals_one_by_one():
 
 
 def test_chunked_batch_equals_one_vmap():
-    """A device's share of the batch run as lax.map over chunks (SimConfig.device_chunk) gives the results of one
+    """A device's share of the batch run as lax.map over chunks (Execution.device_chunk) gives the results of one
     vmap: 7 scenarios on the suite's 2 devices are 4 per device (one padded), i.e. 2 chunks of 2 with
     device_chunk = 3 and 4 chunks of 1 with device_chunk = 1; metrics, trajectories and a reverse-mode gradient."""
     import jax
     import jax.numpy as jnp
-    from elppc_jax.simulate import cast_tree, simulate_batch
+    from elppc_jax.simulate import cast_tree
 
     gains = ej.paper_gains()
     cases = [ej.paper_case(c) for c in ej.PAPER_CASES]
@@ -39,7 +39,7 @@ def test_chunked_batch_equals_one_vmap():
     batch = batch._replace(p0=batch.p0 * np.linspace(0.5, 1.0, 7)[:, None])
     whole = ej.simulate(gains, batch, ej.SimConfig(horizon=0.5))
     for chunk in (3, 1):
-        chunked = ej.simulate(gains, batch, ej.SimConfig(horizon=0.5, device_chunk=chunk))
+        chunked = ej.simulate(gains, batch, ej.SimConfig(horizon=0.5), execution=ej.Execution(device_chunk=chunk))
         for name in ej.METRIC_NAMES:
             np.testing.assert_allclose(np.asarray(getattr(chunked.metrics, name)),
                                        np.asarray(getattr(whole.metrics, name)), rtol=1e-12, atol=1e-14)
@@ -47,28 +47,41 @@ def test_chunked_batch_equals_one_vmap():
             np.testing.assert_allclose(np.asarray(getattr(chunked.trajectory, name)),
                                        np.asarray(getattr(whole.trajectory, name)), rtol=1e-12, atol=1e-14)
 
-    def loss(K1, config):
-        metrics = simulate_batch(gains._replace(K1=K1), cast_tree(batch, jnp.float64), plant=ej.TWO_LINK,
-                                 config=config, record=False)[1]
+    def loss(K1, execution):
+        metrics = ej.simulate_batch(gains._replace(K1=K1), cast_tree(batch, jnp.float64),
+                                    config=ej.SimConfig(horizon=0.2), execution=execution)[1]
         return jnp.sum(metrics.ise + 1e-4 * metrics.fuel)
 
     K1 = jnp.asarray(gains.K1, jnp.float64)
-    grads = [jax.grad(loss)(K1, ej.SimConfig(horizon=0.2, checkpoint=True, device_chunk=c)) for c in (256, 3)]
+    grads = [jax.jit(jax.grad(loss), static_argnums=1)(K1, ej.Execution(checkpoint=True, device_chunk=c))
+             for c in (256, 3)]
     np.testing.assert_allclose(grads[1], grads[0], rtol=1e-10)
     assert np.all(np.abs(grads[0]) > 0)
 
 
-def test_fast_program_refuses_the_accurate_path():
-    """Kvaerno5 programs need ACCURATE_COMPILER_OPTIONS (XLA's fusion emitters abort on them under the host
-    flags): simulate_batch says so instead of compiling one; simulate and batch_program route to the right one."""
-    from elppc_jax.simulate import cast_tree
+def test_execution_settings_change_results_by_rounding_at_most():
+    """The paper cases under two Execution settings (chunks of one scenario and gradient checkpointing, against
+    the defaults): every metric and the trajectories equal to rounding."""
+    config = ej.SimConfig(horizon=20.0)
+    base = ej.simulate(ej.paper_gains(), _paper_batch(), config)
+    other = ej.simulate(ej.paper_gains(), _paper_batch(), config,
+                        execution=ej.Execution(device_chunk=1, checkpoint=True))
+    for name in ej.METRIC_NAMES:
+        np.testing.assert_allclose(np.asarray(getattr(other.metrics, name)), np.asarray(getattr(base.metrics, name)),
+                                   rtol=1e-12, atol=1e-14, err_msg=name)
+    np.testing.assert_allclose(np.asarray(other.trajectory.p), np.asarray(base.trajectory.p), rtol=0, atol=1e-12)
 
-    accurate = ej.SimConfig(horizon=0.5, integrator="kvaerno5")
-    assert ej.batch_program(accurate) is ej.simulate_batch_accurate
-    assert ej.batch_program(SHORT) is ej.simulate_batch
-    with pytest.raises(ValueError, match="simulate_batch_accurate"):
-        ej.simulate_batch(cast_tree(ej.paper_gains(), "float64"), cast_tree(_paper_batch(), "float64"),
-                          plant=ej.TWO_LINK, config=accurate, record=False)
+
+def test_accurate_programs_get_their_compile_options():
+    """Kvaerno5 programs are compiled with its compiler_options (XLA's fusion emitters abort on diffrax's solve
+    under the host flags), RK4 programs without: one jitted program per set of options."""
+    from elppc_jax.simulate import program
+
+    accurate, fast = ej.SimConfig(horizon=0.5, integrator=ej.Kvaerno5()), ej.SimConfig(horizon=0.5)
+    assert ej.Kvaerno5.compiler_options == {"xla_cpu_use_fusion_emitters": False}
+    assert program(accurate) is not program(fast)
+    assert program(fast) is program(ej.SimConfig(integrator=ej.RK4(1e-4)))
+    assert not ej.Kvaerno5.shardable and ej.RK4.shardable
 
 
 def test_new_values_do_not_recompile():
@@ -76,11 +89,13 @@ def test_new_values_do_not_recompile():
     config = ej.SimConfig(horizon=0.5)
     scen = _paper_batch()
     ej.simulate(ej.paper_gains(), scen, config, record=False)
-    before = ej.simulate_batch._cache_size()
+    from elppc_jax.simulate import program
+
+    before = program(config)._cache_size()
     gains = ej.paper_gains()._replace(K1=np.full(2, 0.3), K2=np.full(2, 50.0), sigma0=np.float64(0.01))
     scen2 = scen._replace(p0=scen.p0 * 0.5, faults=scen.faults._replace(onset=np.full_like(scen.faults.onset, 0.25)))
     ej.simulate(gains, scen2, config, record=False)
-    assert ej.simulate_batch._cache_size() == before
+    assert program(config)._cache_size() == before
 
 
 def test_failing_scenario_is_flagged_and_isolated():
@@ -128,9 +143,9 @@ def test_output_grid():
 
 
 def _bad(**changes):
-    """(gains, scenario, config) from the paper-b defaults with changes applied: keys gains.X, scenario.X, faults.X,
-    config.X."""
-    gains, scen, config = ej.paper_gains(), ej.paper_case("paper-b"), dict(horizon=1.0)
+    """(gains, scenario, config, execution) from the paper-b defaults with changes applied: keys gains.X,
+    scenario.X, faults.X, config.X, execution.X."""
+    gains, scen, config, execution = ej.paper_gains(), ej.paper_case("paper-b"), dict(horizon=1.0), {}
     for key, value in changes.items():
         group, field = key.split(".")
         if group == "gains":
@@ -141,9 +156,11 @@ def _bad(**changes):
             scen = scen._replace(faults=scen.faults._replace(**{field: value}))
         elif group == "friction":
             scen = scen._replace(friction=scen.friction._replace(**{field: value}))
+        elif group == "execution":
+            execution[field] = value
         else:
             config[field] = value
-    return gains, scen, ej.SimConfig(**config)
+    return gains, scen, ej.SimConfig(**config), ej.Execution(**execution)
 
 
 BAD_INPUTS = [
@@ -158,15 +175,15 @@ BAD_INPUTS = [
     ({"faults.b_low_before": np.float64(1.5)}, r"b_low_before.*\(0, 1\]"),
     ({"faults.B_after": np.array([0.05, 0.2])}, r"B_after.*joint 1.*b_low_after"),
     ({"faults.B_after": np.array([0.3, 1.2])}, r"B_after.*joint 2"),
-    ({"config.dt": 0.0}, r"dt.*> 0"),
-    ({"config.dt": -1e-3}, r"dt.*> 0"),
+    ({"config.integrator": ej.RK4(0.0)}, r"dt.*> 0"),
+    ({"config.integrator": ej.RK4(-1e-3)}, r"dt.*> 0"),
     ({"config.horizon": 0.0}, r"horizon.*> 0"),
     ({"config.horizon": 1.00021}, r"horizon.*whole number"),
-    ({"config.sample_every": 7}, r"sample_every"),
-    ({"config.device_chunk": 0}, r"device_chunk.*>= 1"),
+    ({"config.sample_interval": 0.0071}, r"sample_interval"),
+    ({"execution.device_chunk": 0}, r"device_chunk.*>= 1"),
     ({"config.dtype": "float16"}, r"dtype"),
     ({"config.integrator": "euler"}, r"integrator"),
-    ({"config.time_model": "sampled", "config.controller_period": 7e-4}, r"controller_period.*multiple"),
+    ({"config.integrator": ej.Sampled(3e-3, 6)}, r"sample_interval.*controller period"),
     ({"scenario.p0": np.array([1.0, 1.0, 1.0])}, r"scenario\.p0.*2 joints"),
     ({"gains.K1": np.array([0.1, 0.1, 0.1])}, r"gains\.K1.*2 joints"),
     ({"friction.ps": np.array([0.1, 0.0])}, r"friction\.ps"),
@@ -175,12 +192,12 @@ BAD_INPUTS = [
 
 @pytest.mark.parametrize("changes,pattern", BAD_INPUTS, ids=[p for _, p in BAD_INPUTS])
 def test_bad_input_is_a_named_value_error(changes, pattern):
-    gains, scen, config = _bad(**changes)
+    gains, scen, config, execution = _bad(**changes)
     with pytest.raises(ValueError, match=pattern):
-        ej.simulate(gains, scen, config)
+        ej.simulate(gains, scen, config, execution=execution)
 
 
-def test_simulate_gains_equals_one_call_per_setting():
+def test_gains_axis_equals_one_call_per_setting():
     """A grid of gains in one program gives the metrics of one simulate call per setting (to 1e-11), and a bad
     row is named like any bad gains. The two are different XLA programs (different fusion, hence rounding), so the
     settings are ones where the loop does not amplify rounding: at K1 = 1, gamma = 0.2 it does (paper-c's 1 s ISE
@@ -189,7 +206,7 @@ def test_simulate_gains_equals_one_call_per_setting():
     config = ej.SimConfig(horizon=1.0)
     settings = [ej.paper_gains()._replace(K1=np.full(2, k), gamma=np.full(2, g)) for k, g in ((0.1, 0.3), (0.4, 0.5),
                                                                                            (0.25, 0.2))]
-    grid = ej.simulate_gains(ej.stack_gains(settings), scen, config)
+    grid = ej.simulate(ej.stack_gains(settings), scen, config, gains_axis=True, record=False).metrics
     assert grid.ise.shape == (3, 2)
     for i, g in enumerate(settings):
         one = ej.simulate(g, scen, config, record=False).metrics
@@ -198,4 +215,4 @@ def test_simulate_gains_equals_one_call_per_setting():
                                        rtol=1e-11, err_msg=name)
     bad = ej.stack_gains([settings[0], settings[1]._replace(K2=np.full(2, -1.0))])
     with pytest.raises(ValueError, match="K2"):
-        ej.simulate_gains(bad, scen, config)
+        ej.simulate(bad, scen, config, gains_axis=True)

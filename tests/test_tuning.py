@@ -42,18 +42,40 @@ def test_forward_reverse_and_finite_differences_agree(gradient_setup):
     g_rev, _ = make_value_and_grad(config, base, scen, scale, "reverse")(theta)
     np.testing.assert_allclose(np.asarray(g_fwd), np.asarray(g_rev), rtol=1e-8, atol=1e-12)
 
-    scen64 = ej.simulate.__globals__["cast_tree"](scen, jnp.float64)
+    scen64 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), scen)
 
     @jax.jit
     def loss(th):
         tr, m = ej.simulate_batch(config.spec.unflatten(th, jax.tree.map(jnp.asarray, base)), scen64,
-                                  plant=ej.TWO_LINK, config=SHORT, record=True)
+                                  config=SHORT, record=True)
         return evaluate(tr, m, scale, config.objective).loss
 
     eps = 1e-5
     fd = np.array([(loss(theta.at[i].add(eps)) - loss(theta.at[i].add(-eps))) / (2 * eps) for i in range(theta.size)])
     assert np.all(np.isfinite(np.asarray(g_fwd)))
     np.testing.assert_allclose(np.asarray(g_fwd), fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
+
+
+def test_new_scenarios_do_not_recompile(gradient_setup):
+    """The tuner's programs take the scenarios and base gains as arguments (only the settings are static): a new
+    scenario set of the same shape, and new base gains, reuse the compiled programs."""
+    from tuning.tune import make_candidate_losses, make_trust_probe
+    config, base, scen, _, theta = gradient_setup
+
+    def run(gains, scenarios):
+        scale = cost_scale(gains, scenarios, SHORT)
+        bound = (make_value_and_grad(config, gains, scenarios, scale, "forward"),
+                 make_candidate_losses(config, gains, scenarios, scale), make_trust_probe(config, gains, scenarios))
+        for f, x in zip(bound, (theta, jnp.stack([theta, theta]), theta)):
+            jax.block_until_ready(f(x))
+        return (cost_scale, *(f.program for f in bound))
+
+    programs = run(base, scen)
+    before = [p._cache_size() for p in programs]
+    scen2 = scen._replace(p0=scen.p0 * 0.5, faults=scen.faults._replace(onset=np.full_like(scen.faults.onset, 0.25)))
+    base2 = base._replace(c0=np.float64(40.0), mu_hat0=np.full(2, 0.9))
+    assert run(base2, scen2) == programs
+    assert [p._cache_size() for p in programs] == before
 
 
 def test_auto_gradient_mode():
@@ -69,7 +91,7 @@ def test_auto_gradient_mode():
 
 def test_gradient_finite_near_the_envelope():
     """A start at 80 % of the envelope: the error passes close to the barrier; the gradient stays finite."""
-    config = TuneConfig(sim=ej.SimConfig(horizon=1.0, dt=2e-4, sample_every=50))
+    config = TuneConfig(sim=ej.SimConfig(ej.RK4(2e-4), horizon=1.0))
     base = ej.paper_gains()
     case = ej.paper_case("paper-b")
     scen = ej.stack_scenarios([case._replace(p0=np.array([3.2, -3.2]))])
@@ -183,7 +205,7 @@ def test_resume_equals_uninterrupted(tmp_path):
 @pytest.mark.slow  # 19 s
 def test_tuning_in_the_sampled_data_mode():
     """Tuning for a controller period Ts (zero-order hold): gradients are finite and the loss goes down."""
-    sim = ej.SimConfig(horizon=1.0, time_model="sampled", controller_period=1e-3)
+    sim = ej.SimConfig(ej.Sampled(1e-3, 2), horizon=1.0)
     result = tune(TuneConfig(sim=sim, iterations=3), _scenarios())
     assert result.history[-1]["loss"] < result.history[0]["loss"]
     assert all(np.isfinite(row["grad_norm"]) for row in result.history)

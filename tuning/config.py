@@ -1,6 +1,7 @@
 """TOML experiment configs -> (Gains, Scenario, SimConfig) of elppc_jax.
 
-Layout (every key optional; see ``configs/paper-c.toml`` for all of them spelled out)::
+Layout (every key optional; ``elppc config --show simulate`` prints all of them with their defaults, units,
+ranges and help, and ``configs/paper-c.toml`` spells out a case)::
 
     case = "paper-c"                 # built-in start: paper-a (default), paper-b, paper-c
     [simulation]                     # dt, horizon, sample_interval (s), dtype, integrator, time_model, ...
@@ -12,29 +13,28 @@ Layout (every key optional; see ``configs/paper-c.toml`` for all of them spelled
     [scenario.plant]                 # masses, lengths, g
     [scenario.friction]              # chi0, chi1, chi2, Fc, Fs, ps
 
-The tables mirror the ``Scenario`` and ``Gains`` pytrees field by field, so the schema is read from those
-NamedTuples rather than written out again. A given key overrides the built-in case; a scalar given for a per-joint
-field broadcasts to every joint. Every error is a ValueError that names the file and the field.
+The tables are those of ``tuning.schema`` (``SIMULATE``: [gains] and [scenario] mirror the ``Gains`` and
+``Scenario`` pytrees field by field) and are read by its one reader. A given key overrides the built-in case; a
+scalar given for a per-joint field broadcasts to every joint. Every error is a ValueError that names the file
+and the field.
 """
 
 from __future__ import annotations
 
-import difflib
 import tomllib
 from pathlib import Path
-from typing import Any, Mapping, NamedTuple, Optional, Sequence
+from typing import Any, Mapping, NamedTuple, Optional
 
 import numpy as np
 
-from elppc_jax import TWO_LINK, Gains, Scenario, SimConfig, paper_case, paper_gains, stack_scenarios, validate_inputs
+from elppc_jax import RK4, TWO_LINK, Gains, Kvaerno5, Sampled, Scenario, SimConfig, paper_case, paper_gains, \
+    stack_scenarios, validate_inputs
 from elppc_jax.validation import validate_gains
 
-DEFAULT_CASE = "paper-a"
-TOP_LEVEL_KEYS = ("case", "simulation", "gains", "scenario")
-SIMULATION_KEYS = ("dt", "horizon", "sample_interval", "dtype", "integrator", "time_model", "controller_period",
-                   "rtol", "atol", "max_adaptive_steps")
-SIMULATION_CHOICES = ("dtype", "integrator", "time_model")
-SIMULATION_NUMBERS = ("dt", "horizon", "controller_period", "rtol", "atol")
+from .schema import DEFAULT_CASE, GAINS, SIMULATE, SIMULATION, check_keys, defaults, read
+
+TOP_LEVEL_KEYS = SIMULATE.names
+SIMULATION_KEYS = SIMULATION.names
 
 
 class Experiment(NamedTuple):
@@ -45,101 +45,84 @@ class Experiment(NamedTuple):
     sim: SimConfig
 
 
-def check_keys(table: Mapping[str, Any], allowed: Sequence[str], path: str) -> None:
-    """Raise ValueError for the first key of ``table`` not in ``allowed``, suggesting the closest valid key."""
-    lowered = {key.lower(): key for key in allowed}
-    for key in table:
-        if key in allowed:
-            continue
-        close = difflib.get_close_matches(key.lower(), list(lowered), n=1, cutoff=0.5)
-        hint = f"did you mean {lowered[close[0]]!r}?" if close else f"valid keys: {', '.join(allowed)}"
-        where = f"table [{path}]" if path else "the top level"
-        raise ValueError(f"unknown key {key!r} in {where}; {hint}")
-
-
-def _number(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{name}: expected a number, got {value!r}")
-    return float(value)
-
-
-def _leaf(value: Any, like: Any, name: str) -> np.ndarray:
-    """``value`` shaped like the built-in leaf ``like``: a scalar (), or (n,) where one number broadcasts."""
-    shape = np.shape(like)
-    if isinstance(value, Mapping):
-        raise ValueError(f"{name}: expected a value, got a table")
-    if not shape:
-        if isinstance(value, list):
-            raise ValueError(f"{name}: expected a single number, got a list of {len(value)}")
-        return np.float64(_number(value, name))
-    if not isinstance(value, list):
-        return np.full(shape, _number(value, name))
-    if len(value) != shape[0]:
-        raise ValueError(f"{name}: expected {shape[0]} values (one per joint) or a single number for all, "
-                         f"got a list of {len(value)}")
-    return np.array([_number(v, name) for v in value], dtype=np.float64)
-
-
-def override(base: NamedTuple, table: Mapping[str, Any], path: str) -> NamedTuple:
-    """``base`` with the fields given in ``table`` replaced; NamedTuple fields are sub-tables, recursively."""
-    check_keys(table, base._fields, path)
+def override(base: NamedTuple, values: Mapping[str, Any]) -> NamedTuple:
+    """``base`` with the fields in ``values`` (a [gains] or [scenario] table as ``schema.read`` returns it)
+    replaced; NamedTuple fields take sub-dicts, recursively. Numbers become float64 numpy values."""
     changes = {}
-    for key, value in table.items():
-        old, name = getattr(base, key), f"{path}.{key}"
-        if hasattr(old, "_fields"):
-            if not isinstance(value, Mapping):
-                raise ValueError(f"{name}: expected a table [{name}], got {value!r}")
-            changes[key] = override(old, value, name)
-        else:
-            changes[key] = _leaf(value, old, name)
+    for key, value in values.items():
+        old = getattr(base, key)
+        changes[key] = override(old, value) if hasattr(old, "_fields") else np.asarray(value, dtype=np.float64)[()]
     return base._replace(**changes)
 
 
-def _positive(value: float, name: str) -> None:
-    if not value > 0:
-        raise ValueError(f"{name} = {value:g}: allowed range is > 0 seconds")
-
-
-def sample_steps(interval: float, dt: float) -> int:
-    """The output interval in seconds as a whole number of steps of dt (ValueError if it is not one)."""
-    _positive(dt, "simulation.dt")
-    _positive(interval, "simulation.sample_interval")
+def sample_steps(interval: float, dt: float, where: str = "simulation") -> int:
+    """The output interval in seconds as a whole number of steps of dt (ValueError naming ``where``'s keys if it
+    is not one)."""
+    for name, value in (("dt", dt), ("sample_interval", interval)):
+        if not 0 < value < np.inf:
+            raise ValueError(f"{where}.{name} = {value:g}: allowed range is > 0 and finite")
     ratio = interval / dt
     steps = round(ratio)
     if steps < 1 or abs(ratio - steps) > 1e-6 * steps:
-        raise ValueError(f"simulation.sample_interval = {interval:g} s: must be a whole multiple of "
+        raise ValueError(f"{where}.sample_interval = {interval:g} s: must be a whole multiple of "
                          f"dt = {dt:g} s")
     return steps
 
 
+SIMULATION_DEFAULTS: Mapping[str, Any] = defaults(SIMULATION)
+"""The flat [simulation] keys of config files and flags, and their defaults (``schema.SIMULATION``, read from
+SimConfig and its integrators, which hold them as an integrator value: RK4(dt), Sampled(controller_period,
+substeps), Kvaerno5(rtol, atol, dt0, max_adaptive_steps))."""
+
+
+def simulation_config(settings: Mapping[str, Any], where: str = "simulation", controller: str = "paper") -> SimConfig:
+    """SimConfig from flat settings (keys of ``SIMULATION_DEFAULTS``; missing ones take the defaults), checked by
+    ``schema.read`` with errors named ``<where>.<key>``: the integrator value from integrator, time_model, dt,
+    controller_period, rtol, atol and max_adaptive_steps. ValueError if kvaerno5 is asked for with the sampled
+    time model, or controller_period or sample_interval is not a whole multiple of dt (naming sample_interval if
+    it is in ``settings``, else dt)."""
+    s = {**SIMULATION_DEFAULTS, **read(SIMULATION, settings, where)}
+    dt = s["dt"]
+    if s["integrator"] == "kvaerno5":
+        if s["time_model"] == "sampled":
+            raise ValueError(f"{where}.integrator: the sampled time model integrates the plant with RK4 substeps; "
+                             "use integrator = 'rk4'")
+        integrator = Kvaerno5(s["rtol"], s["atol"], dt, s["max_adaptive_steps"])
+    elif s["time_model"] == "sampled":
+        period = s["controller_period"]
+        substeps = round(period / dt)
+        if substeps < 1 or abs(period / dt - substeps) > 1e-6:
+            raise ValueError(f"{where}.controller_period = {period:g}: must be a whole multiple of dt = {dt:g}")
+        integrator = Sampled(period, substeps)
+    else:
+        integrator = RK4(dt)
+    interval = s["sample_interval"]
+    if s["integrator"] != "kvaerno5":
+        try:
+            sample_steps(interval, integrator.dt, where)
+        except ValueError:
+            if "sample_interval" in settings:
+                raise
+            raise ValueError(f"{where}.dt = {dt:g}: must divide the output interval sample_interval = "
+                             f"{interval:g} s") from None
+    return SimConfig(integrator, s["horizon"], interval, s["dtype"], controller)
+
+
+def simulation_settings(sim: SimConfig) -> dict[str, Any]:
+    """The flat [simulation] keys of ``sim`` (the inverse of ``simulation_config``)."""
+    i = sim.integrator
+    return {"dt": sim.dt, "horizon": sim.horizon, "sample_interval": sim.sample_interval, "dtype": sim.dtype,
+            "integrator": "kvaerno5" if isinstance(i, Kvaerno5) else "rk4", "time_model": sim.time_model,
+            "controller_period": i.period if isinstance(i, Sampled) else SIMULATION_DEFAULTS["controller_period"],
+            "rtol": i.rtol if isinstance(i, Kvaerno5) else SIMULATION_DEFAULTS["rtol"],
+            "atol": i.atol if isinstance(i, Kvaerno5) else SIMULATION_DEFAULTS["atol"],
+            "max_adaptive_steps": i.max_steps if isinstance(i, Kvaerno5) else SIMULATION_DEFAULTS["max_adaptive_steps"]}
+
+
 def sim_config(table: Mapping[str, Any], overrides: Optional[Mapping[str, Any]] = None) -> SimConfig:
-    """SimConfig from a [simulation] table; ``overrides`` (same keys, e.g. from command-line flags) win."""
-    check_keys(table, SIMULATION_KEYS, "simulation")
-    settings = {**table, **{k: v for k, v in (overrides or {}).items() if v is not None}}
-    check_keys(settings, SIMULATION_KEYS, "simulation")
-    defaults = SimConfig()
-    numbers = {key: _number(settings.get(key, getattr(defaults, key, None)), f"simulation.{key}")
-               for key in SIMULATION_NUMBERS}
-    interval = _number(settings.get("sample_interval", defaults.dt * defaults.sample_every),
-                       "simulation.sample_interval")
-    choices = {}
-    for key in SIMULATION_CHOICES:
-        value = settings.get(key, getattr(defaults, key))
-        if not isinstance(value, str):
-            raise ValueError(f"simulation.{key}: expected a string, got {value!r}")
-        choices[key] = value
-    max_steps = settings.get("max_adaptive_steps", defaults.max_adaptive_steps)
-    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
-        raise ValueError(f"simulation.max_adaptive_steps = {max_steps!r}: allowed range is an integer >= 1")
-    return SimConfig(sample_every=sample_steps(interval, numbers["dt"]), max_adaptive_steps=max_steps,
-                     **numbers, **choices)
-
-
-def _table(data: Mapping[str, Any], key: str) -> Mapping[str, Any]:
-    value = data.get(key, {})
-    if not isinstance(value, Mapping):
-        raise ValueError(f"{key}: expected a table [{key}], got {value!r}")
-    return value
+    """SimConfig from a [simulation] table; ``overrides`` (same keys, e.g. from command-line flags; None: not
+    given) win."""
+    return simulation_config({**table, **{k: v for k, v in (overrides or {}).items() if v is not None}})
 
 
 def validate_experiment(exp: Experiment) -> Experiment:
@@ -150,16 +133,13 @@ def validate_experiment(exp: Experiment) -> Experiment:
 
 def experiment_from_dict(data: Mapping[str, Any], source: str = "config",
                          simulation: Optional[Mapping[str, Any]] = None) -> Experiment:
-    """Experiment from a parsed TOML document; ``simulation`` overrides keys of its [simulation] table.
-    Error messages start with ``source`` (the file name)."""
+    """Experiment from a parsed TOML document (``schema.SIMULATE``); ``simulation`` overrides keys of its
+    [simulation] table. Error messages start with ``source`` (the file name)."""
     try:
-        check_keys(data, TOP_LEVEL_KEYS, "")
-        case = data.get("case", DEFAULT_CASE)
-        if not isinstance(case, str):
-            raise ValueError(f"case: expected the name of a built-in case, got {case!r}")
-        scenario = override(paper_case(case), _table(data, "scenario"), "scenario")
-        gains = override(paper_gains(TWO_LINK.n_joints), _table(data, "gains"), "gains")
-        return validate_experiment(Experiment(gains, scenario, sim_config(_table(data, "simulation"), simulation)))
+        values = read(SIMULATE, data, "")
+        scenario = override(paper_case(values.get("case", DEFAULT_CASE)), values.get("scenario", {}))
+        gains = override(paper_gains(TWO_LINK.n_joints), values.get("gains", {}))
+        return validate_experiment(Experiment(gains, scenario, sim_config(values.get("simulation", {}), simulation)))
     except ValueError as err:
         raise ValueError(f"{source}: {err}") from None
 
@@ -185,7 +165,8 @@ def load_gains(path: str | Path, base: Optional[Gains] = None) -> Gains:
     data = read_toml(path)
     try:
         check_keys(data, ("gains",), "")
-        gains = override(base if base is not None else paper_gains(TWO_LINK.n_joints), _table(data, "gains"), "gains")
+        gains = override(base if base is not None else paper_gains(TWO_LINK.n_joints),
+                         read(GAINS, data.get("gains", {}), "gains"))
         validate_gains(gains, TWO_LINK.n_joints)
         return gains
     except ValueError as err:

@@ -6,11 +6,11 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from elppc_jax import SimConfig
+from elppc_jax import RK4, SimConfig
 
 TRUST_THRESHOLD = 0.0    # chatter fraction above which RK4 is suspect: exactly 0 at the paper's gains
 GAP_THRESHOLD = 1e-4     # fuel quadrature gap above which RK4 is suspect: <= 4e-5 at the paper's gains (200 cases)
-SMALLER_DT = 2e-4        # the step that held every start near the envelope (NOTES.md, Numerics)
+SMALLER_DT = 2e-4        # the step that held every start near the envelope (docs/numerics.md)
 
 
 def scenario_warnings(name: str, row: Mapping[str, Any], sim: SimConfig) -> list[str]:
@@ -24,13 +24,13 @@ def scenario_warnings(name: str, row: Mapping[str, Any], sim: SimConfig) -> list
                      f"If the gains should hold the envelope, rerun with a smaller step, e.g. "
                      f"--dt {min(SMALLER_DT, sim.dt / 2):g} (now {sim.dt:g})")
     fraction = row["x2_sign_change_fraction"]
-    if sim.integrator == "rk4" and sim.time_model == "continuous" and fraction is not None \
+    if isinstance(sim.integrator, RK4) and fraction is not None \
             and fraction > TRUST_THRESHOLD:
         lines.append(f"warning: scenario {name}: x2 chattered across 0 at {100 * fraction:.2g} % of the steps "
                      f"(x2_sign_change_fraction = {fraction:.3g} > {TRUST_THRESHOLD:g}); fixed-step RK4 may be "
                      f"inaccurate for these gains (a smaller dt does not cure it); check with --integrator kvaerno5")
     gap = row.get("fuel_quadrature_gap")
-    if sim.integrator == "rk4" and sim.time_model == "continuous" and gap is not None and gap > GAP_THRESHOLD:
+    if isinstance(sim.integrator, RK4) and gap is not None and gap > GAP_THRESHOLD:
         lines.append(f"warning: scenario {name}: RK4's fuel integral and Simpson's rule on the step nodes differ "
                      f"by {gap:.2g} relative (fuel_quadrature_gap > {GAP_THRESHOLD:g}): the torque varies within a "
                      f"step more than RK4 resolves; check with --integrator kvaerno5 (a smaller --dt helped little where "

@@ -6,19 +6,13 @@ Aggregated over the batch by the mean, CVaR at level beta (mean of the worst (1 
 
 Constraint: |p_e,i(t)| <= (1 - m) alpha_req,i(t) for all t, i, b, with alpha_req(t) = (a0 - a_inf) exp(-g t) +
 a_inf. Handled by an interior-point log barrier on a soft-min of the margin g_{b,t,i} = 1 - |p_e| / ((1 - m)
-alpha_req): loss = J - mu log(softmin g). Why a barrier: the paper's gains are strictly feasible (margin 0.25 on
-paper-c), so the iterates can start inside and the optimiser never needs to be pulled back from outside; the
-barrier also keeps them away from the controller's own singular barrier. The soft-min (-1/k logsumexp(-k g)) is
-below the true min, so the barrier is conservative. The hard margin (true min on the 0.01 s output grid, plus
-the controller's own crossing flag) decides feasibility and is what is reported.
+alpha_req): loss = J - mu log(softmin g) (the paper's gains start strictly feasible). The soft-min
+(-1/k logsumexp(-k g)) is below the true min, so the barrier is conservative; the hard margin (true min on the
+output grid, plus the controller's own crossing flag) decides feasibility and is what is reported.
 
-Fuel budget: the mean fuel over the set, relative to the reference gains' (the initial ones), must stay <=
-fuel_cap (default 1: no more torque than the paper's gains use). The start sits on that boundary, so a barrier
-cannot be used. A quadratic penalty fuel_penalty * max(0, ratio - (cap - fuel_slack))^2 aims a little inside the
-budget (slack 0.5 %): at the start it is already active, so the first steps trade ISE against fuel instead of
-running straight out of the budget (the unconstrained descent direction raises fuel at first order, so halving
-a step would never bring it back), and where it balances the cost gradient the iterates sit below the cap. A
-step over the cap is infeasible and rejected, so every accepted iterate respects the budget.
+Fuel budget: the mean fuel over the set, relative to the initial gains', must stay <= fuel_cap. A quadratic
+penalty fuel_penalty * max(0, ratio - (cap - fuel_slack))^2 aims a little inside the budget, and a step over the
+cap is infeasible and rejected, so every accepted iterate respects it. Why these choices: docs/tuning.md.
 """
 
 from __future__ import annotations
@@ -42,11 +36,7 @@ FUEL_TOLERANCE = 1e-9   # the start re-simulated by another program may differ f
 class ObjectiveConfig:
     """Weights, aggregate and the requirement envelope. Defaults: the paper's envelope alpha0 = 4,
     alpha_inf = 0.1, gamma = 0.3 with margin m = 0.05; ISE, fuel and TV weighted 1, 0.3, 0.2 relative to the
-    paper's gains. The fuel budget (``fuel_cap``, a hard constraint on every accepted iterate) is what keeps the
-    torque at most the paper gains'; within it the fuel weight only ranks points, and at 1 (the earlier default,
-    chosen before the budget existed) the tuner spent its steps on fuel it did not need to save (bench/tuning's
-    setting: held-out fuel -27 to -41 % at ISE -9 %). At 0.3, ISE is the main aim: default run -39.1 % ISE at
-    -1.7 % fuel (README, Tuning)."""
+    initial gains (within the fuel budget the fuel weight only ranks points)."""
 
     w_ise: float = 1.0
     w_fuel: float = 0.3

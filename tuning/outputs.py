@@ -56,9 +56,12 @@ def derived_metrics(arrays: Mapping[str, np.ndarray], onset: float) -> dict[str,
 
 def simulation_summary(sim: SimConfig) -> dict[str, Any]:
     """The settings a reader needs to interpret the numbers."""
-    return {"dt": sim.dt, "horizon": sim.horizon, "sample_interval": sim.dt * sim.sample_every,
-            "dtype": sim.dtype, "integrator": sim.integrator, "time_model": sim.time_model,
-            "controller_period": sim.controller_period if sim.time_model == "sampled" else None}
+    from .config import simulation_settings
+
+    s = simulation_settings(sim)
+    return {"dt": s["dt"], "horizon": s["horizon"], "sample_interval": s["sample_interval"], "dtype": s["dtype"],
+            "integrator": s["integrator"], "time_model": s["time_model"],
+            "controller_period": s["controller_period"] if s["time_model"] == "sampled" else None}
 
 
 def write_trajectories(path: Path, arrays: Mapping[str, np.ndarray]) -> Path:

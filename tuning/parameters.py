@@ -12,12 +12,8 @@ from jax import Array
 
 from elppc_jax import TUNABLE_FIELDS, Gains
 
-# gamma >= 0.3, the default requirement envelope's rate (tuning.objective): with alpha0 and alpha_inf equal to
-# the requirement's, the controller's own envelope alpha(t; gamma) then lies inside alpha_req(t), so its barrier
-# (eq. 15) guards the requirement on every scenario, not only on the sampled ones. With gamma >= 0.05 the tuner
-# loosened joint 1's envelope (tuned gamma_1 0.23-0.25) and three default-setting runs left the requirement on
-# 3 and 6 of the 200 held-out scenarios although every training and probe scenario met it; with gamma >= 0.3
-# the held-out margin stayed at the paper gains' 0.370 (README, Tuning).
+# gamma >= 0.3, the default requirement's own rate: the controller's envelope then lies inside the requirement's,
+# so its barrier (eq. 15) guards the requirement on every scenario, not only the sampled ones (docs/tuning.md).
 DEFAULT_BOUNDS: Mapping[str, tuple[float, float]] = {
     "K1": (0.01, 5.0), "K2": (1.0, 1000.0), "gamma": (0.3, 3.0), "sigma0": (1e-4, 0.1)}
 

@@ -6,7 +6,7 @@ from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
-from elppc_jax import Gains, SimConfig
+from elppc_jax import Gains, Kvaerno5, SimConfig
 
 ABOUT = 1.1   # "about X s" is read as "at most 1.1 X s"
 
@@ -113,14 +113,14 @@ def gains_summary(gains: Gains, names: Sequence[str] = ("K1", "K2", "gamma", "si
 
 
 def how_computed(sim: SimConfig, gains: Gains, elapsed: float) -> str:
-    integrator = {"rk4": f"fixed-step RK4 at dt = {sim.dt:g} s",
-                  "kvaerno5": f"diffrax Kvaerno5 (rtol {sim.rtol:g}, atol {sim.atol:g})"}.get(sim.integrator,
-                                                                                            sim.integrator)
+    i = sim.integrator
+    integrator = f"diffrax Kvaerno5 (rtol {i.rtol:g}, atol {i.atol:g})" if isinstance(i, Kvaerno5) else \
+        f"fixed-step RK4 at dt = {sim.dt:g} s"
     return (f"Computed by `elppc reproduce` in one batched simulation of the three cases: {integrator}, "
             f"{sim.dtype}, {sim.time_model} time model, horizon {sim.horizon:g} s, gains {gains_summary(gains)}; "
             f"{elapsed:.1f} s "
             f"wall time including compilation. Errors are measured at every integration node (not only on the "
-            f"{sim.dt * sim.sample_every:g} s output grid). A settling time is the last time max_i |p_e,i| "
+            f"{sim.sample_interval:g} s output grid). A settling time is the last time max_i |p_e,i| "
             f"exceeded the tolerance; the recovery time is the last such time after the onset t_f minus t_f "
             f"(0 when the error never exceeded 0.05 rad after the faults). \"About X s\" is read as at most "
             f"{ABOUT:g} X s.")

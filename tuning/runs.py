@@ -9,7 +9,7 @@ from typing import Callable, NamedTuple, Sequence
 
 import jax
 
-from elppc_jax import PAPER_CASES, Gains, Scenario, SimConfig, SimResult, paper_case, paper_gains, simulate, \
+from elppc_jax import PAPER_CASES, Gains, Kvaerno5, Sampled, Scenario, SimConfig, SimResult, paper_case, paper_gains, simulate, \
     stack_scenarios
 
 from .config import Experiment
@@ -33,10 +33,10 @@ class RunResult(NamedTuple):
 
 def describe(sim: SimConfig) -> str:
     """One line of settings for the progress output."""
-    step = f"dt = {sim.dt:g} s" if sim.integrator == "rk4" else f"rtol = {sim.rtol:g}"
-    model = f"sampled time model, Ts = {sim.controller_period:g} s" if sim.time_model == "sampled" \
-        else f"{sim.time_model} time model"
-    return f"{sim.integrator}, {step}, horizon {sim.horizon:g} s, {sim.dtype}, {model}"
+    i = sim.integrator
+    step = f"rtol = {i.rtol:g}" if isinstance(i, Kvaerno5) else f"dt = {sim.dt:g} s"
+    model = f"sampled time model, Ts = {i.period:g} s" if isinstance(i, Sampled) else f"{sim.time_model} time model"
+    return f"{'kvaerno5' if isinstance(i, Kvaerno5) else 'rk4'}, {step}, horizon {sim.horizon:g} s, {sim.dtype}, {model}"
 
 
 def simulate_named(names: Sequence[str], gains: Gains, scenarios: Sequence[Scenario], sim: SimConfig,

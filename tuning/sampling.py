@@ -38,14 +38,14 @@ import numpy as np
 from elppc_jax import PAPER_CASES, AdditiveFault, Gains, Reference, Scenario, paper_case
 from elppc_jax.validation import validate_scenarios
 
-from .config import _number, check_keys
+from .schema import NUMBER, RANGE, STRING, TABLE, Check, Field, Table, read
+from .schema import number as _number
 
 Range = tuple[float, float]
 
 P0_FRACTION_MAX = 0.85
-"""Starts closer to the envelope than this need a smaller dt than the default 5e-4 s (README, Numerics: paper-b
-with |p_e(0)| = f alpha0 on both joints holds at f <= 0.85, f = 0.9 needs dt = 2e-4, f >= 0.95 crosses the
-envelope at every dt down to 5e-5), so ``p0_fraction`` must stay below it."""
+"""Starts closer to the envelope than this need a smaller dt than the default 5e-4 s (docs/numerics.md, "Step
+size"), so ``p0_fraction`` must stay below it."""
 
 
 def _bounded(default: Any, ok: Callable[[float], bool], allowed: str) -> Any:
@@ -178,33 +178,76 @@ DISTRIBUTION_KEYS = tuple(f.name for f in fields(ScenarioDistribution))
 
 # ----------------------------------------------------------------------------------------------- TOML tables
 
+_WAVE_NOTES = {"constant": ("N m", ""), "amplitude": ("N m", ""), "frequency": ("rad/s", ""), "phase": ("rad", "")}
 
-def _field_value(default: Any, value: Any, name: str) -> Any:
-    """A table value converted to the type of the field whose default is ``default``."""
-    if is_dataclass(default):
-        if not isinstance(value, Mapping):
-            raise ValueError(f"{name}: expected a table [{name}], got {value!r}")
-        return _from_table(type(default), value, name)
-    if isinstance(default, tuple):
-        if not isinstance(value, list):
-            raise ValueError(f"{name} = {value!r}: expected a range [low, high] of 2 numbers")
-        return _as_range(name, value)
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise ValueError(f"{name}: expected a string, got {value!r}")
-        return value
-    return _number(value, name)
+_NOTES: dict[type, dict[str, tuple[str, str]]] = {
+    ScenarioDistribution: {
+        "base_case": ("", "the fields that are not sampled (B_before, g, nominal plant and LuGre values)"),
+        "p0_fraction": ("", "p0_i = p_d,i(0) + U(-f, f) alpha0_i"),
+        "pdot0": ("rad/s", "initial joint velocities; low == high fixes the field"),
+        "reference": ("", "reference family: a sinusoid with probability sinusoid_probability, else a set-point"),
+        "onset": ("s", "fault time t_f"),
+        "B_after": ("", "actuator effectiveness from t_f on, uniform per joint"),
+        "b_low_before": ("", "bound of B known to the controller before t_f, <= the base case's B_before"),
+        "b_low_after": ("", "bound of B known to the controller from t_f on, <= the low end of B_after"),
+        "additive_before": ("", "additive fault before t_f: u_b,i = constant + amplitude sin(frequency t + phase)"),
+        "additive_after": ("", "additive fault from t_f on: u_b,i = constant + amplitude sin(frequency t + phase)"),
+        "mass_spread": ("", "m_i = nominal_i (1 + U(-r, r))"),
+        "length_spread": ("", "l_i = nominal_i (1 + U(-r, r))"),
+        "friction_spread": ("", "every LuGre parameter of every joint: nominal (1 + U(-r, r))"),
+    },
+    ReferenceDistribution: {
+        "sinusoid_probability": ("", "probability of a sinusoidal reference (else a set-point)"),
+        "setpoint": ("rad", "offset of a set-point reference"),
+        "sinusoid_offset": ("rad", "offset of a sinusoid"),
+        "amplitude": ("rad", "amplitude of a sinusoid"),
+        "frequency": ("rad/s", "frequency of a sinusoid"),
+        "phase": ("rad", "phase of a sinusoid"),
+    },
+    AdditiveFaultDistribution: _WAVE_NOTES,
+}
+"""Unit and help of every distribution field; kinds and defaults come from the dataclasses, the allowed ranges
+from their fields' metadata (``_bounded``)."""
 
 
-def _from_table(cls: type, table: Mapping[str, Any], path: str) -> Any:
-    """``cls`` (a distribution dataclass) from a table; every error names ``path.field``."""
-    check_keys(table, [f.name for f in fields(cls)], path)
-    defaults = cls()
-    values = {key: _field_value(getattr(defaults, key), value, f"{path}.{key}") for key, value in table.items()}
+_TABLE_HELP = "a scenario distribution: ranges [low, high] drawn uniformly per joint, spreads relative"
+
+
+def _distribution_table(cls: type) -> Table:
+    """The schema of a distribution dataclass: a [low, high] range for tuple fields, a sub-table for nested
+    distributions, a number or a case name otherwise."""
+    notes, instance, out = _NOTES[cls], cls(), []
+    for f, default in ((f, getattr(instance, f.name)) for f in fields(cls)):
+        unit, help = notes.get(f.name, ("", ""))
+        check = Check(f.metadata["ok"], f.metadata["allowed"]) if "ok" in f.metadata else None
+        if is_dataclass(default):
+            out.append(Field(f.name, TABLE, help=help, table=_distribution_table(type(default))))
+        elif f.name == "base_case":
+            out.append(Field(f.name, STRING, default, unit, help=help, choices=PAPER_CASES))
+        else:
+            out.append(Field(f.name, RANGE if isinstance(default, tuple) else NUMBER, default, unit, check, help))
+    return Table(tuple(out), _TABLE_HELP)
+
+
+DISTRIBUTION_TABLE = _distribution_table(ScenarioDistribution)
+"""The keys of a scenario distribution ([tune.train]; also the distribution keys of [sweep])."""
+
+
+def _build(cls: type, values: Mapping[str, Any], path: str) -> Any:
+    """``cls`` from read values; its own cross-field errors get ``path.`` in front."""
     try:
         return cls(**values)
     except ValueError as err:
         raise ValueError(f"{path}.{err}") from None
+
+
+def distribution_from_values(values: Mapping[str, Any], path: str = "sweep") -> ScenarioDistribution:
+    """ScenarioDistribution from a table already read against ``DISTRIBUTION_TABLE`` (``schema.read``)."""
+    values = dict(values)
+    for name, cls in _NESTED.items():
+        if name in values:
+            values[name] = _build(cls, values[name], f"{path}.{name}")
+    return _build(ScenarioDistribution, values, path)
 
 
 def distribution_from_table(table: Mapping[str, Any], path: str = "sweep") -> ScenarioDistribution:
@@ -213,9 +256,7 @@ def distribution_from_table(table: Mapping[str, Any], path: str = "sweep") -> Sc
     Unknown keys, ranges that are not [low, high] with low <= high, and values outside a field's allowed range
     are ValueErrors naming ``path.field`` (e.g. ``sweep.onset``), the value and the rule.
     """
-    if not isinstance(table, Mapping):
-        raise ValueError(f"{path}: expected a table [{path}], got {table!r}")
-    return _from_table(ScenarioDistribution, table, path)
+    return distribution_from_values(read(DISTRIBUTION_TABLE, table, path), path)
 
 
 def distribution_to_table(dist: ScenarioDistribution) -> dict[str, Any]:

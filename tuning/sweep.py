@@ -23,7 +23,7 @@ from typing import Callable, Sequence
 import jax
 import numpy as np
 
-from elppc_jax import METRIC_NAMES, Gains, Scenario, SimConfig, simulate
+from elppc_jax import METRIC_NAMES, RK4, Gains, Scenario, SimConfig, simulate
 from elppc_jax.plots import errors_figure, mark_violation, save_figure
 
 from .checks import is_count, require
@@ -138,24 +138,56 @@ def concatenate_chunks(files: list[Path], path: Path) -> None:
                     out.write(line)
 
 
-SWEEP_KEYS = ("n", "chunk", "seed", "worst", "confidence", "confirm", "horizon", "dt", "dtype", "controller")
+from elppc_jax import CONTROLLER_NAMES  # noqa: E402  (the [sweep] schema, next to its reader)
+
+from .schema import AT_LEAST_ONE, COUNT, INTEGER, NUMBER, OPEN_UNIT, SIMULATION, STRING, Field, Table, \
+    declare, from_dataclass, read  # noqa: E402
+from .sampling import DISTRIBUTION_TABLE, distribution_from_values  # noqa: E402
+
+_SWEEP_SIM_KEYS = ("horizon", "dt", "dtype")
+_SWEEP_NOTES = {
+    "n": declare(INTEGER, AT_LEAST_ONE, help="number of scenarios"),
+    "chunk": declare(INTEGER, AT_LEAST_ONE, help="scenarios per chunk (bounds memory; results do not depend on it)"),
+    "seed": declare(INTEGER, COUNT, help="seed of the scenario stream (scenario k is the same for any n)"),
+    "worst": declare(INTEGER, COUNT, help="worst scenarios by margin re-simulated and plotted"),
+    "confidence": declare(NUMBER, OPEN_UNIT, help="level of the one-sided Clopper-Pearson upper bound"),
+    "confirm": declare(INTEGER, COUNT, help="violations are re-simulated with RK4 at dt / confirm (0: not)"),
+}
+
+
+_SWEEP_OWN = from_dataclass(SweepConfig(), _SWEEP_NOTES, skip=("distribution", "sim"))
+
+
+def _sweep_table() -> Table:
+    sim = SweepConfig().sim
+    settings = {"horizon": sim.horizon, "dt": sim.dt, "dtype": sim.dtype}
+    controller = Field("controller", STRING, sim.controller, choices=CONTROLLER_NAMES,
+                       help="the control law (--controller overrides)")
+    return Table(_SWEEP_OWN + SIMULATION.select(_SWEEP_SIM_KEYS, settings) + (controller,) + DISTRIBUTION_TABLE.fields,
+                 help="Monte Carlo sweep: its own keys, the simulation settings and the scenario distribution")
+
+
+SWEEP_TABLE = _sweep_table()
+"""The [sweep] table: SweepConfig's own keys (defaults from the dataclass), horizon, dt, dtype and controller of
+its SimConfig, and the keys of the scenario distribution (``tuning.sampling.DISTRIBUTION_TABLE``)."""
+
+SWEEP_KEYS = SWEEP_TABLE.names
 
 
 def sweep_config_from_table(table: dict, overrides: dict | None = None) -> SweepConfig:
-    """A ``[sweep]`` table: its own keys (SWEEP_KEYS) plus the scenario distribution (tuning.sampling)."""
+    """SweepConfig from a ``[sweep]`` table (``SWEEP_TABLE``); ``overrides`` (e.g. from flags; None: not given)
+    win. Missing keys keep SweepConfig's defaults; every error is a ValueError naming ``sweep.<key>``."""
     from elppc_jax.validation import validate_config
 
-    from .config import check_keys
-    from .sampling import DISTRIBUTION_KEYS, distribution_from_table
+    from .config import simulation_config
 
     table = {**table, **{k: v for k, v in (overrides or {}).items() if v is not None}}
-    check_keys(table, SWEEP_KEYS + DISTRIBUTION_KEYS, "sweep")
-    own = {k: table[k] for k in ("n", "chunk", "seed", "worst", "confidence", "confirm") if k in table}
-    sim = SimConfig(**{k: float(table[k]) for k in ("horizon", "dt") if k in table},
-                    **{k: str(table[k]) for k in ("dtype", "controller") if k in table})
-    sim = replace(sim, sample_every=max(1, int(round(0.01 / sim.dt))))
+    values = read(SWEEP_TABLE, table, "sweep")
+    own = {f.name: values[f.name] for f in _SWEEP_OWN if f.name in values}
+    sim = simulation_config({k: values[k] for k in _SWEEP_SIM_KEYS if k in values}, "sweep",
+                            values.get("controller", SweepConfig().sim.controller))
     validate_config(sim)
-    dist = distribution_from_table({k: v for k, v in table.items() if k in DISTRIBUTION_KEYS}, path="sweep")
+    dist = distribution_from_values({k: v for k, v in values.items() if k in DISTRIBUTION_TABLE.names}, "sweep")
     return SweepConfig(**own, distribution=dist, sim=sim)
 
 
@@ -313,7 +345,7 @@ def _confirm_violations(config: SweepConfig, gains: Gains, violating: list[int],
     indices = [int(k) for k in from_writer(padded) if k >= 0]          # the same list on every process
     if config.confirm == 0 or not indices:
         return {}
-    fine = replace(config.sim, dt=config.sim.dt / config.confirm, sample_every=config.sim.sample_every * config.confirm)
+    fine = replace(config.sim, integrator=RK4(config.sim.dt / config.confirm))
     progress(f"confirming {len(indices)} violation(s) at dt = {fine.dt:g} s ...")
     m = simulate(gains, sample_scenarios(config.distribution, config.seed, indices, gains), fine, record=False).metrics
     still = np.asarray(m.violated)

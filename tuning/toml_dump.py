@@ -12,7 +12,7 @@ import numpy as np
 
 from elppc_jax import Gains, SimConfig
 
-from .config import SIMULATION_KEYS, Experiment
+from .config import Experiment, simulation_settings
 
 
 def _value(value: Any) -> str:
@@ -40,9 +40,8 @@ def _tables(tree: NamedTuple, path: str) -> Iterator[str]:
 
 
 def simulation_table(sim: SimConfig) -> dict[str, Any]:
-    """The [simulation] keys of a SimConfig (the output decimation as an interval in seconds)."""
-    interval = sim.dt * sim.sample_every
-    return {key: interval if key == "sample_interval" else getattr(sim, key) for key in SIMULATION_KEYS}
+    """The [simulation] keys of a SimConfig."""
+    return simulation_settings(sim)
 
 
 def dump_experiment(exp: Experiment, header: str = "") -> str:

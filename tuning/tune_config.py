@@ -1,4 +1,6 @@
-"""The ``[tune]`` table of a TOML config -> ``TuneRunConfig``. Unknown keys are errors naming the table.
+"""The ``[tune]`` table of a TOML config -> ``TuneRunConfig``, through ``TUNE_TABLE`` (the schema of [tune] and
+its sub-tables, read by ``tuning.schema.read``). ``elppc config --show tune`` prints every key with its default,
+unit, allowed range and help; in short:
 
     [tune]
     iterations = 30            learning_rate = 0.3      gradient_mode = "auto"    # or "forward", "reverse"
@@ -12,55 +14,145 @@
     [tune.bounds]              K2 = [1.0, 1000.0]   gamma = [0.3, 3.0]   ...
     [tune.objective]           w_ise = 1.0  w_fuel = 0.3  w_tv = 0.2  aggregate = "mean"  margin = 0.05 ...
     [tune.train]               the scenario distribution (tuning.sampling), for training and held-out sets
+
+The defaults are those of the dataclasses the table builds (TuneConfig, TuneRunConfig, ObjectiveConfig,
+ParameterSpec, ScenarioDistribution); the kinds, units, ranges and help are declared here, next to the reader.
 """
 
 from __future__ import annotations
 
-from dataclasses import fields, replace
+import math
 from typing import Any, Mapping
 
-from elppc_jax import SimConfig
+from elppc_jax import TUNABLE_FIELDS
 from elppc_jax.validation import validate_config
 
-from .config import check_keys
-from .objective import ObjectiveConfig
+from .config import simulation_config, simulation_settings
+from .objective import AGGREGATES, ObjectiveConfig
 from .parameters import ParameterSpec
-from .sampling import distribution_from_table
-from .tune import TuneConfig
+from .sampling import DISTRIBUTION_TABLE, distribution_from_values
+from .schema import COUNT, INTEGER, NAMES, NON_NEGATIVE, NUMBER, NUMBERS, OPEN_UNIT, POSITIVE, RANGE, SIMULATION, \
+    STRING, TABLE, Check, Field, Table, declare, defaults, from_dataclass, read
+from .tune import GRADIENT_MODES, TuneConfig
 from .tune_run import TuneRunConfig
 
-_TUNE_KEYS = ("iterations", "learning_rate", "clip_norm", "tolerance", "patience", "max_rejections",
-              "gradient_mode", "explode_factor", "trust_tolerance", "gap_tolerance", "ascent_tolerance",
-              "chaos_factor", "line_search")
-_RUN_KEYS = ("n_train_random", "train_seed", "n_heldout", "heldout_seed", "n_trust_probe", "n_accurate",
-             "n_accurate_sample",
-             "validation_tolerance",
-             "accurate_rtol", "accurate_atol")
-_SIM_KEYS = ("horizon", "dt", "controller_period")
-_SIM_CHOICES = ("time_model",)
-_TABLES = ("bounds", "objective", "train")
+_TUNE_NOTES = {   # TuneConfig: the optimiser
+    "iterations": declare(INTEGER, COUNT, help="maximum optimiser iterations"),
+    "learning_rate": declare(NUMBER, POSITIVE, help="Adam's initial step on log(gains), cosine-decayed to 0.1x"),
+    "clip_norm": declare(NUMBER, POSITIVE, help="global norm the gradient is clipped to"),
+    "tolerance": declare(NUMBER, NON_NEGATIVE, help="relative loss change below which an iteration is stable"),
+    "patience": declare(INTEGER, COUNT, help="stable iterations in a row that end the run (converged)"),
+    "max_rejections": declare(INTEGER, COUNT, help="rejected steps in a row before the run stalls"),
+    "gradient_mode": declare(STRING, choices=GRADIENT_MODES,
+                             help="auto: forward (jacfwd) for few parameters and scenarios, else reverse"),
+    "explode_factor": declare(NUMBER, POSITIVE, help="a gradient norm above this x the running median is not "
+                              "trusted (its direction only is used)"),
+    "trust_tolerance": declare(NUMBER, NON_NEGATIVE, help="rise of RK4's x2 chatter fraction over the start that "
+                               "rejects a step"),
+    "gap_tolerance": declare(NUMBER, NON_NEGATIVE, help="rise of the fuel quadrature gap over the start that "
+                             "rejects a step"),
+    "ascent_tolerance": declare(NUMBER, NON_NEGATIVE, help="relative loss rise over the best accepted that "
+                                "rejects a step"),
+    "chaos_factor": declare(NUMBER, POSITIVE, help="a candidate whose gradient norm exceeds this x the running "
+                            "median is rejected"),
+    "line_search": declare(NUMBERS, Check(lambda x: 0 < x <= 4, "(0, 4], distinct"),
+                           help="step factors tried at once; [] = one candidate, halved on rejection"),
+}
+
+_RUN_NOTES = {   # TuneRunConfig: the scenario sets and the validation
+    "n_train_random": declare(INTEGER, COUNT, help="random training scenarios besides the paper's three cases"),
+    "train_seed": declare(INTEGER, COUNT, help="seed of the training and trust-probe scenarios"),
+    "n_heldout": declare(INTEGER, Check(lambda x: x >= 1, "an integer >= 1"), help="held-out scenarios"),
+    "heldout_seed": declare(INTEGER, COUNT, help="seed of the held-out scenarios, != train_seed"),
+    "n_trust_probe": declare(INTEGER, COUNT, help="further training-seed scenarios on which every step must keep "
+                             "RK4's trust"),
+    "n_accurate": declare(INTEGER, COUNT, help="most held-out scenarios RK4 does not trust re-checked by Kvaerno5"),
+    "n_accurate_sample": declare(INTEGER, COUNT, help="seeded sample of the other held-out scenarios re-checked"),
+    "validation_tolerance": declare(NUMBER, POSITIVE, help="relative change of mean ISE, fuel or margin under "
+                                    "Kvaerno5 above which the result is not validated"),
+    "accurate_rtol": declare(NUMBER, OPEN_UNIT, help="relative tolerance of the Kvaerno5 check"),
+    "accurate_atol": declare(NUMBER, POSITIVE, help="absolute tolerance of the Kvaerno5 check"),
+}
+
+_OBJECTIVE_NOTES = {   # ObjectiveConfig
+    "w_ise": declare(NUMBER, NON_NEGATIVE, help="weight of ISE (relative to the paper gains')"),
+    "w_fuel": declare(NUMBER, NON_NEGATIVE, help="weight of fuel (relative to the paper gains')"),
+    "w_tv": declare(NUMBER, NON_NEGATIVE, help="weight of the torque total variation (relative to the paper gains')"),
+    "aggregate": declare(STRING, choices=AGGREGATES, help="over the batch: mean, CVaR or smooth max"),
+    "cvar_level": declare(NUMBER, OPEN_UNIT, help="beta of CVaR: the mean of the worst (1 - beta) share"),
+    "smoothmax_temperature": declare(NUMBER, POSITIVE, help="temperature of the smooth max"),
+    "requirement_alpha0": declare(NUMBER, POSITIVE, "rad", help="required envelope at t = 0"),
+    "requirement_alpha_inf": declare(NUMBER, POSITIVE, "rad", help="required envelope as t -> infinity, "
+                                     "< requirement_alpha0"),
+    "requirement_gamma": declare(NUMBER, POSITIVE, "1/s", help="rate of the required envelope"),
+    "margin": declare(NUMBER, Check(lambda x: 0 <= x < 1, "[0, 1)"), help="m: |p_e| <= (1 - m) alpha_req"),
+    "barrier_weight": declare(NUMBER, NON_NEGATIVE, help="mu of the log barrier on the soft-min margin"),
+    "softmin_sharpness": declare(NUMBER, POSITIVE, help="k of the soft-min of the margin"),
+    "fuel_cap": declare(NUMBER, Check(lambda x: x > 0, "> 0 (inf: no budget)"),
+                        help="fuel budget, relative to the initial gains' mean fuel"),
+    "fuel_penalty": declare(NUMBER, NON_NEGATIVE, help="weight of the quadratic penalty near the fuel budget"),
+    "fuel_slack": declare(NUMBER, NON_NEGATIVE, help="how far inside the budget the penalty starts"),
+}
+
+_GAIN_UNITS = {"gamma": "1/s"}
+_BOUNDS = Table(tuple(
+    Field(name, RANGE, bounds, _GAIN_UNITS.get(name, ""), Check(lambda x: 0 < x < math.inf, "0 < low < high < inf"),
+          f"box of the tuned {name}")
+    for name, bounds in ParameterSpec().bounds.items()), help="bounds of the tuned gains, [low, high]")
+
+_SIM_KEYS = ("horizon", "dt", "time_model", "controller_period")
+_TUNE_FIELDS = from_dataclass(TuneConfig(), _TUNE_NOTES, skip=("sim", "spec", "objective"))
+_RUN_FIELDS = from_dataclass(TuneRunConfig(), _RUN_NOTES, skip=("tune", "distribution"))
+_OBJECTIVE = Table(from_dataclass(ObjectiveConfig(), _OBJECTIVE_NOTES),
+                   help="the objective and the requirement envelope")
+
+TUNE_TABLE = Table(
+    _TUNE_FIELDS + _RUN_FIELDS
+    + SIMULATION.select(_SIM_KEYS, simulation_settings(TuneConfig().sim))
+    + (Field("free", NAMES, ParameterSpec().free, choices=TUNABLE_FIELDS, help="the tuned gains"),
+       Field("bounds", TABLE, help=_BOUNDS.help, table=_BOUNDS),
+       Field("objective", TABLE, help=_OBJECTIVE.help, table=_OBJECTIVE),
+       Field("train", TABLE, help="the scenario distribution of the training, trust-probe and held-out sets",
+             table=DISTRIBUTION_TABLE)),
+    help="gain tuning: optimiser, scenario sets, validation, simulation")
+"""The [tune] table: TuneConfig's and TuneRunConfig's own keys, horizon, dt, time_model and controller_period of
+the simulation, free, and the sub-tables [tune.bounds], [tune.objective] and [tune.train]."""
+
+
+def _build(cls: type, values: Mapping[str, Any], path: str) -> Any:
+    """``cls(**values)``; a cross-field error that does not name its table yet gets ``path.`` in front."""
+    try:
+        return cls(**values)
+    except ValueError as err:
+        message = str(err)
+        raise ValueError(message if message.startswith("tune") else f"tune.{message}") from None
+
+
+def _objective_values(values: Mapping[str, Any]) -> Mapping[str, Any]:
+    """The read [tune.objective] values, with the requirement envelope's order checked (the error names the
+    value and the range; ObjectiveConfig checks it again)."""
+    full = {**defaults(_OBJECTIVE), **values}
+    a0, a_inf = full["requirement_alpha0"], full["requirement_alpha_inf"]
+    if not a_inf < a0:
+        name = "requirement_alpha_inf" if "requirement_alpha_inf" in values else "requirement_alpha0"
+        allowed = f"< requirement_alpha0 = {a0:g}" if name == "requirement_alpha_inf" else \
+            f"> requirement_alpha_inf = {a_inf:g}"
+        raise ValueError(f"tune.objective.{name} = {full[name]:g}: allowed range is {allowed}")
+    return values
 
 
 def tune_run_from_table(table: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> TuneRunConfig:
-    """Build the run configuration; ``overrides`` (e.g. from flags) win over the table."""
+    """TuneRunConfig from a [tune] table (``TUNE_TABLE``); ``overrides`` (e.g. from flags; None: not given) win
+    over the table. Missing keys keep the dataclasses' defaults; every error is a ValueError naming
+    ``tune.<key>`` (or ``tune.<table>.<key>``), the value and the allowed range."""
     table = {**table, **{k: v for k, v in (overrides or {}).items() if v is not None}}
-    check_keys(table, _TUNE_KEYS + _RUN_KEYS + _SIM_KEYS + _SIM_CHOICES + _TABLES + ("free",), "tune")
-    for name in _TABLES:
-        if name in table and not isinstance(table[name], Mapping):
-            raise ValueError(f"tune.{name}: expected a table [tune.{name}]")
-    objective_table = table.get("objective", {})
-    check_keys(objective_table, [f.name for f in fields(ObjectiveConfig)], "tune.objective")
-    bounds = {}
-    for name, pair in table.get("bounds", {}).items():
-        if not (isinstance(pair, list) and len(pair) == 2):
-            raise ValueError(f"tune.bounds.{name} = {pair!r}: expected [low, high]")
-        bounds[name] = (float(pair[0]), float(pair[1]))
-    spec = ParameterSpec(**({"free": tuple(table["free"])} if "free" in table else {}), bounds=bounds)
-    sim = SimConfig(**{k: float(table[k]) for k in _SIM_KEYS if k in table},
-                    **{k: str(table[k]) for k in _SIM_CHOICES if k in table})
-    sim = replace(sim, sample_every=max(1, int(round(0.01 / sim.dt))))
+    values = read(TUNE_TABLE, table, "tune")
+    spec = ParameterSpec(**({"free": values["free"]} if "free" in values else {}), bounds=values.get("bounds", {}))
+    sim = simulation_config({k: values[k] for k in _SIM_KEYS if k in values}, "tune")
     validate_config(sim)
-    tune = TuneConfig(sim=sim, spec=spec, objective=ObjectiveConfig(**objective_table),
-                      **{k: table[k] for k in _TUNE_KEYS if k in table})
-    extra = {"distribution": distribution_from_table(table["train"], path="tune.train")} if "train" in table else {}
-    return TuneRunConfig(tune=tune, **{k: table[k] for k in _RUN_KEYS if k in table}, **extra)
+    objective = _build(ObjectiveConfig, _objective_values(values.get("objective", {})), "tune.objective")
+    tune = _build(TuneConfig, dict(sim=sim, spec=spec, objective=objective,
+                                   **{f.name: values[f.name] for f in _TUNE_FIELDS if f.name in values}), "tune")
+    extra = {"distribution": distribution_from_values(values["train"], "tune.train")} if "train" in values else {}
+    return _build(TuneRunConfig, dict(tune=tune, **{f.name: values[f.name] for f in _RUN_FIELDS if f.name in values},
+                                      **extra), "tune")

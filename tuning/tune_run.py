@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from elppc_jax import PAPER_CASES, Gains, Scenario, paper_case, paper_gains, simulate, stack_scenarios
+from elppc_jax import PAPER_CASES, Gains, Kvaerno5, Sampled, Scenario, paper_case, paper_gains, simulate, stack_scenarios
 from elppc_jax.plots import before_after_errors_figure, save_figure, tuning_history_figure
 
 from .checks import is_count, require
@@ -41,11 +41,7 @@ class TuneRunConfig:
     marks the result as not validated.
     ``n_trust_probe`` further scenarios from the training seed (indices after the training ones) are simulated,
     metrics only, at every candidate step, and a step on which RK4 is less trusted on any of them than at the
-    start (either trust metric) is rejected: the trust rule then covers more of the distribution than the 12 training scenarios (measured:
-    with the training set alone, learning rate 0.2 reached gains at which RK4 chattered at 1.75e-3 on one of 96
-    such scenarios and at 3.7e-3 on one held-out scenario, and Kvaerno5 disagreed by 3 %: not validated). The
-    tolerances 1e-6/1e-8 agree with 1e-8/1e-10 to 2e-8 in ISE and fuel on the chattering held-out scenarios of
-    the default run and are 8x faster there (185 s -> 22 s); the check's own tolerance is 1e-2."""
+    start (either trust metric), or that loses the requirement on one of them, is rejected (docs/tuning.md)."""
 
     tune: TuneConfig = field(default_factory=TuneConfig)
     distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
@@ -102,11 +98,20 @@ def trust_probe_set(run: TuneRunConfig, gains: Gains, heldout: Scenario) -> Opti
     return probe
 
 
+ACCURATE_SUBSTEPS = 5
+"""The sampled-data loop has no adaptive counterpart: its accurate check integrates the plant with this many
+times the substeps (the controller period, hence the physics, unchanged)."""
+
+
 def set_summary(gains: Gains, scenarios: Scenario, run: TuneRunConfig, integrator: str = "rk4") -> dict:
-    """Tracking cost, fuel, TV, peak torque, hard requirement margin and violations of ``gains`` on a set."""
-    sim = replace(run.tune.sim, integrator=integrator)
-    if integrator == "kvaerno5":
-        sim = replace(sim, rtol=run.accurate_rtol, atol=run.accurate_atol)
+    """Tracking cost, fuel, TV, peak torque, hard requirement margin and violations of ``gains`` on a set;
+    ``integrator = "kvaerno5"``: by the accurate path (Kvaerno5 at the run's tolerances for the continuous loop,
+    finer substeps for the sampled-data loop)."""
+    sim = run.tune.sim
+    if integrator == "kvaerno5" and isinstance(sim.integrator, Sampled):
+        sim = replace(sim, integrator=Sampled(sim.integrator.period, sim.integrator.substeps * ACCURATE_SUBSTEPS))
+    elif integrator == "kvaerno5":
+        sim = replace(sim, integrator=Kvaerno5(run.accurate_rtol, run.accurate_atol, dt0=sim.dt))
     res = simulate(gains, scenarios, sim, record=True)
     m = res.metrics
     g = np.asarray(requirement_margins(res.trajectory, run.tune.objective))
@@ -148,11 +153,8 @@ def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunCon
     which stands for all of them. Estimated: the relative change of the set's mean ISE and mean fuel (checked
     differences, plus the sample's scaled to the unchecked rest) and of its hard margin (checked margins
     replaced by Kvaerno5's) - what the tuning result claims; validated when all three are within
-    ``validation_tolerance``. Also reported, not decisive: the largest change of ISE + fuel on one scenario.
-
-    Why the set and not the worst scenario: on the default run at learning rate 0.2, single held-out scenarios
-    moved by up to 5.2 % (one of them with no RK4 chatter at all), while the set's mean ISE moved by 1.3e-5 and
-    its mean fuel by 1.5e-3 (all 33 chattering scenarios and 8 others re-simulated)."""
+    ``validation_tolerance``. Also reported, not decisive: the largest change of ISE + fuel on one scenario
+    (single scenarios move far more than the set's means; docs/tuning.md)."""
     empty = dict(checked=0, sampled=0, change_ise=math.nan, change_fuel=math.nan, change_margin=math.nan,
                  max_change_scenario=math.nan, validated=False)
     if run.n_accurate == 0 and run.n_accurate_sample == 0:
@@ -234,8 +236,7 @@ def violation_bound(k: int, n: int) -> str:
 def envelope_warning(tune: TuneConfig) -> str:
     """A warning if gamma may be tuned below the requirement's rate (``tune.bounds.gamma``'s low end <
     ``objective.requirement_gamma``) on a joint: the controller's own envelope may then be looser than the
-    requirement, which only the sampled scenarios check (measured: runs feasible on all 12 training and 64 probe
-    scenarios left the requirement on 3-6 of 200 held-out ones). '' otherwise."""
+    requirement, which only the sampled scenarios check. '' otherwise."""
     if "gamma" not in tune.spec.free:
         return ""
     low, rate = tune.spec.bounds["gamma"][0], tune.objective.requirement_gamma

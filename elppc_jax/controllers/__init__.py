@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
-from .controller import ControllerLaw, paper_controller_law, paper_law_per_joint
+from ._base import ControllerLaw, ControllerOutput, ControllerState, stateless_output
 from .log_ppc import log_ppc_law
+from .paper import paper_law, virtual_control
 from .pd_gravity import pd_gravity_law
 
 CONTROLLERS: dict[str, ControllerLaw] = {
-    "paper": paper_controller_law,       # the paper's adaptive fault-tolerant BLF controller, eqs. (15), (28)-(30)
+    "paper": paper_law,                  # the paper's adaptive fault-tolerant BLF controller, eqs. (15), (28)-(30)
     "log-ppc": log_ppc_law,              # Bechlioulis & Rovithakis (2008) log-transformation PPC, same envelope
     "pd": pd_gravity_law,                # PD with gravity compensation
 }
 CONTROLLER_NAMES = tuple(CONTROLLERS)
-# Laws with a native per-joint form (the fast path, per_joint.py); the others run through their vector form.
-PER_JOINT_LAWS: dict[str, ControllerLaw] = {"paper": paper_law_per_joint}
 
 
 def controller_law(name: str) -> ControllerLaw:
@@ -21,3 +20,7 @@ def controller_law(name: str) -> ControllerLaw:
     if name not in CONTROLLERS:
         raise ValueError(f"controller = {name!r}: expected one of {', '.join(CONTROLLERS)}")
     return CONTROLLERS[name]
+
+
+__all__ = ["CONTROLLERS", "CONTROLLER_NAMES", "ControllerLaw", "ControllerOutput", "ControllerState",
+           "controller_law", "log_ppc_law", "paper_law", "pd_gravity_law", "stateless_output", "virtual_control"]

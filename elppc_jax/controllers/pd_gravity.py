@@ -11,16 +11,19 @@ from __future__ import annotations
 
 from jax import Array
 
-from .controller import ControllerOutput, ControllerState, stateless_output
-from .gains import Gains
+from ..gains import Gains
+from ..norms import PerJoint
+from ._base import ControllerOutput, ControllerState, stateless_output
 
 
-def pd_gravity_law(p: Array, pdot: Array, pd: Array, pd_dot: Array, alpha: Array, alpha_dot: Array,
-                   b_low: Array, gravity: Array, state: ControllerState,
+def pd_gravity_law(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJoint, alpha: PerJoint,
+                   alpha_dot: PerJoint, b_low: Array, gravity, state: ControllerState,
                    gains: Gains) -> tuple[ControllerOutput, ControllerState]:
-    """u = G(p) - K2 (p_e' + K1 p_e) (module docstring); no internal states (zero rates)."""
-    p_e = p - pd
-    v = pd_dot - gains.K1 * p_e
-    x2 = pdot - v
-    u = gravity - gains.K2 * x2
-    return stateless_output(u, v, x2, alpha, p_e, state)
+    """u = G(p) - K2 (p_e' + K1 p_e) (module docstring), joint by joint; no internal states (zero rates)."""
+    G = gravity()
+    n = len(p)
+    p_e = [p[i] - pd[i] for i in range(n)]
+    v = [pd_dot[i] - gains.K1[i] * p_e[i] for i in range(n)]
+    x2 = [pdot[i] - v[i] for i in range(n)]
+    u = [G[i] - gains.K2[i] * x2[i] for i in range(n)]
+    return stateless_output(u, v, x2, [alpha[i] for i in range(n)], p_e, state)

@@ -20,9 +20,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
-from .controller import ControllerOutput, ControllerState, stateless_output
-from .envelope import normalised_error
-from .gains import Gains
+from ..envelope import normalised_error
+from ..gains import Gains
+from ..norms import PerJoint
+from ._base import ControllerOutput, ControllerState, stateless_output
 
 
 def transformed_error(x1: Array) -> tuple[Array, Array]:
@@ -33,14 +34,17 @@ def transformed_error(x1: Array) -> tuple[Array, Array]:
     return jnp.where(inside, jnp.arctanh(safe), 0.0), jnp.where(inside, 1 / (1 - safe ** 2), 0.0)
 
 
-def log_ppc_law(p: Array, pdot: Array, pd: Array, pd_dot: Array, alpha: Array, alpha_dot: Array,
-                b_low: Array, gravity: Array, state: ControllerState,
-                gains: Gains) -> tuple[ControllerOutput, ControllerState]:
-    """u of the log-transformation PPC (module docstring); uses K1, K2 and the envelope of the gains."""
-    p_e = p - pd
-    x1 = normalised_error(p_e, alpha)
-    eps, r = transformed_error(x1)
-    v = pd_dot + alpha_dot / alpha * p_e - gains.K1 * alpha * eps * (1 - x1 ** 2)    # 1 / r = 1 - x1^2
-    x2 = pdot - v
-    u = -gains.K2 * x2 - r / alpha * eps
-    return stateless_output(u, v, x2, alpha, p_e, state)
+def log_ppc_law(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJoint, alpha: PerJoint, alpha_dot: PerJoint,
+                b_low: Array, gravity, state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
+    """u of the log-transformation PPC (module docstring), joint by joint; uses K1, K2 and the envelope of the
+    gains."""
+    p_e, v, x2, u = [], [], [], []
+    for i in range(len(p)):
+        e = p[i] - pd[i]
+        x1 = normalised_error(e, alpha[i])
+        eps, r = transformed_error(x1)
+        v_i = pd_dot[i] + alpha_dot[i] / alpha[i] * e - gains.K1[i] * alpha[i] * eps * (1 - x1 ** 2)  # 1/r = 1 - x1^2
+        x2_i = pdot[i] - v_i
+        p_e.append(e), v.append(v_i), x2.append(x2_i)
+        u.append(-gains.K2[i] * x2_i - r / alpha[i] * eps)
+    return stateless_output(u, v, x2, [alpha[i] for i in range(len(p))], p_e, state)

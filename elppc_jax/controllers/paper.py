@@ -3,36 +3,14 @@ with theta built from the tracking-differentiator output z2 in place of v' (eq. 
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
-
 import jax.numpy as jnp
 from jax import Array
 
-from .differentiator import td_rates
-from .envelope import envelope, normalised_error
-from .gains import Gains
-from .joints import join
-from .norms import PerJoint, safe_norm
-
-
-class ControllerState(NamedTuple):
-    """TD states z1, z2 (n,) and the adaptive estimates mu_hat = (mu1_hat, mu2_hat) (2,)."""
-
-    z1: Array
-    z2: Array
-    mu_hat: Array
-
-
-class ControllerOutput(NamedTuple):
-    """u (commanded torque, eq. 28) and the intermediate signals the metrics and plots need."""
-
-    u: Array
-    v: Array
-    x2: Array
-    alpha: Array
-    p_e: Array
-    theta: Array
-    adaptive_input: Array   # (2,) the driving terms of eq. (29)
+from ..differentiator import td_rates
+from ..envelope import normalised_error
+from ..gains import Gains
+from ..norms import PerJoint, safe_norm
+from ._base import ControllerOutput, ControllerState
 
 
 def barrier_factor(x1: Array) -> Array:
@@ -59,18 +37,10 @@ def adaptive_rates(mu_hat: Array, adaptive_input: Array) -> Array:
     return -mu_hat + adaptive_input
 
 
-def paper_controller(t: Array, p: Array, pdot: Array, pd: Array, pd_dot: Array, b_low: Array,
-                     state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
-    """Commanded torque (28) and the rates of the controller's own states (29), (30) at time t."""
-    alpha, alpha_dot = envelope(t, gains.alpha0, gains.alpha_inf, gains.gamma)
-    return paper_controller_law(p, pdot, pd, pd_dot, alpha, alpha_dot, b_low, jnp.zeros_like(p), state, gains)
-
-
-def paper_law_per_joint(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJoint, alpha: PerJoint,
-                        alpha_dot: PerJoint, b_low: Array, gravity, state: ControllerState,
-                        gains: Gains) -> tuple[ControllerOutput, ControllerState]:
+def paper_law(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJoint, alpha: PerJoint, alpha_dot: PerJoint,
+              b_low: Array, gravity, state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
     """Eqs. (15), (28)-(30) given the envelope alpha, alpha' of eq. (5) at the current time, with every per-joint
-    vector given and returned per joint (``joints``: (n,) arrays work as inputs too); the fast path's form.
+    vector given and returned per joint (``ControllerLaw``).
 
     u_i = -K2_i x2_i - x2_i/(4 b) - mu1 theta^2 x2_i/(theta ||x2|| + sigma0) - mu2 x2_i/(||x2|| + sigma0) (28),
     with theta = ||p'|| ||v|| + ||z2|| + 1 and the TD output z2 standing in for v' (section III-A); the driving
@@ -91,25 +61,3 @@ def paper_law_per_joint(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJo
     rates = ControllerState(tuple(r[0] for r in td), tuple(r[1] for r in td),
                             tuple(adaptive_rates(state.mu_hat[k], drive[k]) for k in range(2)))
     return ControllerOutput(u, v, x2, tuple(alpha[i] for i in range(n)), p_e, theta, drive), rates
-
-
-def paper_controller_law(p: Array, pdot: Array, pd: Array, pd_dot: Array, alpha: Array, alpha_dot: Array,
-                         b_low: Array, gravity: Array, state: ControllerState,
-                         gains: Gains) -> tuple[ControllerOutput, ControllerState]:
-    """``paper_law_per_joint`` on (n,) arrays, its outputs stacked back into (n,) arrays (the vector form)."""
-    out, rates = paper_law_per_joint(p, pdot, pd, pd_dot, alpha, alpha_dot, b_low, gravity, state, gains)
-    return join(out), join(rates)
-
-
-def stateless_output(u: Array, v: Array, x2: Array, alpha: Array, p_e: Array,
-                     state: ControllerState) -> tuple[ControllerOutput, ControllerState]:
-    """The output of a law without internal states (the comparison baselines): its TD and adaptive states do
-    not move (zero rates), theta = 1, no adaptive input."""
-    zeros = jnp.zeros_like(state.mu_hat)
-    rates = ControllerState(jnp.zeros_like(state.z1), jnp.zeros_like(state.z2), zeros)
-    return ControllerOutput(u, v, x2, alpha, p_e, jnp.ones_like(alpha[0]), zeros), rates
-
-
-ControllerLaw = Callable[..., tuple[ControllerOutput, ControllerState]]
-"""The common signature of every controller in the harness (paper_controller_law, log_ppc_law, pd_gravity_law):
-law(p, p', p_d, p_d', alpha, alpha', b_underline, G(p), state, gains) -> (ControllerOutput, state rates)."""

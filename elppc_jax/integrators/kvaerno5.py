@@ -1,0 +1,107 @@
+"""``Kvaerno5(rtol, atol)``: the accurate path for the continuous-time loop: diffrax's implicit, adaptive
+Kvaerno5 (order 5, L-stable) with a PID step-size controller, the fault onset declared as a jump and steps
+landing on every output time (no interpolation error). It is the reference the fast ``RK4`` is checked against
+where its trust metrics flag a scenario; the metrics are taken on the output grid.
+
+Its programs are compiled with XLA's legacy CPU emitters (``compiler_options``): the fusion emitters abort the
+process while compiling diffrax's solve under the host's multi-output fusion (docs/numerics.md). It runs as one
+vmap, not under ``shard_map`` (lineax's linear solves do not trace there): ``shardable = False``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar, Optional
+
+import diffrax
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from ..closed_loop import closed_loop_rates, exogenous, initial_state
+from ..joints import join, split
+from ..metrics import Metrics, finalize, init_carry, observe_control, observe_state
+from ..trajectory import Trajectory, all_finite, snapshot
+
+
+@dataclass(frozen=True)
+class Kvaerno5:
+    """Adaptive implicit Kvaerno5 at relative / absolute tolerances ``rtol`` / ``atol``; ``dt0`` the first
+    step (s), ``max_steps`` the most steps before the scenario is reported as not finished (non-finite)."""
+
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    dt0: float = 5e-4
+    max_steps: int = 2_000_000
+    name: ClassVar[str] = "kvaerno5"
+    time_model: ClassVar[str] = "continuous"
+    compiler_options: ClassVar[Optional[dict]] = {"xla_cpu_use_fusion_emitters": False}
+    shardable: ClassVar[bool] = False
+    trust_metrics: ClassVar[tuple[str, ...]] = ()
+
+    @property
+    def dt(self) -> float:
+        return self.dt0
+
+    def n_steps(self, horizon: float) -> int:
+        """Nominal steps of dt0 (only normalises metrics that are 0 on this path)."""
+        return max(1, int(round(horizon / self.dt0)))
+
+    def validate(self, config) -> None:
+        if not 0 < self.rtol < 1:
+            raise ValueError(f"rtol = {self.rtol!r}: allowed range is 0 < rtol < 1")
+        if not (self.atol > 0 and math.isfinite(self.atol)):
+            raise ValueError(f"atol = {self.atol!r}: allowed range is atol > 0")
+        if not (self.dt0 > 0 and math.isfinite(self.dt0)):
+            raise ValueError(f"dt = {self.dt0!r}: allowed range is dt > 0 seconds (the first step)")
+        if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
+            raise ValueError(f"max_adaptive_steps = {self.max_steps!r}: allowed range is an integer >= 1")
+        samples = config.horizon / config.sample_interval
+        if round(samples) < 1 or abs(samples - round(samples)) > 1e-6 * max(samples, 1):
+            raise ValueError(f"sample_interval = {config.sample_interval:g} s: must divide the horizon "
+                             f"{config.horizon:g} s")
+
+    def integrate(self, plant, law, config, execution, gains, scenario,
+                  record: bool) -> tuple[Optional[Trajectory], Metrics]:
+        dtype = jnp.dtype(config.dtype)
+        onset = scenario.faults.onset
+        T = jnp.asarray(config.horizon, dtype)
+        x0 = initial_state(gains, scenario, jnp.float64 if jax.config.jax_enable_x64 else dtype, law)
+        scenario_j = split(scenario)
+
+        def rates_and_signals(t, x):
+            ex = split(exogenous(t, gains, scenario, t >= onset))
+            rates, signals = closed_loop_rates(plant, law, split(x), ex, gains, scenario_j)
+            return join(rates), join(signals)
+
+        n_samples = config.n_samples
+        ts = jnp.arange(n_samples, dtype=dtype) * jnp.asarray(config.sample_interval, dtype)
+        jump = jnp.where((onset > 0) & (onset < T), onset, 2 * T)
+        controller = diffrax.ClipStepSizeController(
+            diffrax.PIDController(rtol=self.rtol, atol=self.atol, pcoeff=0.3, icoeff=0.4),
+            step_ts=ts, jump_ts=jump[None])
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(lambda t, x, args: rates_and_signals(t, x)[0]), diffrax.Kvaerno5(), 0.0, T, self.dt0,
+            x0, saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller, max_steps=self.max_steps,
+            throw=False)
+        ok = sol.result == diffrax.RESULTS.successful
+        sig = jax.vmap(lambda t, x: rates_and_signals(t, x)[1])(ts, sol.ys)
+        m0 = init_carry(ts[0], sig.p_e[0], sig.alpha[0], sig.u[0], sig.x2[0], onset)
+
+        def observe(m, i):
+            t = ts[i]
+            x = jax.tree.map(lambda leaf: leaf[i], sol.ys)
+            m = observe_control(m, t, sig.u[i], sig.x2[i], onset)
+            m = observe_state(m, t, sig.p_e[i], sig.alpha[i], all_finite(x) & ok, onset)
+            return m, m.alive
+
+        m, alive = lax.scan(observe, m0, jnp.arange(1, n_samples))
+        metrics = finalize(m, jax.tree.map(lambda leaf: leaf[-1], sol.ys).costs, jnp.max(jnp.abs(sig.p_e[-1])),
+                           onset, ts[-1], self.n_steps(config.horizon), node_quadrature=False)
+        metrics = metrics._replace(x2_sign_change_fraction=jnp.zeros_like(metrics.x2_sign_change_fraction))
+        trajectory = None
+        if record:
+            alive = jnp.concatenate([jnp.ones((1,), bool), alive])
+            trajectory = jax.vmap(snapshot)(ts, sol.ys, sig, alive)
+        return trajectory, metrics

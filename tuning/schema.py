@@ -1,0 +1,502 @@
+"""The one schema of every TOML table of the ``elppc`` commands, and the one reader and error path built from it.
+
+A table is a ``Table`` of ``Field`` records: name, kind, default, unit, allowed values or range, one-line help.
+``read(table, data, path)`` checks a parsed TOML table against it and returns the given keys converted (missing
+keys are left out: each consumer applies its own base, e.g. the built-in case or a dataclass's defaults);
+``defaults(table)`` gives every default; ``annotated_toml(table, values)`` writes values back as TOML with a
+``# unit; allowed range; help`` comment on each key. Every error is a ValueError naming ``table.field``:
+
+    unknown key 'iteratons' in table [tune]; did you mean 'iterations'?
+    tune.objective.w_ise = 'x': expected a number
+    simulation.dt = -0.001: allowed range is > 0 and finite
+    simulation.dtype = 'float16': unknown dtype; allowed values are float64, float32
+    gains.K1 = 0 (joint 2): allowed range is > 0 and finite
+
+NaN fails every range check; infinity only passes where a field says so (a fault onset, a fuel budget). Rules
+between fields (sample_interval a multiple of dt, alpha0 > alpha_inf, b_low <= B, ...) are checked by the
+consumers with the same ``<field> = <value>: ...`` form.
+
+Where the tables are declared: [simulation], [gains] and [scenario] (with its sub-tables) here, defaults read from
+``SimConfig`` and its integrators, ``paper_gains()`` and ``paper_case("paper-a")``; the others next to their
+readers, defaults read from the dataclasses they build: the scenario distribution in ``tuning.sampling``
+(``DISTRIBUTION_TABLE``, checks from the dataclass fields' metadata), [sweep] in ``tuning.sweep``
+(``SWEEP_TABLE``), [tune] with [tune.bounds], [tune.objective] and [tune.train] in ``tuning.tune_config``
+(``TUNE_TABLE``). ``document(command)`` is the whole file of ``elppc simulate | tune | sweep``, ``show(command)``
+its annotated defaults (``elppc config --show COMMAND``) and ``load(command, data)`` the command's own reader.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import numbers
+from dataclasses import dataclass, fields, replace
+from typing import Any, Callable, Mapping, Optional, Sequence, Union
+
+import numpy as np
+
+from elppc_jax import PAPER_CASES, RK4, TWO_LINK, Kvaerno5, Sampled, SimConfig, paper_case, paper_gains
+from elppc_jax.sim_config import DTYPES
+
+NUMBER = "number"      # a float; ``shape`` None: one number, JOINTS or k: that many (one number broadcasts)
+INTEGER = "integer"
+BOOLEAN = "boolean"
+STRING = "string"      # ``choices``, if given, are the allowed values
+RANGE = "range"        # [low, high], low <= high; the check applies to each end
+NUMBERS = "numbers"    # a list of numbers, the check applies to each
+NAMES = "names"        # a list of strings out of ``choices``
+TABLE = "table"        # a sub-table, ``table`` its schema
+JOINTS = "joints"
+
+COMMANDS = ("simulate", "tune", "sweep")
+DEFAULT_CASE = "paper-a"
+
+
+@dataclass(frozen=True)
+class Check:
+    """A rule on one number: ``ok(x)`` is true for allowed values; ``text`` says the rule (error messages and
+    comments: "allowed range is <text>")."""
+
+    ok: Callable[[float], bool]
+    text: str
+
+
+POSITIVE = Check(lambda x: 0 < x < math.inf, "> 0 and finite")
+NON_NEGATIVE = Check(lambda x: 0 <= x < math.inf, ">= 0 and finite")
+FINITE = Check(math.isfinite, "finite")
+FRACTION = Check(lambda x: 0 < x <= 1, "(0, 1]")
+OPEN_UNIT = Check(lambda x: 0 < x < 1, "(0, 1)")
+COUNT = Check(lambda x: x >= 0, "an integer >= 0")
+AT_LEAST_ONE = Check(lambda x: x >= 1, "an integer >= 1")
+
+
+@dataclass(frozen=True, eq=False)
+class Field:
+    """One key of a table. ``check`` applies to every number of the value (each joint, each end of a range, each
+    element of a list); ``choices`` are the allowed strings of STRING and NAMES."""
+
+    name: str
+    kind: str
+    default: Any = None
+    unit: str = ""
+    check: Optional[Check] = None
+    help: str = ""
+    choices: tuple[str, ...] = ()
+    shape: Union[None, int, str] = None
+    table: Optional["Table"] = None
+
+    @property
+    def allowed(self) -> str:
+        """The allowed values or range, in words ('' if any value of the kind is allowed)."""
+        if self.choices:
+            return ("each of " if self.kind == NAMES else "one of ") + ", ".join(self.choices)
+        return self.check.text if self.check else ""
+
+    def comment(self) -> str:
+        """``unit; allowed range; help`` (empty parts left out; per-joint fields say so after the range)."""
+        joints = "per joint" if self.shape == JOINTS else ""
+        return "; ".join(part for part in (self.unit, self.allowed, joints, self.help) if part)
+
+
+@dataclass(frozen=True, eq=False)
+class Table:
+    """The fields of one TOML table, in the order they are shown."""
+
+    fields: tuple[Field, ...]
+    help: str = ""
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.fields)
+
+    def __getitem__(self, name: str) -> Field:
+        for f in self.fields:
+            if f.name == name:
+                return f
+        raise KeyError(name)
+
+    def select(self, names: Sequence[str], defaults: Optional[Mapping[str, Any]] = None) -> tuple[Field, ...]:
+        """The fields ``names`` (in that order), with their defaults replaced by ``defaults`` where given."""
+        defaults = defaults or {}
+        return tuple(replace(self[n], default=defaults[n]) if n in defaults else self[n] for n in names)
+
+
+def declare(kind: str, check: Optional[Check] = None, unit: str = "", help: str = "", **extra: Any) -> Field:
+    """A field without name and default, for ``from_dataclass``."""
+    return Field("", kind, None, unit, check, help, **extra)
+
+
+def from_dataclass(instance: Any, notes: Mapping[str, Field], skip: Sequence[str] = ()) -> tuple[Field, ...]:
+    """Fields for the dataclass fields of ``instance`` (in declaration order, except ``skip``): kind, check,
+    unit and help from ``notes[name]`` (``declare``), the default the instance's value. A field without a note is
+    typed from its default, with no range or help, or left out if its default is no TOML value
+    (tests/test_schema.py requires a note for every field)."""
+    out = []
+    for f in fields(instance):
+        value = getattr(instance, f.name)
+        note = notes.get(f.name) or (declare(_kind_of(value)) if _kind_of(value) else None)
+        if f.name not in skip and note is not None:
+            out.append(replace(note, name=f.name, default=value))
+    return tuple(out)
+
+
+def _kind_of(value: Any) -> Optional[str]:
+    if isinstance(value, bool):
+        return BOOLEAN
+    if isinstance(value, numbers.Integral):
+        return INTEGER
+    if isinstance(value, numbers.Real):
+        return NUMBER
+    if isinstance(value, str):
+        return STRING
+    if isinstance(value, tuple) and all(_is_number(v) for v in value):
+        return NUMBERS
+    return None
+
+
+# ------------------------------------------------------------------------------------------------- the reader
+
+
+def check_keys(table: Mapping[str, Any], allowed: Sequence[str], path: str) -> None:
+    """Raise ValueError for the first key of ``table`` not in ``allowed``, suggesting the closest valid key."""
+    lowered = {key.lower(): key for key in allowed}
+    for key in table:
+        if key in allowed:
+            continue
+        close = difflib.get_close_matches(key.lower(), list(lowered), n=1, cutoff=0.5)
+        hint = f"did you mean {lowered[close[0]]!r}?" if close else f"valid keys: {', '.join(allowed)}"
+        where = f"table [{path}]" if path else "the top level"
+        raise ValueError(f"unknown key {key!r} in {where}; {hint}")
+
+
+def shown(value: Any) -> str:
+    """A value as error messages show it: numbers with %g, strings quoted, lists bracketed."""
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, numbers.Integral):
+        return str(int(value))
+    if isinstance(value, numbers.Real):
+        return f"{float(value):g}"
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(shown(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "a table"
+    return repr(value)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def number(value: Any, name: str) -> float:
+    """``value`` as a float (an integer is one; a boolean or a string is not)."""
+    if not _is_number(value):
+        raise ValueError(f"{name} = {shown(value)}: expected a number")
+    return float(value)
+
+
+def _checked(f: Field, x: float, name: str, value: Any, where: str = "") -> None:
+    if f.check is not None and not f.check.ok(x):
+        raise ValueError(f"{name} = {shown(value)}{where}: allowed range is {f.check.text}")
+
+
+def _is_list(value: Any) -> bool:
+    return isinstance(value, (list, tuple, np.ndarray))
+
+
+def _number_value(f: Field, value: Any, name: str, joints: int) -> Any:
+    if isinstance(value, Mapping):
+        raise ValueError(f"{name}: expected a value, got a table")
+    if f.shape is None:
+        if _is_list(value):
+            raise ValueError(f"{name} = {shown(value)}: expected a single number, got a list of {len(value)}")
+        x = number(value, name)
+        _checked(f, x, name, x)
+        return x
+    length = joints if f.shape == JOINTS else int(f.shape)
+    if not _is_list(value):
+        x = number(value, name)
+        _checked(f, x, name, x)
+        return np.full(length, x)
+    if len(value) != length:
+        what = " (one per joint)" if f.shape == JOINTS else ""
+        raise ValueError(f"{name} = {shown(value)}: expected {length} values{what} or a single number for all, "
+                         f"got a list of {len(value)}")
+    out = np.empty(length)
+    for j, v in enumerate(value):
+        where = f" (joint {j + 1})" if f.shape == JOINTS else f" (element {j + 1})"
+        if not _is_number(v):
+            raise ValueError(f"{name} = {shown(value)}: expected a number, got {shown(v)}{where}")
+        out[j] = float(v)
+        _checked(f, out[j], name, out[j], where)
+    return out
+
+
+def _range_value(f: Field, value: Any, name: str) -> tuple[float, float]:
+    if not _is_list(value) or len(value) != 2:
+        raise ValueError(f"{name} = {shown(value)}: expected a range [low, high] of 2 numbers")
+    for v in value:
+        if not _is_number(v):
+            raise ValueError(f"{name} = {shown(value)}: expected a number at each end, got {shown(v)}")
+    low, high = float(value[0]), float(value[1])
+    for x in (low, high):
+        _checked(f, x, name, (low, high))
+    if not low <= high:
+        raise ValueError(f"{name} = [{low:g}, {high:g}]: low must be <= high")
+    if not math.isfinite(high - low) and low != high:
+        raise ValueError(f"{name} = [{low:g}, {high:g}]: an infinite range must have low == high")
+    return low, high
+
+
+def convert(f: Field, value: Any, name: str, joints: int = TWO_LINK.n_joints) -> Any:
+    """``value`` (a parsed TOML value) checked against ``f`` and converted: float, int, str, np.ndarray (shaped
+    numbers), tuple (ranges and lists) or dict (sub-tables). ``name`` is the dotted name errors give."""
+    if f.kind == TABLE:
+        return read(f.table, value, name, joints)
+    if f.kind == NUMBER:
+        return _number_value(f, value, name, joints)
+    if f.kind == INTEGER:
+        if not isinstance(value, numbers.Integral) or isinstance(value, (bool, np.bool_)):
+            raise ValueError(f"{name} = {shown(value)}: expected an integer")
+        _checked(f, int(value), name, value)
+        return int(value)
+    if f.kind == BOOLEAN:
+        if not isinstance(value, (bool, np.bool_)):
+            raise ValueError(f"{name} = {shown(value)}: expected true or false")
+        return bool(value)
+    if f.kind == STRING:
+        if not isinstance(value, str):
+            raise ValueError(f"{name} = {shown(value)}: expected a string")
+        if f.choices and value not in f.choices:
+            raise ValueError(f"{name} = {value!r}: unknown {f.name}; allowed values are {', '.join(f.choices)}")
+        return value
+    if f.kind == RANGE:
+        return _range_value(f, value, name)
+    if f.kind == NUMBERS:
+        if not _is_list(value):
+            raise ValueError(f"{name} = {shown(value)}: expected a list of numbers")
+        out = tuple(number(v, name) for v in value)
+        for x in out:
+            _checked(f, x, name, list(out))
+        return out
+    if f.kind == NAMES:
+        if not _is_list(value) or not all(isinstance(v, str) for v in value):
+            raise ValueError(f"{name} = {shown(value)}: expected a list of names")
+        bad = [v for v in value if v not in f.choices]
+        if bad:
+            raise ValueError(f"{name} = {shown(value)}: allowed values are {', '.join(f.choices)} "
+                             f"(not {bad[0]!r})")
+        return tuple(value)
+    raise TypeError(f"unknown field kind {f.kind!r}")
+
+
+def read(table: Table, data: Any, path: str, joints: int = TWO_LINK.n_joints) -> dict[str, Any]:
+    """The keys given in ``data`` checked against ``table`` and converted (``convert``), sub-tables as dicts;
+    keys not given are left out. ``path`` names the table in errors ("" for the top level of a file)."""
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{path} = {shown(data)}: expected a table [{path}]")
+    check_keys(data, table.names, path)
+    return {key: convert(table[key], value, f"{path}.{key}" if path else key, joints) for key, value in data.items()}
+
+
+def defaults(table: Table) -> dict[str, Any]:
+    """Every key of ``table`` with its default (sub-tables as dicts)."""
+    return {f.name: defaults(f.table) if f.kind == TABLE else f.default for f in table.fields}
+
+
+# ------------------------------------------------------------------------------------------------- TOML text
+
+
+def literal(value: Any) -> str:
+    """A TOML literal: string, integer, float (repr round-trips; inf and nan are TOML too) or array."""
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, numbers.Integral):
+        return str(int(value))
+    if isinstance(value, numbers.Real):
+        return repr(float(value))
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        return literal(value.item())
+    if _is_list(value):
+        return "[" + ", ".join(literal(v) for v in (value.tolist() if isinstance(value, np.ndarray) else value)) + "]"
+    raise TypeError(f"no TOML literal for {value!r}")
+
+
+def annotated_toml(table: Table, values: Mapping[str, Any], path: str = "", header: str = "") -> str:
+    """``values`` (keys of ``table``; sub-tables as dicts) as TOML text in the order of the schema, each key with
+    a ``# unit; allowed range; help`` comment and each table header with its help. ``path`` is the table's name
+    ("" for the top level of a file)."""
+    lines = [f"# {line}".rstrip() for line in header.splitlines()]
+    lines += _table_lines(table, values, path)
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _commented(text: str, comment: str, width: int) -> str:
+    return f"{text:<{width}}  # {comment}" if comment else text
+
+
+def _table_lines(table: Table, values: Mapping[str, Any], path: str, help: str = "") -> list[str]:
+    lines = []
+    if path:
+        lines += ["", _commented(f"[{path}]", help or table.help, 0)]
+    plain = [f for f in table.fields if f.kind != TABLE and f.name in values]
+    items = [(f"{f.name} = {literal(values[f.name])}", f.comment()) for f in plain]
+    width = min(max((len(text) for text, _ in items), default=0), 40)
+    lines += [_commented(text, comment, width) for text, comment in items]
+    for f in table.fields:
+        if f.kind == TABLE and f.name in values:
+            lines += _table_lines(f.table, values[f.name], f"{path}.{f.name}" if path else f.name, f.help)
+    return lines
+
+
+# --------------------------------------------------------------------------------------------- [simulation]
+
+_SIM, _RK4, _SAMPLED, _KVAERNO5 = SimConfig(), RK4(), Sampled(), Kvaerno5()
+
+SIMULATION = Table((
+    Field("dt", NUMBER, _RK4.dt, "s", POSITIVE, "RK4 step (the first step of kvaerno5); starts near the envelope "
+          "need a smaller one"),
+    Field("horizon", NUMBER, _SIM.horizon, "s", POSITIVE, "simulated time T"),
+    Field("sample_interval", NUMBER, _SIM.sample_interval, "s", POSITIVE,
+          "output interval of the trajectories, a whole multiple of dt"),
+    Field("dtype", STRING, _SIM.dtype, choices=DTYPES, help="floating-point type of the simulation"),
+    Field("integrator", STRING, _SIM.integrator.name, choices=("rk4", "kvaerno5"),
+          help="fixed-step RK4 (fast) or diffrax Kvaerno5 (implicit, adaptive, accurate)"),
+    Field("time_model", STRING, _SIM.time_model, choices=("continuous", "sampled"),
+          help="the paper's continuous loop, or a controller every controller_period with ZOH torque"),
+    Field("controller_period", NUMBER, _SAMPLED.period, "s", POSITIVE,
+          "Ts of the sampled time model, a whole multiple of dt"),
+    Field("rtol", NUMBER, _KVAERNO5.rtol, "", OPEN_UNIT, "relative tolerance of kvaerno5"),
+    Field("atol", NUMBER, _KVAERNO5.atol, "", POSITIVE, "absolute tolerance of kvaerno5"),
+    Field("max_adaptive_steps", INTEGER, _KVAERNO5.max_steps, "", AT_LEAST_ONE, "step budget of kvaerno5"),
+), help="how the loop is simulated")
+"""The [simulation] table of ``elppc simulate``; [tune] and [sweep] take some of its keys."""
+
+
+# ---------------------------------------------------------------------------------------- [gains], [scenario]
+
+
+def _numbers_like(default: Any, name: str, unit: str, check: Check, help: str) -> Field:
+    """A NUMBER field shaped like the built-in value ``default``: one number, or one per joint."""
+    size = np.size(default)
+    shape = None if np.ndim(default) == 0 else (JOINTS if size == TWO_LINK.n_joints and name != "mu_hat0" else size)
+    return Field(name, NUMBER, np.asarray(default, dtype=np.float64), unit, check, help, shape=shape)
+
+
+def _tree_table(tree: Any, notes: Mapping[str, tuple], help: str) -> Table:
+    """A Table for the leaves of a Gains or Scenario NamedTuple (defaults: ``tree``'s values), with
+    ``notes[name] = (unit, check, help)`` for leaves and ``(help, notes)`` for NamedTuple sub-tables."""
+    out = []
+    for name, value in zip(tree._fields, tree):
+        note = notes[name]
+        if hasattr(value, "_fields"):
+            out.append(Field(name, TABLE, help=note[0], table=_tree_table(value, note[1], note[0])))
+        else:
+            out.append(_numbers_like(value, name, *note))
+    return Table(tuple(out), help)
+
+
+_GAINS_NOTES = {
+    "K1": ("", POSITIVE, "virtual control gain, eq. (15)"),
+    "K2": ("", POSITIVE, "torque gain, eq. (28)"),
+    "gamma": ("1/s", POSITIVE, "envelope rate, eq. (5): alpha = (alpha0 - alpha_inf) exp(-gamma t) + alpha_inf"),
+    "sigma0": ("", POSITIVE, "smoothing of the near-sign terms of eqs. (28)-(29)"),
+    "alpha0": ("rad", POSITIVE, "envelope at t = 0; > alpha_inf and > |p(0) - p_d(0)| on every joint"),
+    "alpha_inf": ("rad", POSITIVE, "envelope as t -> infinity"),
+    "c0": ("", POSITIVE, "tracking differentiator, eq. (30)"),
+    "c1": ("", POSITIVE, "tracking differentiator, eq. (30)"),
+    "c2": ("", POSITIVE, "tracking differentiator, eq. (30)"),
+    "mu_hat0": ("", NON_NEGATIVE, "mu1_hat(0), mu2_hat(0) of the adaptive laws, eq. (29)"),
+}
+
+_WAVE = {"constant": ("N m", FINITE, "u_b,i = constant + amplitude sin(frequency t + phase)"),
+         "amplitude": ("N m", FINITE, ""), "frequency": ("rad/s", FINITE, ""), "phase": ("rad", FINITE, "")}
+
+_SCENARIO_NOTES = {
+    "p0": ("rad", FINITE, "initial joint angles, from the downward vertical"),
+    "pdot0": ("rad/s", FINITE, "initial joint velocities"),
+    "reference": ("p_d,i(t) = offset + amplitude sin(frequency t + phase), eq. (51)", {
+        "offset": ("rad", FINITE, ""), "amplitude": ("rad", FINITE, ""), "frequency": ("rad/s", FINITE, ""),
+        "phase": ("rad", FINITE, "")}),
+    "faults": ("eq. (50): u_actual = B u + u_b, switching once at onset", {
+        "onset": ("s", Check(lambda x: not math.isnan(x), "a time, or inf for never"), "fault time t_f"),
+        "B_before": ("", FRACTION, "actuator effectiveness before t_f, >= b_low_before"),
+        "B_after": ("", FRACTION, "actuator effectiveness from t_f on, >= b_low_after"),
+        "b_low_before": ("", FRACTION, "lower bound of B known to the controller before t_f"),
+        "b_low_after": ("", FRACTION, "lower bound of B known to the controller from t_f on"),
+        "additive_before": ("additive fault before t_f", _WAVE),
+        "additive_after": ("additive fault from t_f on", _WAVE)}),
+    "plant": ("point masses at the link ends (section IV-B)", {
+        "masses": ("kg", POSITIVE, "m1, m2"), "lengths": ("m", POSITIVE, "l1, l2"),
+        "g": ("m/s^2", NON_NEGATIVE, "gravity")}),
+    "friction": ("LuGre joint friction, eq. (49)", {
+        "chi0": ("N m/rad", POSITIVE, "bristle stiffness"), "chi1": ("N m s/rad", NON_NEGATIVE, "bristle damping"),
+        "chi2": ("N m s/rad", NON_NEGATIVE, "viscous coefficient"), "Fc": ("N m", POSITIVE, "Coulomb level"),
+        "Fs": ("N m", POSITIVE, "static level"), "ps": ("rad/s", POSITIVE, "Stribeck velocity")}),
+}
+
+GAINS = _tree_table(paper_gains(TWO_LINK.n_joints), _GAINS_NOTES,
+                    "controller gains (defaults: the paper's, section IV-B)")
+"""The [gains] table: the fields of ``Gains``; per-joint fields take one number per joint or one for all."""
+
+SCENARIO = _tree_table(paper_case(DEFAULT_CASE), _SCENARIO_NOTES,
+                       f"the scenario (defaults: those of `case`, shown for {DEFAULT_CASE})")
+"""The [scenario] table and its sub-tables: the fields of ``Scenario``."""
+
+SIMULATE = Table((
+    Field("case", STRING, DEFAULT_CASE, choices=PAPER_CASES, help="the built-in case the tables below override"),
+    Field("simulation", TABLE, help=SIMULATION.help, table=SIMULATION),
+    Field("gains", TABLE, help=GAINS.help, table=GAINS),
+    Field("scenario", TABLE, help=SCENARIO.help, table=SCENARIO),
+), help="a config file of elppc simulate")
+
+
+# ------------------------------------------------------------------------------------------------- commands
+
+
+def document(command: str) -> Table:
+    """The schema of a whole config file of ``elppc <command>`` (simulate, tune or sweep)."""
+    if command == "simulate":
+        return SIMULATE
+    if command == "tune":
+        from .tune_config import TUNE_TABLE
+
+        return Table((Field("tune", TABLE, help=TUNE_TABLE.help, table=TUNE_TABLE),), "a config file of elppc tune")
+    if command == "sweep":
+        from .sweep import SWEEP_TABLE
+
+        return Table((Field("sweep", TABLE, help=SWEEP_TABLE.help, table=SWEEP_TABLE),),
+                     "a config file of elppc sweep")
+    raise ValueError(f"command = {command!r}: allowed values are {', '.join(COMMANDS)}")
+
+
+def show(command: str) -> str:
+    """The defaults of ``elppc <command>``'s config file as annotated TOML; ``load`` reads it to the defaults."""
+    return annotated_toml(document(command), defaults(document(command)), header=(
+        f"Every key of an elppc {command} config with its default: unit; allowed range; help.\n"
+        f"Any key may be left out (it keeps this default); unknown keys are errors."))
+
+
+def load(command: str, data: Mapping[str, Any], source: str = "config") -> Any:
+    """A parsed config file of ``elppc <command>`` through that command's reader: an ``Experiment``
+    (simulate), a ``TuneRunConfig`` (tune) or a ``SweepConfig`` (sweep)."""
+    if command == "simulate":
+        from .config import experiment_from_dict
+
+        return experiment_from_dict(data, source)
+    (key,) = document(command).names
+    try:
+        check_keys(data, (key,), "")
+        table = data.get(key, {})
+        if not isinstance(table, Mapping):
+            raise ValueError(f"{key} = {shown(table)}: expected a table [{key}]")
+        if command == "tune":
+            from .tune_config import tune_run_from_table as reader
+        else:
+            from .sweep import sweep_config_from_table as reader
+        return reader(dict(table))
+    except ValueError as err:
+        raise ValueError(f"{source}: {err}") from None
