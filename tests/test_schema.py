@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from elppc_jax import SimConfig, paper_case, paper_gains
-from tuning import schema
+from tuning import schema, tables
 from tuning.config import read_toml
 from tuning.objective import ObjectiveConfig
 from tuning.sampling import DISTRIBUTION_TABLE, AdditiveFaultDistribution, ReferenceDistribution, \
@@ -48,8 +48,8 @@ def _is_default(command: str, loaded) -> bool:
 
 @pytest.mark.parametrize("command", schema.COMMANDS)
 def test_show_is_toml_that_reads_back_to_the_defaults(command):
-    text = schema.show(command)
-    assert _is_default(command, schema.load(command, tomllib.loads(text)))
+    text = tables.show(command)
+    assert _is_default(command, tables.load(command, tomllib.loads(text)))
     keys = [line for line in text.splitlines() if re.match(r"^\w+ = ", line)]
     assert keys and all(re.search(r"  # \S", line) for line in keys), [k for k in keys if "  # " not in k]
     assert re.search(r"^dt = 0\.0005 +# s; > 0 and finite; ", text, re.M)
@@ -60,7 +60,7 @@ def test_config_show_command(command, capsys):
     from tuning.cli import main
 
     assert main(["config", "--show", command]) == 0
-    assert capsys.readouterr().out == schema.show(command)
+    assert capsys.readouterr().out == tables.show(command)
 
 
 def test_config_show_needs_a_command(capsys):
@@ -75,8 +75,8 @@ def test_annotated_toml_round_trips_other_values():
     values = schema.defaults(SWEEP_TABLE)
     values.update(n=17, onset=(float("inf"), float("inf")), controller="pd", dt=2.5e-4)
     values["reference"] = {**values["reference"], "phase": (0.5, 0.5)}
-    text = schema.annotated_toml(schema.document("sweep"), {"sweep": values})
-    config = schema.load("sweep", tomllib.loads(text))
+    text = schema.annotated_toml(tables.document("sweep"), {"sweep": values})
+    config = tables.load("sweep", tomllib.loads(text))
     assert (config.n, config.distribution.onset, config.sim.controller, config.sim.dt) == \
         (17, (float("inf"),) * 2, "pd", 2.5e-4)
     assert config.distribution.reference.phase == (0.5, 0.5)
@@ -110,7 +110,7 @@ def test_defaults_come_from_the_dataclasses():
     assert TUNE_TABLE["objective"].table["w_fuel"].default == ObjectiveConfig().w_fuel
     assert SWEEP_TABLE["chunk"].default == SweepConfig().chunk
     assert SWEEP_TABLE["onset"].default == ScenarioDistribution().onset
-    np.testing.assert_array_equal(schema.GAINS["K2"].default, paper_gains().K2)
+    np.testing.assert_array_equal(tables.GAINS["K2"].default, paper_gains().K2)
 
 
 def _command_of(data: dict) -> str:
@@ -122,15 +122,15 @@ def test_configs_hold_a_loadable_example_per_command():
     for path in sorted(CONFIGS.glob("*.toml")):
         data = read_toml(path)
         commands.setdefault(_command_of(data), []).append(path.name)
-        schema.load(_command_of(data), data, str(path))
+        tables.load(_command_of(data), data, str(path))
     assert set(commands) == set(schema.COMMANDS), commands
-    assert schema.load("tune", read_toml(CONFIGS / "tune.toml")) == TuneRunConfig()   # as its header says
+    assert tables.load("tune", read_toml(CONFIGS / "tune.toml")) == TuneRunConfig()   # as its header says
 
 
 def test_read_converts_given_keys_only():
-    values = schema.read(schema.SIMULATION, {"dt": 1, "max_adaptive_steps": 10}, "simulation")
+    values = schema.read(tables.SIMULATION, {"dt": 1, "max_adaptive_steps": 10}, "simulation")
     assert values == {"dt": 1.0, "max_adaptive_steps": 10} and isinstance(values["dt"], float)
-    gains = schema.read(schema.GAINS, {"K1": 0.5, "mu_hat0": [1, 2]}, "gains")
+    gains = schema.read(tables.GAINS, {"K1": 0.5, "mu_hat0": [1, 2]}, "gains")
     np.testing.assert_array_equal(gains["K1"], [0.5, 0.5])
     np.testing.assert_array_equal(gains["mu_hat0"], [1.0, 2.0])
 
@@ -181,7 +181,7 @@ BAD = [
 def test_bad_values_name_the_field_value_and_range(command, table, needles):
     data = table if command == "simulate" else {command: table}
     with pytest.raises(ValueError) as info:
-        schema.load(command, data, "bad.toml")
+        tables.load(command, data, "bad.toml")
     message = str(info.value)
     assert message.startswith("bad.toml: ")
     for needle in needles:
@@ -198,6 +198,6 @@ def test_infinity_where_it_means_something():
 
 def test_unknown_table_of_a_command_file():
     with pytest.raises(ValueError, match=r"unknown key 'tuen' in the top level; did you mean 'tune'\?"):
-        schema.load("tune", {"tuen": {}})
+        tables.load("tune", {"tuen": {}})
     with pytest.raises(ValueError, match=r"sweep = 3: expected a table \[sweep\]"):
-        schema.load("sweep", {"sweep": 3})
+        tables.load("sweep", {"sweep": 3})

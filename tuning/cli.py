@@ -138,8 +138,8 @@ def _sweep(args: argparse.Namespace):
 
 
 def _config(args: argparse.Namespace) -> int:
-    """``elppc config --show COMMAND``: the annotated defaults (tuning.schema.show) on stdout."""
-    from .schema import show
+    """``elppc config --show COMMAND``: the annotated defaults (tuning.tables.show) on stdout."""
+    from .tables import show
 
     sys.stdout.write(show(args.show))
     return 0

@@ -31,7 +31,8 @@ from elppc_jax import RK4, TWO_LINK, Gains, Kvaerno5, Sampled, Scenario, SimConf
     stack_scenarios, validate_inputs
 from elppc_jax.validation import validate_gains
 
-from .schema import DEFAULT_CASE, GAINS, SIMULATE, SIMULATION, check_keys, defaults, read
+from .schema import DEFAULT_CASE, check_keys, defaults, read
+from .tables import GAINS, SIMULATE, SIMULATION
 
 TOP_LEVEL_KEYS = SIMULATE.names
 SIMULATION_KEYS = SIMULATION.names
@@ -70,7 +71,7 @@ def sample_steps(interval: float, dt: float, where: str = "simulation") -> int:
 
 
 SIMULATION_DEFAULTS: Mapping[str, Any] = defaults(SIMULATION)
-"""The flat [simulation] keys of config files and flags, and their defaults (``schema.SIMULATION``, read from
+"""The flat [simulation] keys of config files and flags, and their defaults (``tables.SIMULATION``, read from
 SimConfig and its integrators, which hold them as an integrator value: RK4(dt), Sampled(controller_period,
 substeps), Kvaerno5(rtol, atol, dt0, max_adaptive_steps))."""
 
@@ -133,7 +134,7 @@ def validate_experiment(exp: Experiment) -> Experiment:
 
 def experiment_from_dict(data: Mapping[str, Any], source: str = "config",
                          simulation: Optional[Mapping[str, Any]] = None) -> Experiment:
-    """Experiment from a parsed TOML document (``schema.SIMULATE``); ``simulation`` overrides keys of its
+    """Experiment from a parsed TOML document (``tables.SIMULATE``); ``simulation`` overrides keys of its
     [simulation] table. Error messages start with ``source`` (the file name)."""
     try:
         values = read(SIMULATE, data, "")

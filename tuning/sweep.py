@@ -140,8 +140,9 @@ def concatenate_chunks(files: list[Path], path: Path) -> None:
 
 from elppc_jax import CONTROLLER_NAMES  # noqa: E402  (the [sweep] schema, next to its reader)
 
-from .schema import AT_LEAST_ONE, COUNT, INTEGER, NUMBER, OPEN_UNIT, SIMULATION, STRING, Field, Table, \
+from .schema import AT_LEAST_ONE, COUNT, INTEGER, NUMBER, OPEN_UNIT, STRING, Field, Table, \
     declare, from_dataclass, read  # noqa: E402
+from .tables import SIMULATION
 from .sampling import DISTRIBUTION_TABLE, distribution_from_values  # noqa: E402
 
 _SWEEP_SIM_KEYS = ("horizon", "dt", "dtype")

@@ -31,8 +31,9 @@ from .config import simulation_config, simulation_settings
 from .objective import AGGREGATES, ObjectiveConfig
 from .parameters import ParameterSpec
 from .sampling import DISTRIBUTION_TABLE, distribution_from_values
-from .schema import COUNT, INTEGER, NAMES, NON_NEGATIVE, NUMBER, NUMBERS, OPEN_UNIT, POSITIVE, RANGE, SIMULATION, \
+from .schema import COUNT, INTEGER, NAMES, NON_NEGATIVE, NUMBER, NUMBERS, OPEN_UNIT, POSITIVE, RANGE, \
     STRING, TABLE, Check, Field, Table, declare, defaults, from_dataclass, read
+from .tables import SIMULATION
 from .tune import GRADIENT_MODES, TuneConfig
 from .tune_run import TuneRunConfig
 
