@@ -45,7 +45,7 @@ def simulate_batch(gains: Gains, scenarios: Scenario, *, config: SimConfig = Sim
     integrator = config.integrator
     one = partial(integrator.integrate, plant, controller_law(config.controller), config, execution,
                   record=record)
-    per_device = partial(in_chunks, lambda g, s: one(g, s), execution.device_chunk)
+    per_device = partial(in_chunks, one, execution.device_chunk)
     if gains_axis:
         per_device = jax.vmap(per_device, in_axes=(0, None))
     if not integrator.shardable:
