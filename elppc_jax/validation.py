@@ -41,6 +41,23 @@ def check_shape(name: str, value, shape: tuple[int, ...], what: str):
         raise ValueError(f"{name}: expected {what} (shape {shape}), got shape {got}")
 
 
+MAX_COUNT = 2**31 - 1
+"""Most integration steps and output samples of one run: the step and sample indices are int32."""
+
+
+def _check_counts(config: SimConfig) -> None:
+    """horizon / dt steps and horizon / sample_interval samples must be countable (<= MAX_COUNT)."""
+    dt = getattr(config.integrator, "dt", None)
+    counts = [("sample_interval", config.sample_interval, "samples")]
+    if isinstance(dt, (int, float)) and 0 < dt < np.inf and config.integrator.name != "kvaerno5":
+        counts.insert(0, ("dt", dt, "steps"))
+    for name, step, what in counts:
+        if config.horizon / step > MAX_COUNT:
+            raise ValueError(f"horizon = {config.horizon:g}: {config.horizon / step:.3g} {what} of {name} = "
+                             f"{step:g} s; allowed range is at most {MAX_COUNT} {what} (a shorter horizon or a "
+                             f"larger {name})")
+
+
 def validate_config(config: SimConfig, execution: Execution = Execution()) -> None:
     """The settings of ``config`` (its integrator's included) and ``execution``."""
     if not isinstance(config.integrator, tuple(INTEGRATORS.values())):
@@ -52,6 +69,7 @@ def validate_config(config: SimConfig, execution: Execution = Execution()) -> No
     for name, value, allowed in (("dtype", config.dtype, DTYPES), ("controller", config.controller, CONTROLLER_NAMES)):
         if value not in allowed:
             raise ValueError(f"{name} = {value!r}: allowed values are {', '.join(allowed)}")
+    _check_counts(config)
     config.integrator.validate(config)
     if not isinstance(execution.device_chunk, int) or execution.device_chunk < 1:
         raise ValueError(f"device_chunk = {execution.device_chunk!r}: allowed range is an integer >= 1 (scenarios)")
@@ -65,8 +83,13 @@ def validate_gains(gains: Gains, n: int) -> None:
         check_shape(f"gains.{name}", getattr(gains, name), (), "a scalar")
     for name in ("K1", "K2", "gamma", "sigma0", "alpha_inf", "c0", "c1", "c2"):
         check_range(f"gains.{name}", getattr(gains, name), lambda x: (x > 0) & np.isfinite(x), "> 0 and finite")
-    check_range("gains.alpha0", np.asarray(gains.alpha0) - np.asarray(gains.alpha_inf), lambda x: x > 0,
-                "alpha0 > alpha_inf")
+    alpha0, alpha_inf = np.asarray(gains.alpha0, dtype=np.float64), np.asarray(gains.alpha_inf, dtype=np.float64)
+    check_range("gains.alpha0", alpha0, lambda x: (x > 0) & np.isfinite(x), "> 0 and finite")
+    bad = np.argwhere(~(alpha0 > alpha_inf))
+    if bad.size:
+        j = int(bad[0][0])
+        raise ValueError(f"gains.alpha_inf = {alpha_inf[j]:g} (joint {j + 1}): allowed range is < alpha0 = "
+                         f"{alpha0[j]:g} (the envelope shrinks from alpha0 to alpha_inf)")
     check_range("gains.mu_hat0", gains.mu_hat0, lambda x: (x >= 0) & np.isfinite(x), ">= 0 and finite")
 
 

@@ -168,12 +168,12 @@ BAD = [
     ("simulate", {"simulation": {"rtol": 1.0}}, ["simulation.rtol = 1: allowed range is (0, 1)"]),
     ("simulate", {"simulation": {"max_adaptive_steps": 0}},
      ["simulation.max_adaptive_steps = 0: allowed range is an integer >= 1"]),
-    ("simulate", {"gains": {"K1": [0.1, NAN]}}, ["gains.K1 = nan (joint 2): allowed range is > 0 and finite"]),
-    ("simulate", {"gains": {"sigma0": INF}}, ["gains.sigma0 = inf: allowed range is > 0 and finite"]),
-    ("simulate", {"scenario": {"p0": [INF, 0.0]}}, ["scenario.p0 = inf (joint 1): allowed range is finite"]),
+    ("simulate", {"gains": {"K1": [0.1, NAN]}}, ["gains.K1 = nan (joint 2): allowed range is > 0 and <= 1e6"]),
+    ("simulate", {"gains": {"sigma0": INF}}, ["gains.sigma0 = inf: allowed range is > 0 and <= 1e6"]),
+    ("simulate", {"scenario": {"p0": [INF, 0.0]}}, ["scenario.p0 = inf (joint 1): allowed range is in [-1e6, 1e6]"]),
     ("simulate", {"scenario": {"faults": {"onset": NAN}}},
      ["scenario.faults.onset = nan: allowed range is a time, or inf for never"]),
-    ("simulate", {"scenario": {"plant": {"g": -9.8}}}, ["scenario.plant.g = -9.8: allowed range is >= 0 and finite"]),
+    ("simulate", {"scenario": {"plant": {"g": -9.8}}}, ["scenario.plant.g = -9.8: allowed range is >= 0 and <= 1e6"]),
 ]
 
 

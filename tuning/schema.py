@@ -67,6 +67,10 @@ FINITE = Check(math.isfinite, "finite")
 FRACTION = Check(lambda x: 0 < x <= 1, "(0, 1]")
 OPEN_UNIT = Check(lambda x: 0 < x < 1, "(0, 1)")
 COUNT = Check(lambda x: x >= 0, "an integer >= 0")
+LIMIT, LIMIT_TEXT = 1e6, "1e6"   # bound of the physical numbers of a config (gains, scenario): beyond it results overflow
+POSITIVE_BOUNDED = Check(lambda x: 0 < x <= LIMIT, f"> 0 and <= {LIMIT_TEXT}")
+NON_NEGATIVE_BOUNDED = Check(lambda x: 0 <= x <= LIMIT, f">= 0 and <= {LIMIT_TEXT}")
+BOUNDED = Check(lambda x: -LIMIT <= x <= LIMIT, f"in [-{LIMIT_TEXT}, {LIMIT_TEXT}]")
 AT_LEAST_ONE = Check(lambda x: x >= 1, "an integer >= 1")
 
 

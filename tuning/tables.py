@@ -13,7 +13,7 @@ import numpy as np
 from elppc_jax import PAPER_CASES, RK4, TWO_LINK, Kvaerno5, Sampled, SimConfig, paper_case, paper_gains
 from elppc_jax.sim_config import DTYPES
 
-from .schema import NUMBER, INTEGER, STRING, TABLE, JOINTS, COMMANDS, DEFAULT_CASE, Check, POSITIVE, NON_NEGATIVE, FINITE, FRACTION, OPEN_UNIT, AT_LEAST_ONE, Field, Table, check_keys, shown, defaults, annotated_toml
+from .schema import NUMBER, INTEGER, STRING, TABLE, JOINTS, COMMANDS, DEFAULT_CASE, Check, POSITIVE, NON_NEGATIVE, FINITE, FRACTION, OPEN_UNIT, AT_LEAST_ONE, POSITIVE_BOUNDED, NON_NEGATIVE_BOUNDED, BOUNDED, Field, Table, check_keys, shown, defaults, annotated_toml
 
 
 # --------------------------------------------------------------------------------------------- [simulation]
@@ -64,27 +64,28 @@ def _tree_table(tree: Any, notes: Mapping[str, tuple], help: str) -> Table:
 
 
 _GAINS_NOTES = {
-    "K1": ("", POSITIVE, "virtual control gain, eq. (15)"),
-    "K2": ("", POSITIVE, "torque gain, eq. (28)"),
-    "gamma": ("1/s", POSITIVE, "envelope rate, eq. (5): alpha = (alpha0 - alpha_inf) exp(-gamma t) + alpha_inf"),
-    "sigma0": ("", POSITIVE, "smoothing of the near-sign terms of eqs. (28)-(29)"),
-    "alpha0": ("rad", POSITIVE, "envelope at t = 0; > alpha_inf and > |p(0) - p_d(0)| on every joint"),
-    "alpha_inf": ("rad", POSITIVE, "envelope as t -> infinity"),
-    "c0": ("", POSITIVE, "tracking differentiator, eq. (30)"),
-    "c1": ("", POSITIVE, "tracking differentiator, eq. (30)"),
-    "c2": ("", POSITIVE, "tracking differentiator, eq. (30)"),
-    "mu_hat0": ("", NON_NEGATIVE, "mu1_hat(0), mu2_hat(0) of the adaptive laws, eq. (29)"),
+    "K1": ("", POSITIVE_BOUNDED, "virtual control gain, eq. (15)"),
+    "K2": ("", POSITIVE_BOUNDED, "torque gain, eq. (28)"),
+    "gamma": ("1/s", POSITIVE_BOUNDED,
+              "envelope rate, eq. (5): alpha = (alpha0 - alpha_inf) exp(-gamma t) + alpha_inf"),
+    "sigma0": ("", POSITIVE_BOUNDED, "smoothing of the near-sign terms of eqs. (28)-(29)"),
+    "alpha0": ("rad", POSITIVE_BOUNDED, "envelope at t = 0; > alpha_inf and > |p(0) - p_d(0)| on every joint"),
+    "alpha_inf": ("rad", POSITIVE_BOUNDED, "envelope as t -> infinity"),
+    "c0": ("", POSITIVE_BOUNDED, "tracking differentiator, eq. (30)"),
+    "c1": ("", POSITIVE_BOUNDED, "tracking differentiator, eq. (30)"),
+    "c2": ("", POSITIVE_BOUNDED, "tracking differentiator, eq. (30)"),
+    "mu_hat0": ("", NON_NEGATIVE_BOUNDED, "mu1_hat(0), mu2_hat(0) of the adaptive laws, eq. (29)"),
 }
 
-_WAVE = {"constant": ("N m", FINITE, "u_b,i = constant + amplitude sin(frequency t + phase)"),
-         "amplitude": ("N m", FINITE, ""), "frequency": ("rad/s", FINITE, ""), "phase": ("rad", FINITE, "")}
+_WAVE = {"constant": ("N m", BOUNDED, "u_b,i = constant + amplitude sin(frequency t + phase)"),
+         "amplitude": ("N m", BOUNDED, ""), "frequency": ("rad/s", BOUNDED, ""), "phase": ("rad", BOUNDED, "")}
 
 _SCENARIO_NOTES = {
-    "p0": ("rad", FINITE, "initial joint angles, from the downward vertical"),
-    "pdot0": ("rad/s", FINITE, "initial joint velocities"),
+    "p0": ("rad", BOUNDED, "initial joint angles, from the downward vertical"),
+    "pdot0": ("rad/s", BOUNDED, "initial joint velocities"),
     "reference": ("p_d,i(t) = offset + amplitude sin(frequency t + phase), eq. (51)", {
-        "offset": ("rad", FINITE, ""), "amplitude": ("rad", FINITE, ""), "frequency": ("rad/s", FINITE, ""),
-        "phase": ("rad", FINITE, "")}),
+        "offset": ("rad", BOUNDED, ""), "amplitude": ("rad", BOUNDED, ""), "frequency": ("rad/s", BOUNDED, ""),
+        "phase": ("rad", BOUNDED, "")}),
     "faults": ("eq. (50): u_actual = B u + u_b, switching once at onset", {
         "onset": ("s", Check(lambda x: not math.isnan(x), "a time, or inf for never"), "fault time t_f"),
         "B_before": ("", FRACTION, "actuator effectiveness before t_f, >= b_low_before"),
@@ -94,12 +95,15 @@ _SCENARIO_NOTES = {
         "additive_before": ("additive fault before t_f", _WAVE),
         "additive_after": ("additive fault from t_f on", _WAVE)}),
     "plant": ("point masses at the link ends (section IV-B)", {
-        "masses": ("kg", POSITIVE, "m1, m2"), "lengths": ("m", POSITIVE, "l1, l2"),
-        "g": ("m/s^2", NON_NEGATIVE, "gravity")}),
+        "masses": ("kg", POSITIVE_BOUNDED, "m1, m2"), "lengths": ("m", POSITIVE_BOUNDED, "l1, l2"),
+        "g": ("m/s^2", NON_NEGATIVE_BOUNDED, "gravity")}),
     "friction": ("LuGre joint friction, eq. (49)", {
-        "chi0": ("N m/rad", POSITIVE, "bristle stiffness"), "chi1": ("N m s/rad", NON_NEGATIVE, "bristle damping"),
-        "chi2": ("N m s/rad", NON_NEGATIVE, "viscous coefficient"), "Fc": ("N m", POSITIVE, "Coulomb level"),
-        "Fs": ("N m", POSITIVE, "static level"), "ps": ("rad/s", POSITIVE, "Stribeck velocity")}),
+        "chi0": ("N m/rad", POSITIVE_BOUNDED, "bristle stiffness"),
+        "chi1": ("N m s/rad", NON_NEGATIVE_BOUNDED, "bristle damping"),
+        "chi2": ("N m s/rad", NON_NEGATIVE_BOUNDED, "viscous coefficient"),
+        "Fc": ("N m", POSITIVE_BOUNDED, "Coulomb level"),
+        "Fs": ("N m", POSITIVE_BOUNDED, "static level, >= Fc (a lower one is warned about: no Stribeck dip)"),
+        "ps": ("rad/s", POSITIVE_BOUNDED, "Stribeck velocity")}),
 }
 
 GAINS = _tree_table(paper_gains(TWO_LINK.n_joints), _GAINS_NOTES,
