@@ -9,6 +9,7 @@ left the envelope are NaN and show as gaps.
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Sequence
 
@@ -201,9 +202,16 @@ def mark_violation(fig: Figure, violation_time: float, diverged: bool = False) -
 
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 130) -> Path:
-    """Write ``fig`` to ``path`` (the format from its suffix, PNG by default) and return the path."""
-    fig.savefig(path, dpi=dpi)
-    return Path(path)
+    """Write ``fig`` to ``path`` (the format from its suffix, PNG by default) and return the path. The file is
+    written under a temporary name and renamed, so that ``path`` is never a partial image."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
 
 
 def tuning_history_figure(iterations: np.ndarray, loss: np.ndarray, hard_margin: np.ndarray,

@@ -9,6 +9,7 @@ at the top of this module; then it turns on JAX's persistent compilation cache.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 from typing import Optional, Sequence
@@ -16,10 +17,21 @@ from typing import Optional, Sequence
 from .host import CACHE_DIR_ENV, enable_compilation_cache, set_host_xla_flags
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with usage errors as one line ``error: ...`` on stderr and exit status 2 (like bad input)."""
+    """argparse with usage errors as one line ``error: ...`` on stderr and exit status 2 (like bad input), and
+    every number a value, not an option: ``--dt -5e-4`` and ``--horizon -inf`` reach the range checks."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.I)
 
     def error(self, message: str):
         self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def _memory_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--max-memory", type=float, metavar="GB", dest="max_memory",
+                        help="refuse a run whose memory estimate exceeds this (default half of this machine's "
+                             "memory; tuning.memory)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -48,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--time-model", choices=("continuous", "sampled"), dest="time_model",
                      help="the paper's continuous loop (default) or a sampled-data controller with ZOH")
     sim.add_argument("--out", type=Path, metavar="DIR", help="output folder (default runs/simulate-<name>)")
+    _memory_flag(sim)
 
     rep = commands.add_parser("reproduce", help="the paper's three cases, figures and report.md",
                               description="Run paper-a, paper-b and paper-c with the paper's gains in one batch; "
@@ -64,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR from its checkpoint")
     tun.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/tune)")
     tun.add_argument("--iterations", type=int, help="maximum iterations (default 30)")
+    _memory_flag(tun)
     for name in ("n-train-random", "n-heldout", "n-trust-probe", "horizon"):   # small settings for tests, quick looks
         tun.add_argument(f"--{name}", type=float if name == "horizon" else int, help=argparse.SUPPRESS)
     swp = commands.add_parser("sweep", help="Monte Carlo fault sweep: violation rate with a confidence bound",
@@ -82,6 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the sweep in RUN_DIR")
     swp.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/sweep)")
     swp.add_argument("--horizon", type=float, help=argparse.SUPPRESS)
+    _memory_flag(swp)
     multi = swp.add_argument_group("several hosts (jax.distributed; run the same command on every host)")
     multi.add_argument("--distributed", action="store_true",
                        help="call jax.distributed.initialize() (auto-detects SLURM, Open MPI, TPU pods)")
@@ -107,13 +122,13 @@ def _simulate(args: argparse.Namespace):
 
     overrides = {key: getattr(args, key) for key in ("dt", "horizon", "sample_interval", "dtype", "integrator",
                                                       "time_model")}
-    return simulate_command(args.case, args.config, args.gains, overrides, args.out, _progress)
+    return simulate_command(args.case, args.config, args.gains, overrides, args.out, _progress, args.max_memory)
 
 
 def _reproduce(args: argparse.Namespace):
-    from .runs import run_reproduce
+    from .commands import reproduce_command
 
-    return run_reproduce(args.out, args.horizon, _progress)
+    return reproduce_command(args.out, args.horizon, _progress)
 
 
 def _tune(args: argparse.Namespace):
@@ -121,7 +136,7 @@ def _tune(args: argparse.Namespace):
 
     flags = {"iterations": args.iterations, "n_train_random": args.n_train_random, "n_heldout": args.n_heldout,
              "n_trust_probe": args.n_trust_probe, "horizon": args.horizon}
-    return tune_command(args.config, args.resume, args.out, flags, _progress)
+    return tune_command(args.config, args.resume, args.out, flags, _progress, args.max_memory)
 
 
 def _sweep(args: argparse.Namespace):
@@ -134,7 +149,8 @@ def _sweep(args: argparse.Namespace):
             raise ValueError("--coordinator needs --num-processes and --process-id")
         initialize(*given)
     flags = {"n": args.n, "chunk": args.chunk, "horizon": args.horizon, "dtype": args.dtype}
-    return sweep_command(args.config, args.resume, args.out, args.gains, args.controller, flags, _progress)
+    return sweep_command(args.config, args.resume, args.out, args.gains, args.controller, flags, _progress,
+                         args.max_memory)
 
 
 def _config(args: argparse.Namespace) -> int:

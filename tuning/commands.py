@@ -15,9 +15,14 @@ Progress = Callable[[str], None]
 
 
 def simulate_command(case: Optional[str], config: Optional[Path], gains: Optional[Path],
-                     overrides: Mapping[str, object], out: Optional[Path], progress: Progress) -> RunResult:
-    """``elppc simulate``: a built-in case or a config file, optionally with a gains file on top."""
+                     overrides: Mapping[str, object], out: Optional[Path], progress: Progress,
+                     max_memory: Optional[float] = None) -> RunResult:
+    """``elppc simulate``: a built-in case or a config file, optionally with a gains file on top; the inputs and
+    the memory estimate are checked before the run folder is taken (``tuning.rundir``)."""
     from .config import experiment_from_dict, load_config, load_gains, validate_experiment
+    from .diagnostics import friction_warnings
+    from .memory import check_simulation
+    from .rundir import run_folder
     from .runs import run_simulate
 
     if case:
@@ -26,51 +31,135 @@ def simulate_command(case: Optional[str], config: Optional[Path], gains: Optiona
         name, exp = config.stem, load_config(config, overrides)
     if gains:
         exp = validate_experiment(exp._replace(gains=load_gains(gains, exp.gains)))
-    return run_simulate(exp, name, out or Path("runs") / f"simulate-{name}", progress)
+    check_simulation(exp.sim, 1, max_memory)
+    out_dir = out or Path("runs") / f"simulate-{name}"
+    with run_folder(out_dir, "--out", "elppc simulate"):
+        result = run_simulate(exp, name, out_dir, progress)
+    return result._replace(warnings=friction_warnings(exp.scenario) + result.warnings)
+
+
+def reproduce_command(out: Path, horizon: float, progress: Progress) -> RunResult:
+    """``elppc reproduce`` into the locked run folder ``out``."""
+    from elppc_jax import PAPER_CASES, SimConfig
+
+    from .memory import check_simulation
+    from .rundir import run_folder
+    from .runs import run_reproduce
+
+    check_simulation(SimConfig(horizon=horizon), 3 * len(PAPER_CASES), None)
+    with run_folder(out, "--out", "elppc reproduce"):
+        return run_reproduce(out, horizon, progress)
 
 
 def _command_table(path: Optional[Path], command: str) -> dict:
     """The [command] table of a config file (empty without a file); other top-level keys are errors."""
     from .config import read_toml
 
+    from .schema import shown
+
     data = read_toml(path) if path else {}
     unknown = [k for k in data if k != command]
     if unknown:
         raise ValueError(f"{path}: unknown top-level key {unknown[0]!r} for elppc {command} (expected [{command}])")
-    return dict(data.get(command, {}))
+    table = data.get(command, {})
+    if not isinstance(table, Mapping):
+        raise ValueError(f"{path}: {command} = {shown(table)}: expected a table [{command}]")
+    return dict(table)
 
 
-def _saved_table(path: Path) -> dict:
-    """A run folder's saved settings (JSON); a damaged file is an error naming it."""
+def _saved_table(path: Path, keys: Sequence[str] = ()) -> dict:
+    """A run folder's saved settings (a JSON object with ``keys``); a damaged file is an error naming it."""
     try:
-        return json.loads(path.read_text())
+        saved = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ValueError(f"{path}: cannot read the run's saved settings ({err}); start afresh with another --out")
+        raise ValueError(f"{path}: cannot read the run's saved settings ({err}); start afresh with another "
+                         f"--out") from None
+    missing = [k for k in keys if k not in saved] if isinstance(saved, dict) else ["(a JSON object)"]
+    if missing:
+        raise ValueError(f"{path}: the run's saved settings lack {missing[0]}; start afresh with another --out")
+    return saved
+
+
+def _resume_folder(resume: Path, marker: str, what: str) -> None:
+    """ValueError unless ``resume`` is a folder holding ``marker``."""
+    if not resume.is_dir() or not (resume / marker).exists():
+        raise ValueError(f"--resume = {resume}: not {what} (no {marker} there)")
+
+
+def _damage(path: Path, load: Callable[[Path], object]) -> Optional[str]:
+    """Why ``load(path)`` fails ('missing', or the error in one line), None if it loads."""
+    if not path.exists():
+        return "missing"
+    try:
+        load(path)
+    except Exception as err:   # any failure to parse the file means it is damaged
+        return f"{type(err).__name__}: {' '.join(str(err).split())}"[:200]
+    return None
+
+
+def _verified_checkpoint(folder: Path, progress: Progress) -> None:
+    """Make ``folder/checkpoint.npz`` loadable for the resume: if it is damaged (or missing) and the previous
+    generation (``checkpoint.prev.npz``, see ``tuning.outputs.PREVIOUS_GENERATION``) loads, that one is copied
+    over it and a line says so; if neither loads, a ValueError names the file and how to start afresh."""
+    import os
+    import shutil
+
+    from .outputs import previous_generation
+    from .tune import load_checkpoint
+
+    def load(path: Path) -> None:
+        saved = load_checkpoint(path)
+        if not isinstance(saved.get("iteration"), int) or not isinstance(saved.get("history"), list):
+            raise ValueError("no iteration count or history in it")
+
+    ckpt = folder / "checkpoint.npz"
+    previous = previous_generation(ckpt)
+    if not ckpt.exists() and not previous.exists():
+        progress(f"{folder}: no checkpoint yet (the run ended before its first iteration); starting afresh")
+        return
+    damage = _damage(ckpt, load)
+    if damage is None:
+        return
+    if _damage(previous, load) is None:
+        tmp = ckpt.with_name(ckpt.name + ".tmp")
+        shutil.copyfile(previous, tmp)
+        os.replace(tmp, ckpt)
+        progress(f"{ckpt}: damaged ({damage}); resuming from the previous checkpoint {previous.name} (the last "
+                 f"iteration is computed again)")
+        return
+    raise ValueError(f"{ckpt} = damaged ({damage}), and {previous.name} is not usable either: cannot resume; start "
+                     f"afresh with another --out (or delete {folder})")
 
 
 def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[Path],
-                 flags: Mapping[str, object], progress: Progress) -> RunResult:
+                 flags: Mapping[str, object], progress: Progress, max_memory: Optional[float] = None) -> RunResult:
     """``elppc tune``: a new run in ``out`` (default runs/tune) from the [tune] table of ``config``, or the run in
-    ``resume`` continued from its checkpoint with its saved settings."""
+    ``resume`` continued from its checkpoint (verified; a damaged one falls back to the previous generation)
+    with its saved settings. The run folder is locked for the run."""
+    from .memory import check_tune
     from .outputs import write_atomic
+    from .rundir import run_folder
     from .tune_config import tune_run_from_table
     from .tune_run import run_tune
 
     if resume is not None:
-        if not (resume / "checkpoint.npz").exists():
-            raise ValueError(f"--resume {resume}: no checkpoint.npz there")
         if out is not None and out != resume:
             raise ValueError("--resume and --out name different folders; give one of them")
-        table, out_dir = _saved_table(resume / "tune_table.json"), resume
+        _resume_folder(resume, "tune_table.json", "a tuning run folder")
+        out_dir, flag = resume, "--resume"
     else:
-        table, out_dir = _command_table(config, "tune"), out or Path("runs/tune")
-        if (out_dir / "checkpoint.npz").exists():
-            raise ValueError(f"--out {out_dir}: holds a run already; use --resume {out_dir} or another --out")
-    run = tune_run_from_table(table, flags)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    table = {**table, **{k: v for k, v in flags.items() if v is not None}}
-    write_atomic(out_dir / "tune_table.json", json.dumps(table))
-    summary = run_tune(run, out_dir, progress)
+        table, out_dir, flag = _command_table(config, "tune"), out or Path("runs/tune"), "--out"
+    with run_folder(out_dir, flag, "elppc tune"):
+        if resume is not None:
+            _verified_checkpoint(resume, progress)
+            table = _saved_table(resume / "tune_table.json")
+        elif any((out_dir / name).exists() for name in ("checkpoint.npz", "checkpoint.prev.npz")):
+            raise ValueError(f"--out = {out_dir}: holds a run already; use --resume {out_dir} or another --out")
+        run = tune_run_from_table(table, flags)
+        check_tune(run, max_memory)
+        table = {**table, **{k: v for k, v in flags.items() if v is not None}}
+        write_atomic(out_dir / "tune_table.json", json.dumps(table))
+        summary = run_tune(run, out_dir, progress)
     warnings = [] if summary["validated"] else ["warning: tuned gains not validated by the accurate integrator"]
     return RunResult(out_dir, {}, warnings, [])
 
@@ -110,33 +199,54 @@ def _numerical_note(summary: dict) -> str:
 
 def sweep_command(config: Optional[Path], resume: Optional[Path], out: Optional[Path],
                   gains: Optional[Sequence[Path]], controllers: Optional[Sequence[str]],
-                  flags: Mapping[str, object], progress: Progress) -> RunResult:
+                  flags: Mapping[str, object], progress: Progress, max_memory: Optional[float] = None) -> RunResult:
     """``elppc sweep``: a new sweep in ``out`` (default runs/sweep) of every gains file under every controller,
-    or the sweep in ``resume`` continued with its saved settings (flags that differ from them are refused)."""
+    or the sweep in ``resume`` continued with its saved settings (flags that differ from them are refused). The
+    run folder is locked for the run (by the writing process)."""
+    from contextlib import nullcontext
+
+    from .hosts import is_writer
+    from .rundir import run_folder
+
+    if resume is not None:
+        _resume_folder(resume, "sweep_table.json", "a sweep folder")
+    folder = resume if resume is not None else out or Path("runs/sweep")
+    flag = "--resume" if resume is not None else "--out"
+    with run_folder(folder, flag, "elppc sweep") if is_writer() else nullcontext():
+        return _sweep_in(folder, config, resume, gains, controllers, flags, progress, max_memory)
+
+
+def _sweep_in(folder: Path, config: Optional[Path], resume: Optional[Path], gains: Optional[Sequence[Path]],
+              controllers: Optional[Sequence[str]], flags: Mapping[str, object], progress: Progress,
+              max_memory: Optional[float]) -> RunResult:
+    """The body of ``sweep_command`` in its locked folder."""
     from elppc_jax import paper_gains
 
     from .compare import Candidate, sweep_candidates
     from .config import load_gains
     from .hosts import is_writer
+    from .memory import check_sweep
     from .outputs import write_atomic
     from .sweep import sweep, sweep_config_from_table
     from .toml_dump import gains_toml
 
     if resume is not None:
-        if not (resume / "sweep_table.json").exists():
-            raise ValueError(f"--resume {resume}: not a sweep folder (no sweep_table.json)")
         if gains or controllers:
             raise ValueError("--resume: the gains and controllers are those of the run; do not give --gains or "
                              "--controller")
         out_dir = resume
-        saved = _saved_table(out_dir / "sweep_table.json")
+        saved = _saved_table(out_dir / "sweep_table.json", ("table", "candidates"))
         table, candidates = saved["table"], saved["candidates"]
+        if not isinstance(table, dict) or not isinstance(candidates, list) or not candidates or not all(
+                isinstance(c, dict) and {"label", "gains", "controller"} <= c.keys() for c in candidates):
+            raise ValueError(f"{out_dir / 'sweep_table.json'}: the run's saved settings are damaged (table or "
+                             f"candidates); start afresh with another --out")
         gains_files = {c["label"]: out_dir / "gains.toml" if len(candidates) == 1 else out_dir / c["label"] /
                        "gains.toml" for c in candidates}
     else:
-        out_dir, table = out or Path("runs/sweep"), _command_table(config, "sweep")
+        out_dir, table = folder, _command_table(config, "sweep")
         if (out_dir / "sweep_table.json").exists():
-            raise ValueError(f"--out {out_dir}: holds a sweep already; use --resume {out_dir} or another --out")
+            raise ValueError(f"--out = {out_dir}: holds a sweep already; use --resume {out_dir} or another --out")
         candidates = sweep_candidates_of(gains, controllers, table)
         gains_files = {c["label"]: None if c["gains"] is None else Path(c["gains"]) for c in candidates}
     flags = {k: v for k, v in flags.items() if v is not None}
@@ -146,6 +256,7 @@ def sweep_command(config: Optional[Path], resume: Optional[Path], out: Optional[
                          f"a resumed sweep keeps its settings")
     table = {**table, **flags}
     config_ = sweep_config_from_table(table)
+    check_sweep(config_.chunk, max_memory)
     loaded = [Candidate(c["label"], load_gains(gains_files[c["label"]]) if gains_files[c["label"]] else paper_gains(),
                         c["controller"]) for c in candidates]
     if is_writer():

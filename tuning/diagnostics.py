@@ -36,3 +36,14 @@ def scenario_warnings(name: str, row: Mapping[str, Any], sim: SimConfig) -> list
                      f"step more than RK4 resolves; check with --integrator kvaerno5 (a smaller --dt helped little where "
                      f"this was measured)")
     return lines
+
+
+def friction_warnings(scenario) -> list[str]:
+    """A warning per joint whose static friction level Fs is below its Coulomb level Fc (LuGre then has no
+    Stribeck dip: friction rises with speed; the model stays well defined, so this is allowed if intended)."""
+    import numpy as np
+
+    f = scenario.friction
+    return [f"warning: scenario.friction.Fs = {fs:g} (joint {j + 1}) is below Fc = {fc:g}: no Stribeck effect "
+            f"(friction rises with speed); set Fs >= Fc unless that is intended"
+            for j, (fs, fc) in enumerate(zip(np.atleast_1d(f.Fs), np.atleast_1d(f.Fc))) if fs < fc]

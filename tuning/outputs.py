@@ -5,9 +5,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 from pathlib import Path
 from contextlib import contextmanager
-from typing import IO, Any, Iterator, Mapping
+from typing import IO, Any, Iterator, Mapping, Optional
 
 import numpy as np
 
@@ -65,7 +66,9 @@ def simulation_summary(sim: SimConfig) -> dict[str, Any]:
 
 
 def write_trajectories(path: Path, arrays: Mapping[str, np.ndarray]) -> Path:
-    np.savez_compressed(path, **arrays)
+    """The arrays as a compressed ``.npz``, written atomically (``atomic_open``)."""
+    with atomic_open(path, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
     return path
 
 
@@ -73,20 +76,49 @@ def write_metrics(path: Path, rows: Mapping[str, Mapping[str, Any]], sim: SimCon
                   extra: Mapping[str, Any] | None = None) -> Path:
     """``{"note", "simulation", "scenarios": {name: metrics}, ...extra}`` as strict JSON."""
     doc = {"note": METRICS_NOTE, "simulation": simulation_summary(sim), "scenarios": dict(rows), **(extra or {})}
-    path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    return path
+    return write_atomic(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
+
+
+PREVIOUS_GENERATION = {"checkpoint.npz": "checkpoint.prev.npz"}
+"""Files of which ``atomic_open`` keeps the version it replaces, under this name beside it (the tuner's
+checkpoint: a resume falls back to it when the newest one is damaged)."""
+
+
+def previous_generation(path: Path) -> Optional[Path]:
+    """Where ``atomic_open`` keeps the replaced version of ``path`` (None: it keeps none)."""
+    name = PREVIOUS_GENERATION.get(path.name)
+    return path.with_name(name) if name else None
+
+
+def _keep_previous(path: Path) -> None:
+    previous = previous_generation(path)
+    if previous is None or not path.exists():
+        return
+    tmp = previous.with_name(previous.name + ".tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(path, tmp)            # the same bytes under a second name, no copy
+    except OSError:
+        shutil.copyfile(path, tmp)
+    os.replace(tmp, previous)
 
 
 @contextmanager
 def atomic_open(path: Path, mode: str = "w") -> Iterator[IO]:
     """Open ``path`` for writing so that a reader (or a run resumed after a kill) sees the old file or the whole
     new one, never a part: the writes go to a temporary file, flushed to disk and renamed over ``path`` when
-    the block ends without an exception."""
+    the block ends without an exception (a failed block removes it). The replaced version of a file named in
+    ``PREVIOUS_GENERATION`` is kept."""
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as fh:
-        yield fh
-        fh.flush()
-        os.fsync(fh.fileno())
+    try:
+        with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _keep_previous(path)
     os.replace(tmp, path)
 
 

@@ -15,7 +15,7 @@ from elppc_jax import PAPER_CASES, Gains, Kvaerno5, Sampled, Scenario, SimConfig
 from .config import Experiment
 from .diagnostics import scenario_warnings
 from .figures import write_case_figures
-from .outputs import derived_metrics, metrics_row, trajectory_arrays, write_metrics, write_trajectories
+from .outputs import derived_metrics, metrics_row, trajectory_arrays, write_atomic, write_metrics, write_trajectories
 from .report import render_report
 from .toml_dump import dump_experiment
 
@@ -63,16 +63,23 @@ def write_scenario(result: SimResult, index: int, exp: Experiment, out_dir: Path
     out_dir.mkdir(parents=True, exist_ok=True)
     arrays = trajectory_arrays(result.trajectory, index)
     config_path = out_dir / "config.toml"
-    config_path.write_text(dump_experiment(exp, f"Resolved inputs of {label} (rerun with "
-                                                f"`elppc simulate --config {config_path.name}`)."))
+    write_atomic(config_path, dump_experiment(exp, f"Resolved inputs of {label} (rerun with "
+                                                 f"`elppc simulate --config {config_path.name}`)."))
     files = [write_trajectories(out_dir / "trajectories.npz", arrays), config_path]
     return files + write_case_figures(arrays, out_dir, label, float(exp.scenario.faults.onset), row)
 
 
-def _timed_figures(progress: Progress, write: Callable[[], list[Path]]) -> list[Path]:
+def _timed_figures(progress: Progress, write: Callable[[], list[Path]], warnings: list[str]) -> list[Path]:
+    """Run ``write`` (trajectories, configs, figures; the metrics are already on disk): a failure there is a
+    warning appended to ``warnings``, never the loss of the run."""
     progress("writing trajectories and figures ...")
     start = time.perf_counter()
-    files = write()
+    try:
+        files = write()
+    except Exception as err:   # matplotlib or numpy on extreme values: the metrics are written already
+        warnings.append(f"warning: writing trajectories and figures failed ({type(err).__name__}: "
+                        f"{' '.join(str(err).split())}); metrics.json is complete")
+        return []
     progress(f"  done in {time.perf_counter() - start:.1f} s")
     return files
 
@@ -81,9 +88,11 @@ def run_simulate(exp: Experiment, name: str, out_dir: Path, progress: Progress =
     """Simulate one experiment; write trajectories.npz, metrics.json, config.toml and figures into out_dir."""
     result, elapsed = simulate_named([name], exp.gains, [exp.scenario], exp.sim, progress)
     rows = {name: scenario_row(result, 0, exp.scenario)}
-    files = _timed_figures(progress, lambda: write_scenario(result, 0, exp, out_dir, name, rows[name]))
-    files.append(write_metrics(out_dir / "metrics.json", rows, exp.sim, {"elapsed_s": elapsed}))
-    return RunResult(out_dir, rows, scenario_warnings(name, rows[name], exp.sim), files)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = [write_metrics(out_dir / "metrics.json", rows, exp.sim, {"elapsed_s": elapsed})]
+    warnings = scenario_warnings(name, rows[name], exp.sim)
+    files += _timed_figures(progress, lambda: write_scenario(result, 0, exp, out_dir, name, rows[name]), warnings)
+    return RunResult(out_dir, rows, warnings, files)
 
 
 def _run_label(name: str, row: dict) -> str:
@@ -140,8 +149,9 @@ def run_reproduce(out_dir: Path, horizon: float = 20.0, progress: Progress = pri
                 for path in write_scenario(result, i, Experiment(gains, scenarios[i], sim), out_dir / case, case,
                                             rows[case])]
 
-    files = _timed_figures(progress, write_all)
-    files.append(write_metrics(out_dir / "metrics.json", rows, sim, {"elapsed_s": elapsed}))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = [write_metrics(out_dir / "metrics.json", rows, sim, {"elapsed_s": elapsed})]
+    files += _timed_figures(progress, write_all, warnings)
     comparison = compare_controllers(cases, scenarios, gains, sim, result, out_dir, progress)
     files.append(write_metrics(out_dir / "comparison" / "metrics.json",
                                {f"{case}/{name}": comparison[name][case] for name in comparison for case in cases},
@@ -149,7 +159,7 @@ def run_reproduce(out_dir: Path, horizon: float = 20.0, progress: Progress = pri
     figures = {case: [str(p.relative_to(out_dir)) for p in files if p.suffix == ".png" and p.parent.name == case]
                for case in cases}
     report = out_dir / "report.md"
-    report.write_text(render_report(rows, sim, gains, elapsed, figures, warnings, comparison))
+    write_atomic(report, render_report(rows, sim, gains, elapsed, figures, warnings, comparison))
     progress(f"wrote {report}")
     return RunResult(out_dir, rows, warnings, files + [report])
 

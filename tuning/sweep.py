@@ -12,6 +12,7 @@ the worst scenarios by margin re-simulated at full resolution and plotted.
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import math
@@ -50,9 +51,11 @@ class SweepConfig:
     sim: SimConfig = field(default_factory=SimConfig)
 
     def __post_init__(self):
+        """Checks every field; a chunk larger than n is clamped to n (each chunk is padded to the chunk size)."""
         require(self, "sweep", ("n", "chunk"), lambda v: is_count(v) and v >= 1, "an integer >= 1")
         require(self, "sweep", ("seed", "worst", "confirm"), is_count, "an integer >= 0")
         require(self, "sweep", ("confidence",), lambda v: 0 < v < 1, "(0, 1)")
+        object.__setattr__(self, "chunk", min(self.chunk, self.n))
 
 
 def clopper_pearson_upper(k: int, n: int, confidence: float = 0.95) -> float:
@@ -251,25 +254,80 @@ def _dispatch(config: SweepConfig, gains: Gains, indices: range):
 
 def _write_chunk(path: Path, pending, writer: bool = True) -> int:
     """Wait for a dispatched chunk, write its rows atomically (on the writing process); returns its count.
-    The metrics also go to a binary file beside the CSV (written first; the CSV marks the chunk complete), from
-    which the summary reads one column at a time."""
+    The metrics also go to a binary file beside the CSV, from which the summary reads one column at a time; the
+    chunk's manifest (``chunk_manifest``), written last, marks it complete."""
     indices, batch, metrics = pending
     metrics = jax.tree.map(lambda x: np.asarray(x)[:len(indices)], metrics)
     if writer:
         with atomic_open(path.with_suffix(".npz"), "wb") as fh:
             np.savez(fh, index=np.asarray(indices, dtype=np.int64), **metrics._asdict())
         write_atomic(path, _chunk_csv(indices, batch, metrics))
+        write_atomic(path.with_suffix(".json"), json.dumps(chunk_manifest(path, indices)))
     return len(indices)
 
 
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def chunk_manifest(path: Path, indices: range) -> dict:
+    """What a resume verifies of the chunk whose CSV is ``path``: its first index, row count and the SHA-256 of
+    its CSV and binary file."""
+    return {"first": indices.start, "rows": len(indices), "csv_sha256": _sha256(path),
+            "npz_sha256": _sha256(path.with_suffix(".npz"))}
+
+
+def chunk_damage(path: Path, indices: range) -> str | None:
+    """None if the chunk ``indices`` in ``path`` (CSV, binary file, manifest) is complete and intact; else what is
+    wrong, in a few words ('missing' for a chunk never written)."""
+    manifest_path = path.with_suffix(".json")
+    if not any(p.exists() for p in (path, path.with_suffix(".npz"), manifest_path)):
+        return "missing"
+    try:
+        manifest = json.loads(manifest_path.read_text())
+        if not isinstance(manifest, dict):
+            raise ValueError
+    except (OSError, ValueError):
+        return f"{manifest_path.name} missing or unreadable"
+    if manifest.get("first") != indices.start or manifest.get("rows") != len(indices):
+        return f"{manifest_path.name} is for another chunk (first {manifest.get('first')}, rows {manifest.get('rows')})"
+    for key, file in (("csv_sha256", path), ("npz_sha256", path.with_suffix(".npz"))):
+        try:
+            digest = _sha256(file)
+        except OSError:
+            return f"{file.name} missing"
+        if digest != manifest.get(key):
+            return f"{file.name} differs from its checksum"
+    return None
+
+
 def chunk_file(out_dir: Path, start: int) -> Path:
-    """The CSV of the chunk whose first scenario is ``start`` (its binary twin: the same name, .npz)."""
+    """The CSV of the chunk whose first scenario is ``start`` (its binary twin and manifest: the same name, .npz
+    and .json)."""
     return out_dir / "chunks" / f"chunk_{start:09d}.csv"
 
 
 def chunk_files(out_dir: Path, config: SweepConfig) -> list[Path]:
     """Every chunk CSV of the sweep ``config`` in ``out_dir``, in index order."""
     return [chunk_file(out_dir, start) for start in range(0, config.n, config.chunk)]
+
+
+def _chunks_to_do(config: SweepConfig, out_dir: Path, progress: Progress) -> list[int]:
+    """The first indices of the chunks still to simulate: missing or damaged (a line for each damaged one)."""
+    todo = []
+    for start in range(0, config.n, config.chunk):
+        indices = range(start, min(start + config.chunk, config.n))
+        damage = chunk_damage(chunk_file(out_dir, start), indices)
+        if damage is not None:
+            todo.append(start)
+        if damage not in (None, "missing"):
+            progress(f"{chunk_file(out_dir, start)}: damaged ({damage}); simulating its {len(indices)} "
+                     f"scenarios again")
+    return todo
 
 
 def metric_column(chunk_files: list[Path], name: str) -> np.ndarray:
@@ -291,7 +349,8 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
     if writer:
         chunks_dir.mkdir(parents=True, exist_ok=True)
     starts = list(range(0, config.n, config.chunk))
-    missing = from_writer(np.array([not chunk_file(out_dir, s).exists() for s in starts]))
+    todo_here = set(_chunks_to_do(config, out_dir, progress)) if writer else set()
+    missing = from_writer(np.array([s in todo_here for s in starts]))
     todo = [s for s, m in zip(starts, missing) if m]
     done = config.n - sum(len(range(s, min(s + config.chunk, config.n))) for s in todo)
     if len(todo) < len(starts):
