@@ -87,13 +87,16 @@ def _resume_folder(resume: Path, marker: str, what: str) -> None:
 
 
 def _damage(path: Path, load: Callable[[Path], object]) -> Optional[str]:
-    """Why ``load(path)`` fails ('missing', or the error in one line), None if it loads."""
+    """Why ``load(path)`` fails, in a few words ('missing', 'empty', 'unreadable: <kind of error>'); None if it
+    loads."""
     if not path.exists():
         return "missing"
+    if path.stat().st_size == 0:
+        return "empty"
     try:
         load(path)
     except Exception as err:   # any failure to parse the file means it is damaged
-        return f"{type(err).__name__}: {' '.join(str(err).split())}"[:200]
+        return f"unreadable: {type(err).__name__}"
     return None
 
 
@@ -221,6 +224,7 @@ def _sweep_in(folder: Path, config: Optional[Path], resume: Optional[Path], gain
               max_memory: Optional[float]) -> RunResult:
     """The body of ``sweep_command`` in its locked folder."""
     from elppc_jax import paper_gains
+    from elppc_jax.validation import validate_config
 
     from .compare import Candidate, sweep_candidates
     from .config import load_gains
@@ -256,6 +260,8 @@ def _sweep_in(folder: Path, config: Optional[Path], resume: Optional[Path], gain
                          f"a resumed sweep keeps its settings")
     table = {**table, **flags}
     config_ = sweep_config_from_table(table)
+    for c in candidates:
+        validate_config(replace(config_.sim, controller=c["controller"]))
     check_sweep(config_.chunk, max_memory)
     loaded = [Candidate(c["label"], load_gains(gains_files[c["label"]]) if gains_files[c["label"]] else paper_gains(),
                         c["controller"]) for c in candidates]

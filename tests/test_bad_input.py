@@ -1,0 +1,396 @@
+"""Hostile input: every malformed config, flag and damaged run folder is one line ``error: ...`` naming the field or
+the file, exit status 2, no traceback, and nothing left behind (table-driven, in-process, refused before any
+simulation); the lock of a run folder (two processes); the memory guard (refuses at once)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from elppc_jax import paper_gains
+from tuning.cli import main
+from tuning.toml_dump import gains_toml
+
+ROOT = Path(__file__).resolve().parents[1]
+SWEEP_TABLE = {"table": {"n": 8, "chunk": 4, "horizon": 0.05, "worst": 0, "confirm": 0},
+               "candidates": [{"label": "sweep", "gains": None, "controller": "paper"}]}
+TUNE_TABLE = {"iterations": 1, "n_train_random": 0, "n_heldout": 2, "n_trust_probe": 2, "horizon": 0.05}
+
+
+@pytest.fixture(autouse=True)
+def _keep_environment(monkeypatch):
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+
+
+def cli(argv: list[str], capsys) -> tuple[int, str, str]:
+    """``elppc argv`` in this process: (exit status, stdout, stderr)."""
+    try:
+        rc = main(argv)
+    except SystemExit as exit_:
+        rc = exit_.code
+    captured = capsys.readouterr()
+    return rc, captured.out, captured.err
+
+
+def assert_refused(rc: int, err: str, needle: str) -> None:
+    """Exit 2, one line ``error: ...`` naming ``needle``, no traceback."""
+    assert rc == 2, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert needle in lines[0], f"{needle!r} not in {lines[0]!r}"
+
+
+def sweep_folder(folder: Path) -> None:
+    """The files a resumed sweep reads first (its saved settings and gains), as a sweep writes them."""
+    folder.mkdir(parents=True)
+    (folder / "sweep_table.json").write_text(json.dumps(SWEEP_TABLE))
+    (folder / "gains.toml").write_text(gains_toml(paper_gains(), "Gains of this sweep"))
+
+
+def tune_folder(folder: Path) -> None:
+    folder.mkdir(parents=True)
+    (folder / "tune_table.json").write_text(json.dumps(TUNE_TABLE))
+
+
+def make_files(d: Path, files: dict) -> None:
+    """``files``: name -> text or bytes; the names '@sweep' and '@tune' create a run folder named by the value
+    (further entries then damage it)."""
+    for name, content in files.items():
+        if name == "@sweep":
+            sweep_folder(d / content)
+        elif name == "@tune":
+            tune_folder(d / content)
+        else:
+            path = d / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            (path.write_bytes if isinstance(content, bytes) else path.write_text)(content)
+
+
+def S(text: str) -> dict:       # noqa: N802  (a config file c.toml)
+    return {"c.toml": text}
+
+
+SIM = ["simulate", "--config", "{d}/c.toml", "--out", "{d}/out"]
+CASE = ["simulate", "--case", "paper-a", "--out", "{d}/out"]
+SWEEP = ["sweep", "--config", "{d}/c.toml", "--n", "4", "--chunk", "4", "--out", "{d}/out"]
+TUNE = ["tune", "--config", "{d}/c.toml", "--out", "{d}/out"]
+PK = b"PK\x03\x04" + b"\x00" * 30        # the start of a zip file, cut off
+
+CASES = [
+    # ---- the inputs of issue 17
+    ("horizon-inf-flag", ["simulate", "--case", "paper-c", "--horizon", "inf", "--out", "{d}/out"], {}, "horizon = inf"),
+    ("horizon-1e308", SIM, S("[simulation]\nhorizon = 1e308\n"), "horizon = 1e+308"),
+    ("sample-every-inf-flag", CASE + ["--sample-every", "inf"], {}, "sample_interval = inf"),
+    ("sample-interval-inf", SIM, S("[simulation]\nsample_interval = inf\n"), "sample_interval = inf"),
+    ("sweep-dt-0", SWEEP, S("[sweep]\ndt = 0\n"), "sweep.dt = 0"),
+    ("tune-dt-0", TUNE, S("[tune]\ndt = 0\n"), "tune.dt = 0"),
+    ("horizon-list", SIM, S("[simulation]\nhorizon = [1, 2]\n"), "simulation.horizon = [1, 2]"),
+    ("bounds-nested", TUNE, S("[tune.bounds]\nK1 = [[0.01], [5]]\n"), "tune.bounds.K1"),
+    ("free-5", TUNE, S("[tune]\nfree = 5\n"), "tune.free = 5"),
+    ("tune-3", TUNE, S("tune = 3\n"), "tune = 3"),
+    ("w-ise-string", TUNE, S("[tune.objective]\nw_ise = \"x\"\n"), "tune.objective.w_ise = 'x'"),
+    ("alpha-inf-above-alpha0", SIM, S("[gains]\nalpha_inf = 5\n"), "gains.alpha_inf = 5"),
+    ("binary-config", SIM, {"c.toml": b"\xff\xfe\x00\x01 = 3"}, "c.toml: not a text file"),
+    ("binary-gains", CASE + ["--gains", "{d}/g.toml"], {"g.toml": b"[gains]\nK1 = \xff\n"}, "g.toml: not a text file"),
+    ("binary-tune", TUNE, {"c.toml": b"\x89PNG\r\n\x1a\n"}, "c.toml: not a text file"),
+    ("sweep-dt-fast", SWEEP, S("[sweep]\ndt = \"fast\"\n"), "sweep.dt = 'fast'"),
+    ("sweep-dt-nan", SWEEP, S("[sweep]\ndt = nan\n"), "sweep.dt = nan"),
+    ("tune-dt-fast", TUNE, S("[tune]\ndt = \"fast\"\n"), "tune.dt = 'fast'"),
+    ("bounds-string", TUNE, S("[tune.bounds]\nK1 = [\"a\", 5]\n"), "tune.bounds.K1"),
+    ("line-search-string", TUNE, S("[tune]\nline_search = \"abc\"\n"), "tune.line_search = 'abc'"),
+    ("dt-negative-flag", CASE + ["--dt", "-5e-4"], {}, "dt = -0.0005"),
+    ("alpha0-inf", SIM, S("[gains]\nalpha0 = inf\n"), "gains.alpha0 = inf"),
+    ("K2-1e308", SIM, S("[gains]\nK2 = 1e308\n"), "gains.K2 = 1e+308"),
+    ("sweep-dt-inf", SWEEP, S("[sweep]\ndt = inf\n"), "sweep.dt = inf"),
+    ("out-existing-file", ["simulate", "--case", "paper-a", "--out", "{d}/f"], {"f": "x"}, "--out = "),
+    ("out-dev-null", ["simulate", "--case", "paper-a", "--out", "/dev/null"], {}, "--out = /dev/null"),
+    ("out-unwritable", ["simulate", "--case", "paper-a", "--out", "/proc/elppc/out"], {}, "--out = /proc/elppc/out"),
+    ("sweep-out-file", ["sweep", "--n", "4", "--out", "{d}/f"], {"f": "x"}, "--out = "),
+    ("tune-out-file", ["tune", "--out", "{d}/f"], {"f": "x"}, "--out = "),
+    ("sweep-table-truncated", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/sweep_table.json": '{"table": {"n'},
+     "sweep_table.json"),
+    ("tune-table-truncated", ["tune", "--resume", "{d}/r"], {"@tune": "r", "r/tune_table.json": '{"iterat'},
+     "tune_table.json"),
+    ("checkpoint-truncated", ["tune", "--resume", "{d}/r"], {"@tune": "r", "r/checkpoint.npz": PK}, "checkpoint.npz"),
+    ("checkpoint-empty", ["tune", "--resume", "{d}/r"], {"@tune": "r", "r/checkpoint.npz": b""}, "checkpoint.npz"),
+    ("checkpoint-garbage", ["tune", "--resume", "{d}/r"], {"@tune": "r", "r/checkpoint.npz": b"\x93NUMPY" + b"x" * 99},
+     "checkpoint.npz"),
+    # ---- [simulation] and flags
+    ("unknown-top-key", SIM, S("simulaton = 3\n"), "'simulaton'"),
+    ("unknown-gains-key", SIM, S("[gains]\nK3 = 1\n"), "'K3'"),
+    ("case-unknown", SIM, S("case = \"paper-z\"\n"), "case = 'paper-z'"),
+    ("dtype-float16", SIM, S("[simulation]\ndtype = \"float16\"\n"), "simulation.dtype = 'float16'"),
+    ("integrator-euler", SIM, S("[simulation]\nintegrator = \"euler\"\n"), "simulation.integrator = 'euler'"),
+    ("time-model-discrete", SIM, S("[simulation]\ntime_model = \"discrete\"\n"), "simulation.time_model"),
+    ("dt-negative", SIM, S("[simulation]\ndt = -1.0\n"), "simulation.dt = -1"),
+    ("dt-string", SIM, S("[simulation]\ndt = \"1e-3\"\n"), "simulation.dt = '1e-3'"),
+    ("dt-bool", SIM, S("[simulation]\ndt = true\n"), "simulation.dt = true"),
+    ("dt-nan", SIM, S("[simulation]\ndt = nan\n"), "simulation.dt = nan"),
+    ("dt-huge", SIM, S("[simulation]\ndt = 1e300\n"), "dt = 1e+300"),
+    ("dt-table", SIM, S("[simulation.dt]\na = 1\n"), "simulation.dt"),
+    ("sample-interval-0", SIM, S("[simulation]\nsample_interval = 0.0\n"), "simulation.sample_interval = 0"),
+    ("sample-interval-not-multiple", SIM, S("[simulation]\nsample_interval = 3e-4\n"), "sample_interval = 0.0003"),
+    ("controller-period", SIM, S("[simulation]\ntime_model = \"sampled\"\ncontroller_period = 7e-4\n"),
+     "controller_period = 0.0007"),
+    ("rtol-1", SIM, S("[simulation]\nintegrator = \"kvaerno5\"\nrtol = 1.0\n"), "simulation.rtol = 1"),
+    ("atol-0", SIM, S("[simulation]\nintegrator = \"kvaerno5\"\natol = 0.0\n"), "simulation.atol = 0"),
+    ("max-steps-0", SIM, S("[simulation]\nmax_adaptive_steps = 0\n"), "max_adaptive_steps = 0"),
+    ("max-steps-float", SIM, S("[simulation]\nmax_adaptive_steps = 1.5\n"), "max_adaptive_steps = 1.5"),
+    ("kvaerno5-sampled", SIM, S("[simulation]\nintegrator = \"kvaerno5\"\ntime_model = \"sampled\"\n"),
+     "simulation.integrator"),
+    ("horizon-0", SIM, S("[simulation]\nhorizon = 0\n"), "simulation.horizon = 0"),
+    ("horizon-negative", SIM, S("[simulation]\nhorizon = -1.0\n"), "simulation.horizon = -1"),
+    ("horizon-not-whole-steps", SIM, S("[simulation]\nhorizon = 1.00001\n"), "horizon = 1.00001"),
+    ("horizon-string-flag", CASE + ["--horizon", "abc"], {}, "--horizon"),
+    ("dt-nan-flag", CASE + ["--dt", "nan"], {}, "dt = nan"),
+    ("dt-0-flag", CASE + ["--dt", "0"], {}, "dt = 0"),
+    ("horizon-minus-inf-flag", CASE + ["--horizon", "-inf"], {}, "horizon = -inf"),
+    ("integrator-flag", CASE + ["--integrator", "euler"], {}, "--integrator"),
+    ("case-flag", ["simulate", "--case", "paper-z", "--out", "{d}/out"], {}, "paper-z"),
+    ("sample-every-negative-flag", CASE + ["--sample-every", "-0.01"], {}, "sample_interval = -0.01"),
+    ("max-memory-0", CASE + ["--max-memory", "0"], {}, "--max-memory = 0"),
+    ("max-memory-negative", CASE + ["--max-memory", "-1"], {}, "--max-memory = -1"),
+    ("config-missing", ["simulate", "--config", "{d}/none.toml", "--out", "{d}/out"], {}, "none.toml"),
+    ("config-directory", ["simulate", "--config", "{d}/sub", "--out", "{d}/out"], {"sub/x": ""}, "sub"),
+    ("config-bad-toml", SIM, S("[gains\nK1 = 1\n"), "c.toml: not valid TOML"),
+    # ---- [gains] and gains files
+    ("K1-0", SIM, S("[gains]\nK1 = 0\n"), "gains.K1 = 0"),
+    ("K1-negative", SIM, S("[gains]\nK1 = -1\n"), "gains.K1 = -1"),
+    ("K1-nan", SIM, S("[gains]\nK1 = nan\n"), "gains.K1 = nan"),
+    ("K1-three", SIM, S("[gains]\nK1 = [1, 2, 3]\n"), "gains.K1 = [1, 2, 3]"),
+    ("K1-empty", SIM, S("[gains]\nK1 = []\n"), "gains.K1 = []"),
+    ("K1-string", SIM, S("[gains]\nK1 = \"a\"\n"), "gains.K1 = 'a'"),
+    ("K1-table", SIM, S("[gains]\nK1 = {a = 1}\n"), "gains.K1"),
+    ("K1-joint-string", SIM, S("[gains]\nK1 = [1, \"a\"]\n"), "gains.K1"),
+    ("K2-huge", SIM, S("[gains]\nK2 = 1e7\n"), "gains.K2 = 1e+07"),
+    ("gamma-inf", SIM, S("[gains]\ngamma = inf\n"), "gains.gamma = inf"),
+    ("sigma0-negative", SIM, S("[gains]\nsigma0 = -1e-3\n"), "gains.sigma0 = -0.001"),
+    ("sigma0-list", SIM, S("[gains]\nsigma0 = [1, 2]\n"), "gains.sigma0"),
+    ("c0-0", SIM, S("[gains]\nc0 = 0\n"), "gains.c0 = 0"),
+    ("mu-hat0-negative", SIM, S("[gains]\nmu_hat0 = -1\n"), "gains.mu_hat0 = -1"),
+    ("mu-hat0-one", SIM, S("[gains]\nmu_hat0 = [1]\n"), "gains.mu_hat0 = [1]"),
+    ("alpha0-below-alpha-inf", SIM, S("[gains]\nalpha0 = 0.05\n"), "gains.alpha_inf = 0.1"),
+    ("gains-file-other-table", CASE + ["--gains", "{d}/g.toml"], {"g.toml": "[simulation]\ndt = 1e-3\n"}, "g.toml"),
+    ("gains-file-missing", CASE + ["--gains", "{d}/none.toml"], {}, "none.toml"),
+    ("gains-file-bad-value", CASE + ["--gains", "{d}/g.toml"], {"g.toml": "[gains]\nK2 = -5\n"}, "gains.K2 = -5"),
+    # ---- [scenario]
+    ("p0-outside-envelope", SIM, S("[scenario]\np0 = [100.0, 0.0]\n"), "scenario.p0"),
+    ("p0-nan", SIM, S("[scenario]\np0 = nan\n"), "scenario.p0 = nan"),
+    ("pdot0-three", SIM, S("[scenario]\npdot0 = [1, 2, 3]\n"), "scenario.pdot0"),
+    ("frequency-huge", SIM, S("[scenario.reference]\nfrequency = 1e7\n"), "scenario.reference.frequency"),
+    ("onset-nan", SIM, S("[scenario.faults]\nonset = nan\n"), "scenario.faults.onset = nan"),
+    ("B-after-0", SIM, S("[scenario.faults]\nB_after = 0\n"), "scenario.faults.B_after = 0"),
+    ("B-after-above-1", SIM, S("[scenario.faults]\nB_after = 1.5\n"), "scenario.faults.B_after = 1.5"),
+    ("b-low-after-0", SIM, S("[scenario.faults]\nb_low_after = 0\n"), "scenario.faults.b_low_after = 0"),
+    ("b-low-before-2", SIM, S("[scenario.faults]\nb_low_before = 2\n"), "scenario.faults.b_low_before = 2"),
+    ("B-below-b-low", SIM, S("case = \"paper-b\"\n[scenario.faults]\nB_after = 0.05\n"), "scenario.faults.B_after"),
+    ("additive-inf", SIM, S("[scenario.faults.additive_before]\namplitude = inf\n"), "additive_before.amplitude"),
+    ("masses-0", SIM, S("[scenario.plant]\nmasses = 0\n"), "scenario.plant.masses = 0"),
+    ("masses-negative", SIM, S("[scenario.plant]\nmasses = [-1, 1]\n"), "scenario.plant.masses"),
+    ("lengths-inf", SIM, S("[scenario.plant]\nlengths = inf\n"), "scenario.plant.lengths = inf"),
+    ("g-negative", SIM, S("[scenario.plant]\ng = -1\n"), "scenario.plant.g = -1"),
+    ("chi0-0", SIM, S("[scenario.friction]\nchi0 = 0\n"), "scenario.friction.chi0 = 0"),
+    ("chi1-negative", SIM, S("[scenario.friction]\nchi1 = -1\n"), "scenario.friction.chi1 = -1"),
+    ("Fc-negative", SIM, S("[scenario.friction]\nFc = -1\n"), "scenario.friction.Fc = -1"),
+    ("Fs-nan", SIM, S("[scenario.friction]\nFs = nan\n"), "scenario.friction.Fs = nan"),
+    ("ps-0", SIM, S("[scenario.friction]\nps = 0\n"), "scenario.friction.ps = 0"),
+    ("friction-unknown", SIM, S("[scenario.friction]\nmu = 1\n"), "'mu'"),
+    # ---- elppc sweep
+    ("n-0-flag", ["sweep", "--n", "0", "--out", "{d}/out"], {}, "sweep.n = 0"),
+    ("n-negative-flag", ["sweep", "--n", "-5", "--out", "{d}/out"], {}, "sweep.n = -5"),
+    ("chunk-0-flag", ["sweep", "--n", "4", "--chunk", "0", "--out", "{d}/out"], {}, "sweep.chunk = 0"),
+    ("n-float", SWEEP[:3] + ["--out", "{d}/out"], S("[sweep]\nn = 1.5\n"), "sweep.n = 1.5"),
+    ("seed-negative", SWEEP, S("[sweep]\nseed = -1\n"), "sweep.seed = -1"),
+    ("confidence-1", SWEEP, S("[sweep]\nconfidence = 1.0\n"), "sweep.confidence = 1"),
+    ("confidence-0", SWEEP, S("[sweep]\nconfidence = 0.0\n"), "sweep.confidence = 0"),
+    ("worst-negative", SWEEP, S("[sweep]\nworst = -1\n"), "sweep.worst = -1"),
+    ("sweep-controller", SWEEP, S("[sweep]\ncontroller = \"xx\"\n"), "sweep.controller = 'xx'"),
+    ("controller-flag", ["sweep", "--n", "4", "--controller", "xx", "--out", "{d}/out"], {}, "controller = 'xx'"),
+    ("sweep-dtype", SWEEP, S("[sweep]\ndtype = \"float16\"\n"), "sweep.dtype = 'float16'"),
+    ("sweep-unknown-key", SWEEP, S("[sweep]\nsamples = 3\n"), "'samples'"),
+    ("sweep-3", SWEEP, S("sweep = 3\n"), "sweep = 3"),
+    ("sweep-top-level", SWEEP, S("n = 3\n"), "'n'"),
+    ("sweep-onset-reversed", SWEEP, S("[sweep]\nonset = [15.0, 5.0]\n"), "sweep.onset"),
+    ("sweep-B-after-0", SWEEP, S("[sweep]\nB_after = [0.0, 1.0]\n"), "sweep.B_after"),
+    ("sweep-mass-spread", SWEEP, S("[sweep]\nmass_spread = 2.0\n"), "sweep.mass_spread = 2"),
+    ("sweep-p0-fraction-nan", SWEEP, S("[sweep]\np0_fraction = nan\n"), "sweep.p0_fraction"),
+    ("sweep-gains-missing", ["sweep", "--n", "4", "--gains", "{d}/none.toml", "--out", "{d}/out"], {}, "none.toml"),
+    ("sweep-gains-binary", ["sweep", "--n", "4", "--gains", "{d}/g.toml", "--out", "{d}/out"], {"g.toml": b"\xff"},
+     "g.toml"),
+    ("sweep-resume-missing", ["sweep", "--resume", "{d}/none"], {}, "--resume = "),
+    ("sweep-resume-not-sweep", ["sweep", "--resume", "{d}/r"], {"r/x.txt": "x"}, "sweep_table.json"),
+    ("sweep-resume-with-gains", ["sweep", "--resume", "{d}/r", "--gains", "{d}/r/gains.toml"], {"@sweep": "r"},
+     "--resume"),
+    ("sweep-resume-other-n", ["sweep", "--resume", "{d}/r", "--n", "9"], {"@sweep": "r"}, "--n differs"),
+    ("sweep-out-holds-sweep", ["sweep", "--n", "4", "--out", "{d}/r"], {"@sweep": "r"}, "holds a sweep already"),
+    ("sweep-table-empty", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/sweep_table.json": ""}, "sweep_table.json"),
+    ("sweep-table-binary", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/sweep_table.json": b"\xff\x00"},
+     "sweep_table.json"),
+    ("sweep-table-list", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/sweep_table.json": "[]"}, "sweep_table.json"),
+    ("sweep-table-no-candidates", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/sweep_table.json": '{"table": {}}'},
+     "sweep_table.json"),
+    ("sweep-table-bad-candidates", ["sweep", "--resume", "{d}/r"],
+     {"@sweep": "r", "r/sweep_table.json": '{"table": {}, "candidates": [3]}'}, "sweep_table.json"),
+    ("sweep-table-bad-setting", ["sweep", "--resume", "{d}/r"],
+     {"@sweep": "r", "r/sweep_table.json": json.dumps({**SWEEP_TABLE, "table": {"n": "x"}})}, "sweep.n = 'x'"),
+    ("sweep-gains-toml-binary", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/gains.toml": b"\xff\xfe"},
+     "gains.toml"),
+    ("sweep-gains-toml-bad", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/gains.toml": "[gains]\nK1 = -1\n"},
+     "gains.toml: gains.K1 = -1"),
+    ("sweep-gains-toml-missing", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/gains.toml": None}, "gains.toml"),
+    # ---- elppc tune
+    ("iterations-negative", TUNE, S("[tune]\niterations = -1\n"), "tune.iterations = -1"),
+    ("iterations-flag", ["tune", "--iterations", "-1", "--out", "{d}/out"], {}, "tune.iterations = -1"),
+    ("learning-rate-0", TUNE, S("[tune]\nlearning_rate = 0.0\n"), "tune.learning_rate = 0"),
+    ("n-heldout-0", TUNE, S("[tune]\nn_heldout = 0\n"), "tune.n_heldout = 0"),
+    ("seeds-equal", TUNE, S("[tune]\nheldout_seed = 0\ntrain_seed = 0\n"), "tune.heldout_seed = 0"),
+    ("gradient-mode", TUNE, S("[tune]\ngradient_mode = \"x\"\n"), "tune.gradient_mode = 'x'"),
+    ("line-search-8", TUNE, S("[tune]\nline_search = [8.0]\n"), "tune.line_search"),
+    ("bounds-reversed", TUNE, S("[tune.bounds]\nK2 = [100.0, 10.0]\n"), "tune.bounds.K2"),
+    ("bounds-unknown", TUNE, S("[tune.bounds]\nK9 = [1.0, 2.0]\n"), "'K9'"),
+    ("free-unknown", TUNE, S("[tune]\nfree = [\"K9\"]\n"), "tune.free"),
+    ("margin-1", TUNE, S("[tune.objective]\nmargin = 1.0\n"), "tune.objective.margin = 1"),
+    ("fuel-cap-0", TUNE, S("[tune.objective]\nfuel_cap = 0.0\n"), "tune.objective.fuel_cap = 0"),
+    ("aggregate", TUNE, S("[tune.objective]\naggregate = \"max\"\n"), "tune.objective.aggregate = 'max'"),
+    ("requirement-order", TUNE, S("[tune.objective]\nrequirement_alpha_inf = 5.0\n"), "requirement_alpha_inf = 5"),
+    ("train-onset", TUNE, S("[tune.train]\nonset = [15.0, 5.0]\n"), "tune.train.onset"),
+    ("tune-sampled-period", TUNE, S("[tune]\ntime_model = \"sampled\"\ncontroller_period = 7e-4\n"),
+     "controller_period = 0.0007"),
+    ("tune-horizon-inf", TUNE, S("[tune]\nhorizon = inf\n"), "tune.horizon = inf"),
+    ("tune-objective-3", TUNE, S("[tune]\nobjective = 3\n"), "tune.objective = 3"),
+    ("tune-resume-and-out", ["tune", "--resume", "{d}/r", "--out", "{d}/other"], {"@tune": "r"}, "--resume and --out"),
+    ("tune-resume-missing", ["tune", "--resume", "{d}/none"], {}, "--resume = "),
+    ("tune-table-binary", ["tune", "--resume", "{d}/r"], {"@tune": "r", "r/tune_table.json": b"\xff\x00"},
+     "tune_table.json"),
+    ("tune-table-list", ["tune", "--resume", "{d}/r"], {"@tune": "r", "r/tune_table.json": "[1, 2]"}, "tune_table.json"),
+    ("tune-table-bad-setting", ["tune", "--resume", "{d}/r"],
+     {"@tune": "r", "r/tune_table.json": '{"iterations": "many"}'}, "tune.iterations = 'many'"),
+    ("checkpoints-both-damaged", ["tune", "--resume", "{d}/r"],
+     {"@tune": "r", "r/checkpoint.npz": PK, "r/checkpoint.prev.npz": b""}, "checkpoint.npz = damaged"),
+    ("tune-out-holds-run", ["tune", "--out", "{d}/r"], {"@tune": "r", "r/checkpoint.npz": PK}, "holds a run already"),
+    # ---- the memory guard
+    ("memory-simulate-horizon", ["simulate", "--case", "paper-c", "--horizon", "1e6", "--out", "{d}/out"], {},
+     "memory = "),
+    ("memory-simulate-limit", CASE + ["--horizon", "0.05", "--max-memory", "1e-6"], {}, "--max-memory"),
+    ("memory-sweep-chunk", ["sweep", "--n", "100000000", "--chunk", "100000000", "--out", "{d}/out"], {},
+     "--chunk"),
+    ("memory-tune", ["tune", "--out", "{d}/out", "--horizon", "0.05", "--max-memory", "1e-6"], {}, "memory = "),
+]
+
+
+def _argv(template: list[str], d: Path) -> list[str]:
+    return [a.replace("{d}", str(d)) for a in template]
+
+
+@pytest.mark.parametrize("argv,files,needle", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input_is_one_line_naming_the_field(argv, files, needle, tmp_path, capsys):
+    make_files(tmp_path, {k: v for k, v in files.items() if v is not None})
+    for name in [k for k, v in files.items() if v is None]:
+        (tmp_path / name).unlink()
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    start = time.perf_counter()
+    rc, _, err = cli(_argv(argv, tmp_path), capsys)
+    assert_refused(rc, err, needle.replace("{d}", str(tmp_path)))
+    assert time.perf_counter() - start < 5, "refused only after work"
+    after = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if not p.name.endswith(".tmp"))
+    assert after == before, "a refused run left files behind"
+
+
+def test_enough_cases():
+    assert len(CASES) >= 30 + 60
+
+
+# ------------------------------------------------------------------------------------------------- the lock
+
+_HOLD = """
+import sys, time
+from pathlib import Path
+from tuning.rundir import acquire
+acquire(Path(sys.argv[1]), "--out", "elppc sweep")
+print("locked", flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_second_run_on_a_locked_folder_is_refused_and_a_dead_holders_lock_taken_over(tmp_path, capsys):
+    """A second process holds the folder's lock: the sweep is refused naming the holder's pid and writes nothing;
+    once the holder is killed (-9, its lock file left behind) the same command runs."""
+    folder = tmp_path / "run"
+    folder.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", _HOLD, str(folder)], cwd=ROOT, stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        (tmp_path / "c.toml").write_text("[sweep]\nworst = 0\nconfirm = 0\n")
+        argv = ["sweep", "--config", str(tmp_path / "c.toml"), "--n", "4", "--chunk", "4", "--horizon", "0.05",
+                "--out", str(folder)]
+        rc, _, err = cli(argv, capsys)
+        assert_refused(rc, err, f"pid {holder.pid}")
+        assert "in use by another run" in err and "elppc sweep" in err
+        assert sorted(p.name for p in folder.iterdir()) == [".lock"]
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    assert json.loads((folder / ".lock").read_text())["pid"] == holder.pid      # stale: its holder is dead
+    rc, _, err = cli(argv, capsys)
+    assert rc == 0, err
+    assert (folder / "summary.json").exists() and not (folder / ".lock").exists()
+
+
+def test_lock_without_flock_decides_by_pid_and_host(tmp_path, monkeypatch):
+    """Where flock is unavailable, a lock naming a live pid of this host refuses, a dead one is taken over."""
+    import errno
+    import fcntl
+    import socket
+
+    from tuning import rundir
+
+    def no_flock(fd, op):
+        raise OSError(errno.ENOLCK, "no locks")
+
+    monkeypatch.setattr(fcntl, "flock", no_flock)
+    lock = tmp_path / rundir.LOCK_NAME
+    lock.write_text(json.dumps(dict(pid=os.getppid(), host=socket.gethostname(), command="elppc tune",
+                                    started="now")))
+    with pytest.raises(rundir.FolderInUse, match=f"pid {os.getppid()}"):
+        rundir.acquire(tmp_path, "--out", "elppc sweep")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    lock.write_text(json.dumps(dict(pid=dead.pid, host=socket.gethostname(), command="elppc tune", started="x")))
+    fd = rundir.acquire(tmp_path, "--out", "elppc sweep")
+    assert json.loads(lock.read_text())["pid"] == os.getpid()
+    rundir.release(tmp_path, fd)
+    lock.write_text(json.dumps(dict(pid=1, host="elsewhere", command="elppc tune", started="x")))
+    with pytest.raises(rundir.FolderInUse, match="host elsewhere"):
+        rundir.acquire(tmp_path, "--out", "elppc sweep")
+
+
+# ----------------------------------------------------------------------------------------- the memory guard
+
+
+def test_memory_guard_refuses_before_allocating(tmp_path, capsys):
+    """The issue's runs: a 1e6 s trajectory is refused at once with the estimate, the limit and the flags; the
+    sweep's chunk is clamped to n; --max-memory overrides the limit both ways."""
+    start = time.perf_counter()
+    rc, _, err = cli(["simulate", "--case", "paper-c", "--horizon", "1e6", "--out", str(tmp_path / "a")], capsys)
+    assert_refused(rc, err, "--sample-every")
+    assert "GB" in err and "--max-memory" in err and "--horizon" in err
+    assert time.perf_counter() - start < 2
+    assert not (tmp_path / "a").exists()
+    from elppc_jax import SimConfig
+    from tuning import memory
+    from tuning.sweep import SweepConfig
+
+    assert SweepConfig(n=64, chunk=10_000_000).chunk == 64
+    memory.check_simulation(SimConfig(horizon=1e6), 1, 1e3)          # the override lets it through
+    with pytest.raises(ValueError, match=r"memory = .* GB .*allowed range is <= 0.001 GB \(--max-memory\)"):
+        memory.check_sweep(10_000, 1e-3)
