@@ -1,0 +1,232 @@
+"""Seeded fuzzing of the ``elppc`` config files: random mutations of the annotated defaults (``elppc config --show
+simulate | sweep | tune``), each run through the CLI in a worker process with a per-case time limit.
+
+    python -m tests.fuzz_configs --cases 300 --seed 0        # prints the figures; exit 1 on any failure
+
+A case mutates one to three keys of a command's file (a hostile value: NaN, inf, huge, negative, zero, a wrong
+type or shape, a table; a plausible one: the default scaled or negated; a key removed or misspelt; a sub-table
+replaced by a number), or damages the file's text (cut off, binary bytes). Runs are kept tiny by flags
+(simulate: --horizon 0.05; sweep: --n 4 --chunk 4 --horizon 0.05; tune: validated, then stopped by the memory
+guard with --max-memory 1e-9, since one tuning run takes minutes). A case fails on: an exit status other than 0
+or 2, a traceback, an error that is not one line ``error: ...``, a run past the time limit (the worker is killed
+and restarted), a run folder left without its metrics (metrics.json, summary.json), or a diverged simulation
+without a warning.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import os
+import select
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMANDS = ("simulate", "sweep", "tune")
+HOSTILE = [math.nan, math.inf, -math.inf, -1.0, 0.0, 1e308, -1e308, 1e-300, 0, -1, 2 ** 63 - 1, 1e7, "x", "",
+           True, [], [1.0, 2.0, 3.0], [[1.0]], ["a", 1.0], {"a": 1.0}]
+FLAGS = {"simulate": ["--horizon", "0.05"], "sweep": ["--n", "4", "--chunk", "4", "--horizon", "0.05"],
+         "tune": ["--max-memory", "1e-9"]}
+METRICS = {"simulate": "metrics.json", "sweep": "summary.json", "tune": "report.md"}
+
+
+def _literal(value: Any) -> str:
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_literal(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_literal(v) for v in value) + "]"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf") if math.isinf(value) else repr(value)
+    if isinstance(value, int):
+        return str(value)
+    return json.dumps(value)
+
+
+def to_toml(doc: dict, path: str = "") -> str:
+    """``doc`` as TOML text: plain keys first, then each sub-table under its dotted header."""
+    plain = [f"{k} = {_literal(v)}" for k, v in doc.items() if not (isinstance(v, dict) and v)]
+    lines = ([f"[{path}]"] if path and plain else []) + plain
+    for k, v in doc.items():
+        if isinstance(v, dict) and v:
+            lines += ["", to_toml(v, f"{path}.{k}" if path else k)]
+    return "\n".join(lines)
+
+
+def _leaves(doc: dict, prefix: tuple = ()) -> list[tuple]:
+    out = []
+    for k, v in doc.items():
+        out.append(prefix + (k,))
+        if isinstance(v, dict):
+            out += _leaves(v, prefix + (k,))
+    return out
+
+
+def _mutate(doc: dict, key: tuple, rng: np.random.Generator) -> None:
+    parent = doc
+    for k in key[:-1]:
+        parent = parent[k]
+    old = parent[key[-1]]
+    how = rng.choice(["hostile", "hostile", "plausible", "remove", "misspell"])
+    if how == "remove":
+        del parent[key[-1]]
+    elif how == "misspell":
+        parent[key[-1] + "x"] = parent.pop(key[-1])
+    elif how == "plausible" and isinstance(old, (int, float, list)) and not isinstance(old, bool):
+        factor = float(rng.choice([0.5, 2.0, -1.0, 0.1, 10.0]))
+        scale = lambda x: type(x)(x * factor) if isinstance(x, (int, float)) and not isinstance(x, bool) else x  # noqa: E731
+        parent[key[-1]] = [scale(x) for x in old] if isinstance(old, list) else scale(old)
+    else:
+        parent[key[-1]] = HOSTILE[int(rng.integers(len(HOSTILE)))]
+
+
+def make_case(seed: int, index: int) -> dict:
+    """Case ``index`` of the fuzz run ``seed``: the command, the config text (or bytes) and the flags."""
+    from tuning.tables import show
+
+    rng = np.random.default_rng([seed, index])
+    command = COMMANDS[int(rng.integers(len(COMMANDS)))]
+    doc = tomllib.loads(show(command))
+    keys = [k for k in _leaves(doc) if k[-1] != "horizon"]       # the horizon comes from the flags
+    for _ in range(int(rng.integers(1, 4))):
+        key = keys[int(rng.integers(len(keys)))]
+        with contextlib.suppress(KeyError, TypeError):
+            _mutate(doc, key, rng)
+    text: Any = to_toml(doc) + "\n"
+    damage = rng.random()
+    if damage < 0.05:
+        text = text[:int(rng.integers(len(text)))]
+    elif damage < 0.08:
+        text = text.encode()[:200] + bytes(rng.integers(0, 256, 16).astype(np.uint8))
+    return {"index": index, "command": command, "config": text, "flags": FLAGS[command]}
+
+
+def run_case(case: dict, folder: Path) -> dict:
+    """Run one case through ``tuning.cli.main`` in this process; the check's findings (empty ``problems``: passed)."""
+    from tuning.cli import main
+
+    folder.mkdir(parents=True, exist_ok=True)
+    config = folder / "config.toml"
+    (config.write_bytes if isinstance(case["config"], bytes) else config.write_text)(case["config"])
+    out = folder / "out"
+    argv = [case["command"], "--config", str(config), "--out", str(out), *case["flags"]]
+    err, printed = io.StringIO(), io.StringIO()
+    start = time.perf_counter()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(printed):
+        try:
+            rc = main(argv)
+        except SystemExit as exit_:
+            rc = exit_.code
+        except BaseException as exc:      # any escape is a finding: a traceback
+            import traceback
+
+            rc, err = "exception", io.StringIO(traceback.format_exc())
+    stderr = err.getvalue()
+    problems = []
+    if rc not in (0, 2):
+        problems.append(f"exit status {rc}")
+    if "Traceback" in stderr:
+        problems.append("traceback: " + stderr.strip().splitlines()[-1])
+    if rc == 2 and not (len(stderr.strip().splitlines()) == 1 and stderr.startswith("error: ")):
+        problems.append(f"not a one-line error: {stderr.strip()[:300]!r}")
+    if out.exists() and not (out / METRICS[case["command"]]).exists():
+        problems.append(f"folder without {METRICS[case['command']]}: {sorted(p.name for p in out.iterdir())}")
+    if rc == 0 and case["command"] == "simulate":
+        rows = json.loads((out / "metrics.json").read_text())["scenarios"]
+        if any(not row["finite"] for row in rows.values()) and "diverged" not in stderr:
+            problems.append("diverged without a warning")
+    return {"index": case["index"], "command": case["command"], "rc": rc, "seconds": time.perf_counter() - start,
+            "problems": problems, "message": stderr.strip().splitlines()[-1][:200] if stderr.strip() else ""}
+
+
+def _worker(seed: int, start: int, stop: int, folder: Path) -> None:
+    """Run cases start..stop-1, reporting each on the real stdout: ``start <i>`` before, the JSON result after."""
+    from tuning.host import set_host_xla_flags
+
+    set_host_xla_flags()           # before jax is first used, as the CLI does
+    report = sys.__stdout__
+    for index in range(start, stop):
+        print(f"start {index}", file=report, flush=True)
+        result = run_case(make_case(seed, index), folder / f"case_{index}")
+        shutil.rmtree(folder / f"case_{index}", ignore_errors=True)
+        print("done " + json.dumps(result), file=report, flush=True)
+
+
+def run_fuzz(cases: int, seed: int = 0, limit: float = 300.0) -> dict:
+    """The fuzz run: ``cases`` cases in worker processes (a worker that passes ``limit`` seconds on a case is
+    killed, the case counted as a hang, and a new worker goes on with the next). Returns the figures."""
+    folder = Path(tempfile.mkdtemp(prefix="elppc-fuzz-"))
+    env = {**os.environ, "ELPPC_CACHE_DIR": "off"}
+    env.pop("XLA_FLAGS", None)
+    results, index, start = [], 0, time.perf_counter()
+    while index < cases:
+        worker = subprocess.Popen([sys.executable, "-m", "tests.fuzz_configs", "--worker", "--seed", str(seed),
+                                   "--start", str(index), "--cases", str(cases), "--dir", str(folder)],
+                                  cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
+        current, began = None, time.perf_counter()
+        while True:
+            ready, _, _ = select.select([worker.stdout], [], [], 1.0)
+            if ready:
+                line = worker.stdout.readline()
+                if not line:                       # the worker ended (all its cases, or it died)
+                    if current is not None:
+                        results.append({"index": current, "rc": worker.wait(), "seconds": 0.0,
+                                        "problems": ["worker died"], "message": ""})
+                        index = current + 1
+                    break
+                if line.startswith("start "):
+                    current, began = int(line.split()[1]), time.perf_counter()
+                elif line.startswith("done "):
+                    results.append(json.loads(line[5:]))
+                    current, index = None, results[-1]["index"] + 1
+            elif current is not None and time.perf_counter() - began > limit:
+                worker.kill()
+                worker.wait()
+                results.append({"index": current, "rc": None, "seconds": limit,
+                                "problems": [f"over the time limit of {limit:g} s"], "message": ""})
+                index = current + 1
+                break
+        worker.wait()
+    shutil.rmtree(folder, ignore_errors=True)
+    failures = [r for r in results if r["problems"]]
+    return {"cases": len(results), "failures": failures, "refused": sum(r["rc"] == 2 for r in results),
+            "ran": sum(r["rc"] == 0 for r in results), "seconds": time.perf_counter() - start,
+            "slowest": max((r["seconds"] for r in results), default=0.0)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--cases", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--limit", type=float, default=300.0, help="seconds per case")
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--start", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--dir", type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker:
+        _worker(args.seed, args.start, args.cases, args.dir)
+        return 0
+    figures = run_fuzz(args.cases, args.seed, args.limit)
+    for failure in figures["failures"]:
+        print(f"FAILED case {failure['index']} ({failure.get('command', '?')}): {'; '.join(failure['problems'])}")
+    print(f"{figures['cases']} cases (seed {args.seed}): {len(figures['failures'])} failures, {figures['refused']} "
+          f"refused with exit 2, {figures['ran']} ran; {figures['seconds']:.0f} s, slowest case "
+          f"{figures['slowest']:.1f} s (limit {args.limit:g} s)")
+    return 1 if figures["failures"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
