@@ -4,8 +4,9 @@ simulate | sweep | tune``), each run through the CLI in a worker process with a 
     python -m tests.fuzz_configs --cases 300 --seed 0        # prints the figures; exit 1 on any failure
 
 A case mutates one to three keys of a command's file (a hostile value: NaN, inf, huge, negative, zero, a wrong
-type or shape, a table; a plausible one: the default scaled or negated; a key removed or misspelt; a sub-table
-replaced by a number), or damages the file's text (cut off, binary bytes). Runs are kept tiny by flags
+type or shape, a table; the default scaled or negated; a key removed or misspelt; a sub-table replaced by a
+number; or, in ``PLAUSIBLE`` of the cases, numbers scaled by 0.5 to 2 only, so that most of those run), or damages
+the file's text (cut off, binary bytes). Runs are kept tiny by flags
 (simulate: --horizon 0.05; sweep: --n 4 --chunk 4 --horizon 0.05; tune: validated, then stopped by the memory
 guard with --max-memory 1e-9, since one tuning run takes minutes). A case fails on: an exit status other than 0
 or 2, a traceback, an error that is not one line ``error: ...``, a run past the time limit (the worker is killed
@@ -39,6 +40,7 @@ HOSTILE = [math.nan, math.inf, -math.inf, -1.0, 0.0, 1e308, -1e308, 1e-300, 0, -
            True, [], [1.0, 2.0, 3.0], [[1.0]], ["a", 1.0], {"a": 1.0}]
 FLAGS = {"simulate": ["--horizon", "0.05"], "sweep": ["--n", "4", "--chunk", "4", "--horizon", "0.05"],
          "tune": ["--max-memory", "1e-9"]}
+PLAUSIBLE = 0.3     # share of the cases whose mutations only scale numbers (most of them run)
 METRICS = {"simulate": "metrics.json", "sweep": "summary.json", "tune": "report.md"}
 
 
@@ -75,18 +77,18 @@ def _leaves(doc: dict, prefix: tuple = ()) -> list[tuple]:
     return out
 
 
-def _mutate(doc: dict, key: tuple, rng: np.random.Generator) -> None:
+def _mutate(doc: dict, key: tuple, rng: np.random.Generator, plausible: bool) -> None:
     parent = doc
     for k in key[:-1]:
         parent = parent[k]
     old = parent[key[-1]]
-    how = rng.choice(["hostile", "hostile", "plausible", "remove", "misspell"])
+    how = "plausible" if plausible else rng.choice(["hostile", "hostile", "plausible", "remove", "misspell"])
     if how == "remove":
         del parent[key[-1]]
     elif how == "misspell":
         parent[key[-1] + "x"] = parent.pop(key[-1])
     elif how == "plausible" and isinstance(old, (int, float, list)) and not isinstance(old, bool):
-        factor = float(rng.choice([0.5, 2.0, -1.0, 0.1, 10.0]))
+        factor = float(rng.choice([0.5, 0.8, 1.25, 2.0] if plausible else [0.5, 2.0, -1.0, 0.1, 10.0]))
         scale = lambda x: type(x)(x * factor) if isinstance(x, (int, float)) and not isinstance(x, bool) else x  # noqa: E731
         parent[key[-1]] = [scale(x) for x in old] if isinstance(old, list) else scale(old)
     else:
@@ -101,10 +103,11 @@ def make_case(seed: int, index: int) -> dict:
     command = COMMANDS[int(rng.integers(len(COMMANDS)))]
     doc = tomllib.loads(show(command))
     keys = [k for k in _leaves(doc) if k[-1] != "horizon"]       # the horizon comes from the flags
+    plausible = rng.random() < PLAUSIBLE
     for _ in range(int(rng.integers(1, 4))):
         key = keys[int(rng.integers(len(keys)))]
         with contextlib.suppress(KeyError, TypeError):
-            _mutate(doc, key, rng)
+            _mutate(doc, key, rng, plausible)
     text: Any = to_toml(doc) + "\n"
     damage = rng.random()
     if damage < 0.05:

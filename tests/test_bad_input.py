@@ -394,3 +394,17 @@ def test_memory_guard_refuses_before_allocating(tmp_path, capsys):
     memory.check_simulation(SimConfig(horizon=1e6), 1, 1e3)          # the override lets it through
     with pytest.raises(ValueError, match=r"memory = .* GB .*allowed range is <= 0.001 GB \(--max-memory\)"):
         memory.check_sweep(10_000, 1e-3)
+
+
+# ----------------------------------------------------------------------------------------------- the fuzz run
+
+
+@pytest.mark.slow
+def test_fuzzed_configs_never_crash_hang_or_leave_a_folder_without_metrics():
+    """300 seeded mutations of the annotated configs (tests/fuzz_configs.py), each under a time limit."""
+    from tests.fuzz_configs import run_fuzz
+
+    figures = run_fuzz(300, seed=0, limit=300.0)
+    assert figures["cases"] == 300
+    assert figures["failures"] == [], figures["failures"][:5]
+    assert figures["ran"] >= 30      # the plausible share runs through simulate and sweep

@@ -369,7 +369,11 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
     if worst:
         res = simulate(gains, sample_scenarios(config.distribution, config.seed, worst, gains), config.sim)
         if writer:
-            _plot_worst(res, worst, out_dir)
+            try:
+                _plot_worst(res, worst, out_dir)
+            except Exception as err:   # matplotlib on extreme values: the summary below is written regardless
+                progress(f"warning: the worst-case figures failed ({type(err).__name__}: "
+                         f"{' '.join(str(err).split())}); the summary is complete")
     confirmation = _confirm_violations(config, gains, summary.get("violating_indices", []), progress)
     if writer:
         if confirmation:
