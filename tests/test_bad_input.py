@@ -346,6 +346,27 @@ def test_a_second_run_on_a_locked_folder_is_refused_and_a_dead_holders_lock_take
     assert (folder / "summary.json").exists() and not (folder / ".lock").exists()
 
 
+@pytest.mark.slow
+def test_two_sweeps_started_at_once_on_one_folder(tmp_path):
+    """The issue's race, with two real ``elppc`` processes: one sweep runs, the other is refused (in use, or the
+    folder holds a sweep already), and the folder's settings, results and summary are one controller's."""
+    folder = tmp_path / "run"
+    env = {**os.environ, "ELPPC_CACHE_DIR": "off"}
+    env.pop("XLA_FLAGS", None)
+    base = [sys.executable, "-m", "tuning.cli", "sweep", "--n", "16", "--chunk", "8", "--horizon", "0.05",
+            "--out", str(folder)]
+    runs = [subprocess.Popen(base + extra, cwd=ROOT, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                             text=True) for extra in ([], ["--controller", "pd"])]
+    results = [(p.wait(timeout=600), p.stderr.read()) for p in runs]
+    assert sorted(rc for rc, _ in results) == [0, 2], results
+    err = next(e for rc, e in results if rc == 2)
+    assert "Traceback" not in err and ("in use by another run" in err or "holds a sweep already" in err), err
+    winner = "paper" if results[0][0] == 0 else "pd"
+    table = json.loads((folder / "sweep_table.json").read_text())
+    assert [c["controller"] for c in table["candidates"]] == [winner]
+    assert json.loads((folder / "summary.json").read_text())["controller"] == winner
+
+
 def test_lock_without_flock_decides_by_pid_and_host(tmp_path, monkeypatch):
     """Where flock is unavailable, a lock naming a live pid of this host refuses, a dead one is taken over."""
     import errno

@@ -54,7 +54,6 @@ def reproduce_command(out: Path, horizon: float, progress: Progress) -> RunResul
 def _command_table(path: Optional[Path], command: str) -> dict:
     """The [command] table of a config file (empty without a file); other top-level keys are errors."""
     from .config import read_toml
-
     from .schema import shown
 
     data = read_toml(path) if path else {}
