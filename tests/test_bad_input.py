@@ -283,6 +283,7 @@ CASES = [
     ("memory-simulate-limit", CASE + ["--horizon", "0.05", "--max-memory", "1e-6"], {}, "--max-memory"),
     ("memory-sweep-chunk", ["sweep", "--n", "100000000", "--chunk", "100000000", "--out", "{d}/out"], {},
      "--chunk"),
+    ("memory-sweep-worst", ["sweep", "--n", "64", "--horizon", "100000", "--out", "{d}/out"], {}, "sweep.worst"),
     ("memory-tune", ["tune", "--out", "{d}/out", "--horizon", "0.05", "--max-memory", "1e-6"], {}, "memory = "),
 ]
 

@@ -228,7 +228,7 @@ def _sweep_in(folder: Path, config: Optional[Path], resume: Optional[Path], gain
     from .compare import Candidate, sweep_candidates
     from .config import load_gains
     from .hosts import is_writer
-    from .memory import check_sweep
+    from .memory import check_simulation, check_sweep
     from .outputs import write_atomic
     from .sweep import sweep, sweep_config_from_table
     from .toml_dump import gains_toml
@@ -262,6 +262,9 @@ def _sweep_in(folder: Path, config: Optional[Path], resume: Optional[Path], gain
     for c in candidates:
         validate_config(replace(config_.sim, controller=c["controller"]))
     check_sweep(config_.chunk, max_memory)
+    if config_.worst:
+        check_simulation(config_.sim, config_.worst, max_memory, "use a smaller sweep.worst (the worst scenarios "
+                         "are re-run with their trajectories) or a shorter horizon")
     loaded = [Candidate(c["label"], load_gains(gains_files[c["label"]]) if gains_files[c["label"]] else paper_gains(),
                         c["controller"]) for c in candidates]
     if is_writer():

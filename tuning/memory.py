@@ -69,14 +69,15 @@ def check(estimate: float, what: str, max_memory_gb: Optional[float], advice: st
                          f"{allowed / GB:.3g} GB ({source}); {advice}")
 
 
-def check_simulation(sim: SimConfig, n_scenarios: int, max_memory_gb: Optional[float]) -> None:
-    """Recorded trajectories of ``n_scenarios`` scenarios under ``sim`` (elppc simulate, reproduce)."""
+def check_simulation(sim: SimConfig, n_scenarios: int, max_memory_gb: Optional[float],
+                     advice: str = "use a larger --sample-every or a shorter --horizon") -> None:
+    """Recorded trajectories of ``n_scenarios`` scenarios under ``sim`` (elppc simulate, reproduce; a sweep's
+    worst scenarios)."""
     samples = _samples(sim)
     size = np.dtype(sim.dtype).itemsize
     estimate = TRAJECTORY_COPIES * samples * n_scenarios * sample_numbers() * size
     check(estimate, f"{samples:.3g} samples x {n_scenarios} scenario(s) x {sample_numbers()} numbers x {size} "
-                    f"bytes x {TRAJECTORY_COPIES} copies", max_memory_gb,
-          "use a larger --sample-every or a shorter --horizon")
+                    f"bytes x {TRAJECTORY_COPIES} copies", max_memory_gb, advice)
 
 
 def check_sweep(chunk: int, max_memory_gb: Optional[float]) -> None:
