@@ -396,6 +396,30 @@ def test_lock_without_flock_decides_by_pid_and_host(tmp_path, monkeypatch):
         rundir.acquire(tmp_path, "--out", "elppc sweep")
 
 
+# ---------------------------------------------------------------------------------------- accepted, warned
+
+
+def test_a_failing_figure_keeps_the_metrics_and_fs_below_fc_is_warned(tmp_path, capsys, monkeypatch):
+    """The run is accepted: LuGre's Fs < Fc is a warning naming the field; figures that fail are a warning, and
+    metrics.json (written first) is complete."""
+    import tuning.runs
+
+    def broken(*args, **kwargs):
+        raise ValueError("arange: cannot compute length")
+
+    monkeypatch.setattr(tuning.runs, "write_case_figures", broken)
+    (tmp_path / "c.toml").write_text("[scenario.friction]\nFs = 0.1\n")
+    rc, _, err = cli(["simulate", "--config", str(tmp_path / "c.toml"), "--horizon", "0.05", "--out",
+                      str(tmp_path / "out")], capsys)
+    assert rc == 0, err
+    assert "warning: scenario.friction.Fs = 0.1 (joint 1) is below Fc = 0.22" in err
+    assert "warning: writing trajectories and figures failed (ValueError: arange" in err
+    assert "metrics.json is complete" in err and "Traceback" not in err
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["scenarios"]["c"]["finite"] is True
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["config.toml", "metrics.json", "trajectories.npz"]
+
+
 # ----------------------------------------------------------------------------------------- the memory guard
 
 

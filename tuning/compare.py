@@ -22,7 +22,7 @@ from elppc_jax import Gains
 from elppc_jax.plots import paired_metrics_figure, save_figure
 
 from .hosts import is_writer
-from .outputs import write_atomic
+from .outputs import failure_warning, write_atomic
 from .sweep import SweepConfig, chunk_files, metric_column, sweep
 from .toml_dump import gains_toml
 
@@ -138,9 +138,14 @@ def sweep_candidates(config: SweepConfig, candidates: Sequence[Candidate], out_d
     for a, b in itertools.combinations([c.label for c in candidates], 2):
         pair = {"a": a, "b": b, **paired_comparison(columns[a], columns[b])}
         pairs[f"{a} vs {b}"] = pair
-        save_figure(paired_metrics_figure(columns[a], columns[b], a, b), out_dir / f"compare_{a}_vs_{b}.png")
     write_atomic(out_dir / "comparison.json", json.dumps(_finite_json(pairs), indent=2))
     write_atomic(out_dir / "comparison.md", comparison_md(pairs))
+    try:                  # figures last: a failure there must not lose the comparison
+        for pair in pairs.values():
+            a, b = pair["a"], pair["b"]
+            save_figure(paired_metrics_figure(columns[a], columns[b], a, b), out_dir / f"compare_{a}_vs_{b}.png")
+    except Exception as err:   # matplotlib on extreme values
+        progress(failure_warning("the comparison figures", err, "comparison.md"))
     for key, pair in pairs.items():
         ise = pair["metrics"]["ise"]
         progress(f"{key}: ISE wins {ise['wins_a']}:{ise['wins_b']}, violations {pair['violations']['a']}:"

@@ -79,6 +79,11 @@ def write_metrics(path: Path, rows: Mapping[str, Mapping[str, Any]], sim: SimCon
     return write_atomic(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
 
 
+def failure_warning(what: str, err: BaseException, kept: str) -> str:
+    """The one-line warning for an output that failed (figures) after ``kept`` was written."""
+    return f"warning: {what} failed ({type(err).__name__}: {' '.join(str(err).split())}); {kept} is complete"
+
+
 PREVIOUS_GENERATION = {"checkpoint.npz": "checkpoint.prev.npz"}
 """Files of which ``atomic_open`` keeps the version it replaces, under this name beside it (the tuner's
 checkpoint: a resume falls back to it when the newest one is damaged)."""

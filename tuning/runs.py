@@ -15,7 +15,8 @@ from elppc_jax import PAPER_CASES, Gains, Kvaerno5, Sampled, Scenario, SimConfig
 from .config import Experiment
 from .diagnostics import scenario_warnings
 from .figures import write_case_figures
-from .outputs import derived_metrics, metrics_row, trajectory_arrays, write_atomic, write_metrics, write_trajectories
+from .outputs import derived_metrics, failure_warning, metrics_row, trajectory_arrays, write_atomic, write_metrics, \
+    write_trajectories
 from .report import render_report
 from .toml_dump import dump_experiment
 
@@ -77,8 +78,7 @@ def _timed_figures(progress: Progress, write: Callable[[], list[Path]], warnings
     try:
         files = write()
     except Exception as err:   # matplotlib or numpy on extreme values: the metrics are written already
-        warnings.append(f"warning: writing trajectories and figures failed ({type(err).__name__}: "
-                        f"{' '.join(str(err).split())}); metrics.json is complete")
+        warnings.append(failure_warning("writing trajectories and figures", err, "metrics.json"))
         return []
     progress(f"  done in {time.perf_counter() - start:.1f} s")
     return files

@@ -29,7 +29,7 @@ from elppc_jax.plots import errors_figure, mark_violation, save_figure
 
 from .checks import is_count, require
 from .hosts import from_writer, is_writer
-from .outputs import atomic_open, metrics_row, write_atomic
+from .outputs import atomic_open, failure_warning, metrics_row, write_atomic
 from .progress import progress_bar
 from .report import gains_summary
 from .runs import describe
@@ -372,8 +372,7 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
             try:
                 _plot_worst(res, worst, out_dir)
             except Exception as err:   # matplotlib on extreme values: the summary below is written regardless
-                progress(f"warning: the worst-case figures failed ({type(err).__name__}: "
-                         f"{' '.join(str(err).split())}); the summary is complete")
+                progress(failure_warning("the worst-case figures", err, "the summary"))
     confirmation = _confirm_violations(config, gains, summary.get("violating_indices", []), progress)
     if writer:
         if confirmation:
