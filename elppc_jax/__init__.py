@@ -1,8 +1,8 @@
 """elppc-jax: batched, differentiable simulator of the adaptive fault-tolerant prescribed-performance controller
 for Euler-Lagrange systems, applied to a 2-link arm (docs/model.md gives the paper and its equations).
 
-One entry point, ``simulate(gains, scenarios, SimConfig(integrator=RK4(dt) | Sampled(...) | Kvaerno5(...)))``, and
-its traceable core ``simulate_batch`` for callers that jit or differentiate it themselves."""
+One entry point, ``simulate(gains, scenarios, SimConfig(integrator=RK4(dt) | ImplicitKick(dt) | Sampled(...) |
+Kvaerno5(...)))``, and its traceable core ``simulate_batch`` for callers that jit or differentiate it themselves."""
 
 from .closed_loop import Exogenous, LoopState, PlantState, Signals, closed_loop_rates, exogenous, initial_state
 from .controllers import CONTROLLER_NAMES, CONTROLLERS, ControllerLaw, ControllerOutput, ControllerState, \
@@ -11,7 +11,7 @@ from .envelope import envelope, normalised_error
 from .faults import AdditiveFault, FaultSchedule, actual_torque, additive_fault, fault_regime
 from .friction import LuGreParams, lugre, steady_state_friction, stribeck
 from .gains import TUNABLE_FIELDS, Gains, paper_gains
-from .integrators import INTEGRATORS, RK4, Integrator, Kvaerno5, Sampled, rk4_step, rk4_step_inputs
+from .integrators import INTEGRATORS, RK4, ImplicitKick, Integrator, Kvaerno5, Sampled, rk4_step, rk4_step_inputs
 from .lagrangian import lagrangian_plant, planar_arm
 from .metrics import METRIC_NAMES, Metrics
 from .plant import TWO_LINK, Plant, PlantParams, acceleration
@@ -24,7 +24,7 @@ from .validation import validate_inputs
 
 __all__ = [
     "AdditiveFault", "CONTROLLERS", "CONTROLLER_NAMES", "ControllerLaw", "ControllerOutput", "ControllerState",
-    "DEFAULT_DT", "Execution", "Exogenous", "FaultSchedule", "Gains", "INTEGRATORS", "Integrator", "Kvaerno5",
+    "DEFAULT_DT", "Execution", "Exogenous", "FaultSchedule", "Gains", "INTEGRATORS", "ImplicitKick", "Integrator", "Kvaerno5",
     "LoopState", "LuGreParams", "METRIC_NAMES", "Metrics", "PAPER_CASES", "Plant", "PlantParams", "PlantState",
     "RK4", "Reference", "Sampled", "Scenario", "Signals", "SimConfig", "SimResult", "TUNABLE_FIELDS", "TWO_LINK",
     "Trajectory", "acceleration", "actual_torque", "additive_fault", "batch_size", "closed_loop_rates",

@@ -143,10 +143,11 @@ def observe_state(m: MetricsCarry, t: Array, p_e: PerJoint, alpha: PerJoint, sta
 
 
 def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, t_end: Array, n_steps: int,
-             node_quadrature: bool = True) -> Metrics:
+             fuel_gap: bool = True) -> Metrics:
     """Metrics from the carry at T. A run that ended early, or whose error at T is above a tolerance, never settled.
-    ``node_quadrature``: the carry holds the step nodes' Simpson sum (continuous-time RK4); without it (adaptive
-    path, sampled-data mode, where u is held between samples) the fuel quadrature gap is not defined: 0."""
+    ``fuel_gap``: the carry's ``fuel_nodes`` holds a second fuel integral (RK4: Simpson's rule on the step nodes;
+    ImplicitKick: its half steps' own fuel); without it (adaptive path, sampled-data mode, where u is held between
+    samples) the fuel quadrature gap is not defined: 0."""
     dtype = m.margin.dtype
     inf = jnp.asarray(jnp.inf, dtype)
     settled = [m.alive & (final_error <= tol) for tol in SETTLING_TOLERANCES]
@@ -163,14 +164,15 @@ def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, t_
         settling_pre_fault_005=jnp.where(onset >= t_end, settling_005, pre_fault),
         recovery_time_005=jnp.where(settled[0], recovery, inf).astype(dtype),
         x2_sign_change_fraction=m.sign_changes / n_steps,
-        fuel_quadrature_gap=(quadrature_gap(costs[2], m.fuel_nodes, m.alive) if node_quadrature
+        fuel_quadrature_gap=(quadrature_gap(costs[2], m.fuel_nodes, m.alive) if fuel_gap
                              else jnp.zeros_like(costs[2])),
         finite=m.finite, violated=~m.alive)
 
 
 def quadrature_gap(fuel: Array, fuel_nodes: Array, alive: Array) -> Array:
-    """|fuel - fuel_nodes| / fuel: RK4's fuel integral (it uses u at the RK4 stages) against Simpson's rule on u
-    at the step nodes. Where the steps resolve u both are accurate to O(dt^4); a gap means u at the intermediate
+    """|fuel - fuel_nodes| / fuel. For ImplicitKick, fuel_nodes is its half steps' own fuel (the gap is the
+    extrapolation's correction). For RK4: its fuel integral (it uses u at the RK4 stages) against Simpson's rule
+    on u at the step nodes. Where the steps resolve u both are accurate to O(dt^4); a gap means u at the intermediate
     stages differs from what the nodes say, i.e. a step near its stability limit, and RK4's state is then suspect
     too. inf for a run that ended early or is not finite."""
     gap = jnp.abs(fuel - fuel_nodes) / jnp.maximum(jnp.abs(fuel), jnp.finfo(fuel.dtype).tiny)

@@ -35,7 +35,15 @@ class Plant:
     mass: Callable[[Array, PlantParams], Array]
     coriolis: Callable[[Array, Array, PlantParams], Array]
     gravity: Callable[[Array, PlantParams], Array]
-    acceleration_per_joint: Optional[Callable] = None   # matrix-free p'' from per-joint p, p', tau (``acceleration``)
+    dynamics_per_joint: Optional[Callable] = None   # matrix-free ``Dynamics`` from per-joint p, p' (``dynamics``)
+
+
+class Dynamics(NamedTuple):
+    """M(p) as a tuple of its rows (each a tuple of n entries) and the bias C(p, p') p' + G(p) per joint: what
+    every use of eq. (3) needs (p'' = M^-1 (tau - bias); the implicit kick solves with M + h B K)."""
+
+    mass: tuple
+    bias: tuple
 
 
 class TwoLinkTerms(NamedTuple):
@@ -81,16 +89,16 @@ def _two_link_gravity(p: Array, params: PlantParams) -> Array:
     return jnp.stack([e.g1, e.g2])
 
 
-def two_link_acceleration(p, pdot, tau, params: PlantParams) -> tuple[Array, Array]:
-    """p'' of eq. (3) for the 2-link arm with every vector given per joint (sequences of two scalars or batches):
-    the same arithmetic as ``acceleration`` with M, C, G of ``two_link_terms``, without building any matrix."""
+def two_link_dynamics(p, pdot, params: PlantParams) -> Dynamics:
+    """M and C p' + G of the paper's 2-link arm with every vector given per joint (sequences of two scalars or
+    batches), from ``two_link_terms`` without building any matrix."""
     e = two_link_terms(p[0], p[1], params)
-    r1 = tau[0] - (-e.h * pdot[1] * pdot[0] + -e.h * (pdot[0] + pdot[1]) * pdot[1]) - e.g1
-    r2 = tau[1] - (e.h * pdot[0] * pdot[0] + 0 * e.h * pdot[1]) - e.g2
-    return solve_2x2(e.m11, e.m12, e.m12, e.m22, r1, r2)
+    bias = (-e.h * pdot[1] * pdot[0] + -e.h * (pdot[0] + pdot[1]) * pdot[1] + e.g1,
+            e.h * pdot[0] * pdot[0] + 0 * e.h * pdot[1] + e.g2)
+    return Dynamics(((e.m11, e.m12), (e.m12, e.m22)), bias)
 
 
-TWO_LINK = Plant("two-link", 2, _two_link_mass, _two_link_coriolis, _two_link_gravity, two_link_acceleration)
+TWO_LINK = Plant("two-link", 2, _two_link_mass, _two_link_coriolis, _two_link_gravity, two_link_dynamics)
 
 
 def solve_2x2(m00: Array, m01: Array, m10: Array, m11: Array, r0: Array, r1: Array) -> tuple[Array, Array]:
@@ -99,15 +107,29 @@ def solve_2x2(m00: Array, m01: Array, m10: Array, m11: Array, r0: Array, r1: Arr
     return (m11 * r0 - m01 * r1) / det, (m00 * r1 - m10 * r0) / det
 
 
+def dynamics(plant: Plant, p: PerJoint, pdot: PerJoint, params: PlantParams) -> Dynamics:
+    """M(p) and C(p, p') p' + G(p) per joint: the plant's matrix-free closed form where it has one, else from its
+    M, C and G."""
+    if plant.dynamics_per_joint is not None:
+        return plant.dynamics_per_joint(p, pdot, params)
+    p, pdot, params = jnp.stack(p), jnp.stack(pdot), join(params)
+    M = plant.mass(p, params)
+    bias = jnp.sum(plant.coriolis(p, pdot, params) * pdot, axis=-1) + plant.gravity(p, params)
+    n = plant.n_joints
+    return Dynamics(tuple(tuple(M[i, j] for j in range(n)) for i in range(n)), tuple(split(bias)))
+
+
+def solve(rows: tuple, rhs: PerJoint) -> tuple:
+    """A^{-1} rhs for A given as a tuple of rows (per joint): the closed-form inverse for n = 2 (a batched LU is
+    much slower on CPU), else ``jnp.linalg.solve``."""
+    if len(rows) == 2:
+        return solve_2x2(rows[0][0], rows[0][1], rows[1][0], rows[1][1], rhs[0], rhs[1])
+    A = jnp.stack([jnp.stack(row, axis=-1) for row in rows], axis=-2)
+    return tuple(jnp.moveaxis(jnp.linalg.solve(A, jnp.stack(rhs, axis=-1)[..., None])[..., 0], -1, 0))
+
+
 def acceleration(plant: Plant, p: PerJoint, pdot: PerJoint, tau: PerJoint, params: PlantParams) -> tuple:
     """p'' = M(p)^{-1} (tau - C(p, p') p' - G(p)), eq. (3) with tau = B u + u_b + tau_d, per joint (tuples of
-    per-joint values; (n,) arrays work too): the plant's matrix-free closed form where it has one, else built
-    from M, C and G (by the closed-form 2 x 2 inverse for n = 2: a batched LU is much slower on CPU)."""
-    if plant.acceleration_per_joint is not None:
-        return tuple(plant.acceleration_per_joint(p, pdot, tau, params))
-    p, pdot, tau, params = jnp.stack(p), jnp.stack(pdot), jnp.stack(tau), join(params)
-    rhs = tau - jnp.sum(plant.coriolis(p, pdot, params) * pdot, axis=-1) - plant.gravity(p, params)
-    M = plant.mass(p, params)
-    if M.shape == (2, 2):
-        return solve_2x2(M[0, 0], M[0, 1], M[1, 0], M[1, 1], rhs[0], rhs[1])
-    return tuple(split(jnp.linalg.solve(M, rhs)))
+    per-joint values; (n,) arrays work too)."""
+    d = dynamics(plant, p, pdot, params)
+    return solve(d.mass, tuple(tau[i] - d.bias[i] for i in range(plant.n_joints)))

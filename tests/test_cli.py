@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from elppc_jax import METRIC_NAMES, Kvaerno5, SimConfig, Trajectory
+from elppc_jax import METRIC_NAMES, ImplicitKick, Kvaerno5, SimConfig, Trajectory
 from tuning.cli import main
 from tuning.host import BACKEND_OPTIONS_FLAG, COLLECTIVE_TIMEOUT_FLAG, DEVICE_COUNT_FLAG, MULTI_THREAD_EIGEN_FLAG, \
     VECTOR_WIDTH_FLAG, compilation_cache_dir, enable_compilation_cache, set_host_xla_flags
@@ -116,19 +116,22 @@ def test_violation_is_warned_with_a_smaller_dt(tmp_path, capsys):
     assert json.loads((out / "metrics.json").read_text())["scenarios"]["example-near-envelope"]["violated"]
 
 
-def test_trust_warning_names_the_scenario_and_kvaerno5():
+def test_trust_warnings_name_the_scenario_and_the_cure():
     row = {"violated": False, "finite": True, "violation_time": None, "x2_sign_change_fraction": 0.02}
     (line,) = scenario_warnings("gainy", row, SimConfig())
-    assert "gainy" in line and "--integrator kvaerno5" in line
+    assert "gainy" in line and "--integrator implicit-kick" in line      # RK4's chatter: the implicit kick
     assert scenario_warnings("gainy", {**row, "x2_sign_change_fraction": 0.0}, SimConfig()) == []
     # the second trust metric: a fuel quadrature gap above 1e-4 warns too, even without chatter
-    (line,) = scenario_warnings("gappy", {**row, "x2_sign_change_fraction": 0.0, "fuel_quadrature_gap": 8e-3},
-                                SimConfig())
-    assert "gappy" in line and "fuel_quadrature_gap" in line and "--integrator kvaerno5" in line
-    assert scenario_warnings("gappy", {**row, "x2_sign_change_fraction": 0.0, "fuel_quadrature_gap": 1e-7},
-                             SimConfig()) == []
-    assert scenario_warnings("gappy", {**row, "x2_sign_change_fraction": 0.0, "fuel_quadrature_gap": 8e-3},
-                             SimConfig(Kvaerno5())) == []
+    quiet = {**row, "x2_sign_change_fraction": 0.0}
+    (line,) = scenario_warnings("gappy", {**quiet, "fuel_quadrature_gap": 8e-3}, SimConfig())
+    assert "gappy" in line and "fuel_quadrature_gap" in line and "--dt 0.00025" in line and "implicit-kick" in line
+    assert scenario_warnings("gappy", {**quiet, "fuel_quadrature_gap": 1e-7}, SimConfig()) == []
+    assert scenario_warnings("gappy", {**quiet, "fuel_quadrature_gap": 8e-3}, SimConfig(Kvaerno5())) == []
+    # the implicit kick's gap is its extrapolation's correction: its own threshold, its own cure (dt / 2)
+    kick = SimConfig(ImplicitKick(1e-3))
+    assert scenario_warnings("gappy", {**quiet, "fuel_quadrature_gap": 8e-3}, kick) == []
+    (line,) = scenario_warnings("gappy", {**quiet, "fuel_quadrature_gap": 0.08}, kick)
+    assert "--dt 0.0005" in line and "extrapolation" in line
 
 
 @pytest.mark.parametrize("argv, needle", [

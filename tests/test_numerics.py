@@ -83,11 +83,13 @@ def test_simpson_weights_on_a_moved_onset_grid_are_exact_for_quadratics(n_steps)
     np.testing.assert_allclose(np.sum(w * f(t)), F(T) - F(0) - trapezoid_error, rtol=1e-13)
 
 
-def test_dt_1e3_is_silently_wrong_on_tracking(references):
-    """The documented reason for the default: RK4 at dt = 1e-3 is off by > 1e-2 rad on paper-c, unflagged."""
+def test_dt_1e3_is_wrong_on_tracking_and_flagged(references):
+    """The documented reason for the default: RK4 at dt = 1e-3 is off by > 1e-2 rad on paper-c without leaving
+    the envelope; the fuel quadrature gap flags it (above the 1e-4 warning threshold; measured 5e-2)."""
     res = ej.simulate(ej.paper_gains(), ej.paper_case("paper-c"), ej.SimConfig(ej.RK4(1e-3)))
     err = np.max(np.abs(np.asarray(res.trajectory.p) - references["paper-c"][:, 0:2]))
     assert err > 1e-2 and not bool(res.metrics.violated)
+    assert float(res.metrics.fuel_quadrature_gap[0]) > ej.RK4.gap_threshold
 
 
 @pytest.mark.parametrize("case", ["paper-b", "paper-c"])

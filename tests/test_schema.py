@@ -52,7 +52,7 @@ def test_show_is_toml_that_reads_back_to_the_defaults(command):
     assert _is_default(command, tables.load(command, tomllib.loads(text)))
     keys = [line for line in text.splitlines() if re.match(r"^\w+ = ", line)]
     assert keys and all(re.search(r"  # \S", line) for line in keys), [k for k in keys if "  # " not in k]
-    assert re.search(r"^dt = 0\.0005 +# s; > 0 and finite; ", text, re.M)
+    assert re.search(r"^dt = 0\.00(05|2) +# s; > 0 and finite; ", text, re.M)   # RK4's; tune: implicit-kick's
 
 
 @pytest.mark.parametrize("command", schema.COMMANDS)

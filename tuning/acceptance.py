@@ -34,7 +34,7 @@ def rejection_reason(ev: Evaluation, trust0: np.ndarray, tolerance) -> str:
         return "loss not finite"
     worse = worse_trust(ev.trust, trust0, tolerance)
     if worse.size:
-        return f"RK4 not trusted on training scenario(s) {worse[:5].tolist()}"
+        return f"integrator not trusted on training scenario(s) {worse[:5].tolist()}"
     return ""
 
 
@@ -64,7 +64,7 @@ def probe_reason(trust: np.ndarray, trust0: np.ndarray, tolerance, met: Optional
     the initial gains met it."""
     worse = worse_trust(trust, trust0, tolerance)
     if worse.size:
-        return f"RK4 not trusted on {worse.size} of {len(trust)} trust-probe scenario(s)"
+        return f"integrator not trusted on {worse.size} of {len(trust)} trust-probe scenario(s)"
     if met is not None:
         lost = np.flatnonzero(np.asarray(met0) & ~np.asarray(met))
         if lost.size:

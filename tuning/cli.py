@@ -55,8 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="output interval in seconds, a multiple of dt (default 0.01)")
     sim.add_argument("--float32", action="store_const", const="float32", dest="dtype",
                      help="simulate in float32 (default float64)")
-    sim.add_argument("--integrator", choices=("rk4", "kvaerno5"), help="fixed-step RK4 (default) or diffrax "
-                     "Kvaerno5 (implicit, adaptive, accurate)")
+    sim.add_argument("--integrator", choices=("rk4", "implicit-kick", "kvaerno5"), help="fixed-step RK4 "
+                     "(default), implicit-kick (fixed step, implicit in the torque: no chatter at stiff gains) or "
+                     "diffrax Kvaerno5 (implicit, adaptive, accurate)")
     sim.add_argument("--time-model", choices=("continuous", "sampled"), dest="time_model",
                      help="the paper's continuous loop (default) or a sampled-data controller with ZOH")
     sim.add_argument("--out", type=Path, metavar="DIR", help="output folder (default runs/simulate-<name>)")

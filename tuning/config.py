@@ -27,7 +27,7 @@ from typing import Any, Mapping, NamedTuple, Optional
 
 import numpy as np
 
-from elppc_jax import RK4, TWO_LINK, Gains, Kvaerno5, Sampled, Scenario, SimConfig, paper_case, paper_gains, \
+from elppc_jax import RK4, TWO_LINK, Gains, ImplicitKick, Kvaerno5, Sampled, Scenario, SimConfig, paper_case, paper_gains, \
     stack_scenarios, validate_inputs
 from elppc_jax.validation import validate_gains
 
@@ -78,7 +78,8 @@ substeps), Kvaerno5(rtol, atol, dt0, max_adaptive_steps))."""
 
 def simulation_config(settings: Mapping[str, Any], where: str = "simulation", controller: str = "paper") -> SimConfig:
     """SimConfig from flat settings (keys of ``SIMULATION_DEFAULTS``; missing ones take the defaults), checked by
-    ``schema.read`` with errors named ``<where>.<key>``: the integrator value from integrator, time_model, dt,
+    ``schema.read`` with errors named ``<where>.<key>``: the integrator value from integrator, time_model, dt (for
+    implicit-kick its own default 1e-3 s where dt is not given),
     controller_period, rtol, atol and max_adaptive_steps. ValueError if kvaerno5 is asked for with the sampled
     time model, or controller_period or sample_interval is not a whole multiple of dt (naming sample_interval if
     it is in ``settings``, else dt)."""
@@ -89,6 +90,11 @@ def simulation_config(settings: Mapping[str, Any], where: str = "simulation", co
             raise ValueError(f"{where}.integrator: the sampled time model integrates the plant with RK4 substeps; "
                              "use integrator = 'rk4'")
         integrator = Kvaerno5(s["rtol"], s["atol"], dt, s["max_adaptive_steps"])
+    elif s["integrator"] == "implicit-kick":
+        if s["time_model"] == "sampled":
+            raise ValueError(f"{where}.integrator: implicit-kick integrates the continuous-time loop; the sampled "
+                             "time model uses integrator = 'rk4'")
+        integrator = ImplicitKick(dt if "dt" in settings else ImplicitKick().dt)
     elif s["time_model"] == "sampled":
         period = s["controller_period"]
         substeps = round(period / dt)
@@ -113,7 +119,7 @@ def simulation_settings(sim: SimConfig) -> dict[str, Any]:
     """The flat [simulation] keys of ``sim`` (the inverse of ``simulation_config``)."""
     i = sim.integrator
     return {"dt": sim.dt, "horizon": sim.horizon, "sample_interval": sim.sample_interval, "dtype": sim.dtype,
-            "integrator": "kvaerno5" if isinstance(i, Kvaerno5) else "rk4", "time_model": sim.time_model,
+            "integrator": i.name if isinstance(i, (Kvaerno5, ImplicitKick)) else "rk4", "time_model": sim.time_model,
             "controller_period": i.period if isinstance(i, Sampled) else SIMULATION_DEFAULTS["controller_period"],
             "rtol": i.rtol if isinstance(i, Kvaerno5) else SIMULATION_DEFAULTS["rtol"],
             "atol": i.atol if isinstance(i, Kvaerno5) else SIMULATION_DEFAULTS["atol"],

@@ -6,10 +6,9 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from elppc_jax import RK4, SimConfig
+from elppc_jax import RK4, ImplicitKick, SimConfig
 
-TRUST_THRESHOLD = 0.0    # chatter fraction above which RK4 is suspect: exactly 0 at the paper's gains
-GAP_THRESHOLD = 1e-4     # fuel quadrature gap above which RK4 is suspect: <= 4e-5 at the paper's gains (200 cases)
+TRUST_THRESHOLD = 0.0    # chatter fraction above which a fixed-step run is suspect: exactly 0 at the paper's gains
 SMALLER_DT = 2e-4        # the step that held every start near the envelope (docs/numerics.md)
 
 
@@ -23,18 +22,26 @@ def scenario_warnings(name: str, row: Mapping[str, Any], sim: SimConfig) -> list
         lines.append(f"warning: scenario {name} {what}{at} (violation_time); outputs after that are NaN. "
                      f"If the gains should hold the envelope, rerun with a smaller step, e.g. "
                      f"--dt {min(SMALLER_DT, sim.dt / 2):g} (now {sim.dt:g})")
+    integrator = sim.integrator
+    if not isinstance(integrator, (RK4, ImplicitKick)):
+        return lines
     fraction = row["x2_sign_change_fraction"]
-    if isinstance(sim.integrator, RK4) and fraction is not None \
-            and fraction > TRUST_THRESHOLD:
+    if fraction is not None and fraction > TRUST_THRESHOLD:
+        cure = ("rerun with --integrator implicit-kick (implicit in the torque: it does not chatter; a smaller dt "
+                "does not cure RK4's chatter)" if isinstance(integrator, RK4) else
+                f"rerun with --dt {integrator.dt / 2:g} and compare")
         lines.append(f"warning: scenario {name}: x2 chattered across 0 at {100 * fraction:.2g} % of the steps "
-                     f"(x2_sign_change_fraction = {fraction:.3g} > {TRUST_THRESHOLD:g}); fixed-step RK4 may be "
-                     f"inaccurate for these gains (a smaller dt does not cure it); check with --integrator kvaerno5")
+                     f"(x2_sign_change_fraction = {fraction:.3g} > {TRUST_THRESHOLD:g}); the fixed-step result may "
+                     f"be inaccurate for these gains; {cure}")
     gap = row.get("fuel_quadrature_gap")
-    if isinstance(sim.integrator, RK4) and gap is not None and gap > GAP_THRESHOLD:
-        lines.append(f"warning: scenario {name}: RK4's fuel integral and Simpson's rule on the step nodes differ "
-                     f"by {gap:.2g} relative (fuel_quadrature_gap > {GAP_THRESHOLD:g}): the torque varies within a "
-                     f"step more than RK4 resolves; check with --integrator kvaerno5 (a smaller --dt helped little where "
-                     f"this was measured)")
+    if gap is not None and gap > integrator.gap_threshold:
+        what = ("RK4's fuel integral and Simpson's rule on the step nodes differ" if isinstance(integrator, RK4)
+                else "the extrapolation corrected the fuel integral")
+        lines.append(f"warning: scenario {name}: {what} by {gap:.2g} relative (fuel_quadrature_gap > "
+                     f"{integrator.gap_threshold:g}): the torque varies within a step more than the step resolves; "
+                     f"rerun with --dt {integrator.dt / 2:g} and compare the fuel"
+                     + (", or with --integrator implicit-kick" if isinstance(integrator, RK4) else "")
+                     + " (--integrator kvaerno5 is exact but slow where the gains are stiff)")
     return lines
 
 

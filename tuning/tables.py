@@ -21,14 +21,15 @@ from .schema import NUMBER, INTEGER, STRING, TABLE, JOINTS, COMMANDS, DEFAULT_CA
 _SIM, _RK4, _SAMPLED, _KVAERNO5 = SimConfig(), RK4(), Sampled(), Kvaerno5()
 
 SIMULATION = Table((
-    Field("dt", NUMBER, _RK4.dt, "s", POSITIVE, "RK4 step (the first step of kvaerno5); starts near the envelope "
-          "need a smaller one"),
+    Field("dt", NUMBER, _RK4.dt, "s", POSITIVE, "RK4 step (the first step of kvaerno5; implicit-kick's default is "
+          "1e-3); starts near the envelope need a smaller one"),
     Field("horizon", NUMBER, _SIM.horizon, "s", POSITIVE, "simulated time T"),
     Field("sample_interval", NUMBER, _SIM.sample_interval, "s", POSITIVE,
           "output interval of the trajectories, a whole multiple of dt"),
     Field("dtype", STRING, _SIM.dtype, choices=DTYPES, help="floating-point type of the simulation"),
-    Field("integrator", STRING, _SIM.integrator.name, choices=("rk4", "kvaerno5"),
-          help="fixed-step RK4 (fast) or diffrax Kvaerno5 (implicit, adaptive, accurate)"),
+    Field("integrator", STRING, _SIM.integrator.name, choices=("rk4", "implicit-kick", "kvaerno5"),
+          help="fixed-step RK4 (fast), implicit-kick (fixed step, implicit in the torque: no chatter at stiff "
+          "gains) or diffrax Kvaerno5 (implicit, adaptive, accurate)"),
     Field("time_model", STRING, _SIM.time_model, choices=("continuous", "sampled"),
           help="the paper's continuous loop, or a controller every controller_period with ZOH torque"),
     Field("controller_period", NUMBER, _SAMPLED.period, "s", POSITIVE,

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from elppc_jax import Gains, Scenario, SimConfig, paper_gains
+from elppc_jax import Gains, ImplicitKick, Scenario, SimConfig, paper_gains
 from elppc_jax.simulate import cast_tree
 
 from .acceptance import (ascent_reason, chaos_reason, line_search_order, line_search_reason,  # noqa: F401
@@ -46,13 +46,17 @@ GRADIENT_MODES = ("auto", "forward", "reverse")
 HISTORY_FIELDS = ("iteration", "loss", "cost", "ise", "fuel", "tv", "hard_margin", "soft_margin", "feasible",
                   "trust", "gap", "grad_norm", "grad_trusted", "step_scale", "rejected", "reasons", "gradients", "losses", "seconds")
 GRAD_NORM_WINDOW = 20     # trusted gradient norms kept for the running median
+TUNE_DT = 2e-3            # s, the implicit-kick step of the search (validated by Kvaerno5; docs/tuning.md)
+GAP_TOLERANCES = {"rk4": 1e-3, "implicit-kick": 0.05}
+"""The default rise of the fuel quadrature gap that rejects a step, per integrator (their gaps differ in kind:
+``elppc_jax.metrics``)."""
 
 
 @dataclass(frozen=True)
 class TuneConfig:
     """Everything a tuning run needs besides the scenario sets."""
 
-    sim: SimConfig = field(default_factory=lambda: SimConfig(horizon=20.0))
+    sim: SimConfig = field(default_factory=lambda: SimConfig(ImplicitKick(TUNE_DT), horizon=20.0))
     spec: ParameterSpec = field(default_factory=ParameterSpec)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
     iterations: int = 30
@@ -64,7 +68,7 @@ class TuneConfig:
     gradient_mode: str = "auto"
     explode_factor: float = 1e3
     trust_tolerance: float = 1e-4
-    gap_tolerance: float = 1e-3
+    gap_tolerance: float = 0.05     # the implicit-kick's gap; RK4's is 1e-3 (GAP_TOLERANCES)
     ascent_tolerance: float = 0.01
     chaos_factor: float = 100.0
     line_search: tuple = (2.0, 1.0, 0.5, 0.25, 0.125, 0.0625)

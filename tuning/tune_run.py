@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -19,9 +20,8 @@ from elppc_jax import PAPER_CASES, Gains, Kvaerno5, Sampled, Scenario, paper_cas
 from elppc_jax.plots import before_after_errors_figure, save_figure, tuning_history_figure
 
 from .checks import is_count, require
-from .diagnostics import GAP_THRESHOLD
 from .objective import requirement_envelope, requirement_margins
-from .outputs import atomic_open, write_atomic
+from .outputs import atomic_open, failure_warning, write_atomic
 from .sampling import ScenarioDistribution, overlapping_rows, sample_scenarios
 from .sweep import clopper_pearson_upper
 from .toml_dump import gains_toml
@@ -160,7 +160,7 @@ def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunCon
     if run.n_accurate == 0 and run.n_accurate_sample == 0:
         return empty
     trust = after["per_trust"]
-    suspect = (trust > 0) | (after["per_gap"] > GAP_THRESHOLD)
+    suspect = (trust > 0) | (after["per_gap"] > run.tune.sim.integrator.gap_threshold)
     order = np.lexsort((-after["per_gap"], -trust))       # most chattering first, then the largest gaps
     checked = order[suspect[order]][:run.n_accurate]
     rest = np.setdiff1d(np.arange(trust.size), checked)
@@ -189,17 +189,47 @@ def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunCon
                 validated=bool(abs(change_ise) <= tol and abs(change_fuel) <= tol and change_margin <= tol))
 
 
+def _figures(run: TuneRunConfig, hist: list[dict], rows: dict, out_dir: Path) -> None:
+    """history.png and worst_heldout.png."""
+    if hist:
+        arr = lambda k: np.array([r[k] for r in hist], dtype=float)  # noqa: E731
+        save_figure(tuning_history_figure(arr("iteration"), arr("loss"), arr("hard_margin"), arr("rejected")),
+                    out_dir / "history.png")
+    worst = int(np.argmin(rows[("held-out", "tuned")]["per_margin"]))
+    before, after = rows[("held-out", "initial")]["trajectory"], rows[("held-out", "tuned")]["trajectory"]
+    t = np.asarray(after.t[worst])
+    bound = (1 - run.tune.objective.margin) * np.asarray(requirement_envelope(jnp.asarray(t), run.tune.objective))
+    save_figure(before_after_errors_figure(t, np.asarray(before.pe[worst]), np.asarray(after.pe[worst]),
+                                           np.repeat(bound[:, None], 2, axis=1),
+                                           f"worst held-out scenario {worst}: before and after tuning"),
+                out_dir / "worst_heldout.png")
+
+
+def refused_steps(history: list[dict]) -> str:
+    """One sentence: how many iterations had refused trial steps, and why (the reasons by count)."""
+    refused = [row for row in history if row.get("rejected")]
+    reasons: dict[str, int] = {}
+    for row in refused:
+        for reason in filter(None, str(row.get("reasons", "")).split("; ")):
+            kind = re.sub(r"\[[^]]*\]|[-+]?\d[\d.e+-]*", "N", reason)
+            reasons[kind] = reasons.get(kind, 0) + 1
+    why = "; ".join(f"{kind}: {count}" for kind, count in sorted(reasons.items(), key=lambda kv: -kv[1]))
+    return (f"Refused trial steps: in {len(refused)} of {len(history)} iterations"
+            + (f" (why, by iterations: {why})." if why else "."))
+
+
 def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, elapsed: float) -> str:
     names = ("K1", "K2", "gamma", "sigma0")
     fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
     lines = ["# Gain tuning report", "",
              f"Status: **{result.status}** after {len(result.history)} iterations ({elapsed:.0f} s). Training set: "
              f"the paper's 3 cases + {run.n_train_random} random scenarios (seed {run.train_seed}); held-out: "
-             f"{run.n_heldout} scenarios (seed {run.heldout_seed}), never seen by the optimiser; RK4's trust checked "
-             f"at every step on {run.n_trust_probe} more training-seed scenarios. RK4, dt = "
+             f"{run.n_heldout} scenarios (seed {run.heldout_seed}), never seen by the optimiser; the integrator's trust "
+             f"checked at every step on {run.n_trust_probe} more training-seed scenarios. "
+             f"{run.tune.sim.integrator.name}, dt = "
              f"{run.tune.sim.dt:g} s, horizon {run.tune.sim.horizon:g} s. Hard margin: min over scenarios, joints "
              f"and the 0.01 s grid of 1 - |p_e| / ((1 - {run.tune.objective.margin:g}) alpha_req).", "",
-             "| gain | initial | tuned |", "|---|---|---|"]
+             refused_steps(result.history), "", "| gain | initial | tuned |", "|---|---|---|"]
     for name in names:
         lines.append(f"| {name} | {np.round(np.asarray(getattr(result.initial_gains, name), float), 5).tolist()} | "
                      f"{np.round(np.asarray(getattr(result.gains, name), float), 5).tolist()} |")
@@ -213,8 +243,9 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
               f"and fuel by {100 * (after['fuel'] / before['fuel'] - 1):+.1f} %, with {after['violations']} violations "
               f"({violation_bound(after['violations'], run.n_heldout)}).",
               "", "Accurate-integrator check (Kvaerno5) of the tuned gains on the held-out set: "
-              f"{check['checked']} of the {check.get('untrusted', 0)} scenarios on which RK4 is not trusted (x2 "
-              f"chatters, or fuel quadrature gap > {GAP_THRESHOLD:g}) and a random "
+              f"{check['checked']} of the {check.get('untrusted', 0)} scenarios on which {run.tune.sim.integrator.name} "
+              f"is not trusted (x2 chatters, or fuel quadrature gap > {run.tune.sim.integrator.gap_threshold:g}) and "
+              f"a random "
               f"sample of {check['sampled']} of the others, standing for the rest. Estimated relative change of the "
               f"set's mean ISE {check['change_ise']:+.2e}, mean fuel {check['change_fuel']:+.2e}, hard margin "
               f"{check['change_margin']:.2e}; largest change of ISE + fuel on one scenario "
@@ -281,18 +312,10 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
     elapsed = time.perf_counter() - start
     write_atomic(out_dir / "report.md", _report(run, result, rows, check, elapsed))
     hist = result.history
-    if hist:
-        arr = lambda k: np.array([r[k] for r in hist], dtype=float)  # noqa: E731
-        save_figure(tuning_history_figure(arr("iteration"), arr("loss"), arr("hard_margin"), arr("rejected")),
-                    out_dir / "history.png")
-    worst = int(np.argmin(rows[("held-out", "tuned")]["per_margin"]))
-    before, after = rows[("held-out", "initial")]["trajectory"], rows[("held-out", "tuned")]["trajectory"]
-    t = np.asarray(after.t[worst])
-    bound = (1 - run.tune.objective.margin) * np.asarray(requirement_envelope(jnp.asarray(t), run.tune.objective))
-    save_figure(before_after_errors_figure(t, np.asarray(before.pe[worst]), np.asarray(after.pe[worst]),
-                                           np.repeat(bound[:, None], 2, axis=1),
-                                           f"worst held-out scenario {worst}: before and after tuning"),
-                out_dir / "worst_heldout.png")
+    try:
+        _figures(run, hist, rows, out_dir)
+    except Exception as err:  # noqa: BLE001 - a figure must never lose the report and gains already written
+        progress(failure_warning("the tuning figures", err, "report.md"))
     b, a = rows[("held-out", "initial")], rows[("held-out", "tuned")]
     summary = dict(status=result.status, iterations=len(hist), ise_change=a["ise"] / b["ise"] - 1,
                    fuel_change=a["fuel"] / b["fuel"] - 1, violations=a["violations"], validated=check["validated"],
@@ -300,7 +323,8 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
     progress(f"held-out: ISE {100 * summary['ise_change']:+.1f} %, fuel {100 * summary['fuel_change']:+.1f} %, "
              f"{a['violations']} violations ({violation_bound(a['violations'], run.n_heldout)}); accurate check: {'validated' if check['validated'] else 'NOT validated'}")
     if not check["validated"]:
-        progress("warning: the accurate integrator disagrees with RK4 on the tuned gains beyond the tolerance; "
+        progress(f"warning: the accurate integrator disagrees with {run.tune.sim.integrator.name} on the tuned gains "
+                 "beyond the tolerance; "
                  "the result may be a discretisation artefact (see report.md)")
     progress(f"wrote {out_dir}/report.md, gains.toml, history.csv, history.png, worst_heldout.png "
              f"({elapsed:.0f} s)")

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from ._base import ControllerLaw, ControllerOutput, ControllerState, stateless_output
+from ._base import ControllerLaw, ControllerOutput, ControllerState, ImplicitGain, linear_gain, stateless_output
 from .log_ppc import log_ppc_law
-from .paper import paper_law, virtual_control
+from .paper import paper_implicit_gain, paper_law, virtual_control
 from .pd_gravity import pd_gravity_law
 
 CONTROLLERS: dict[str, ControllerLaw] = {
@@ -15,6 +15,16 @@ CONTROLLERS: dict[str, ControllerLaw] = {
 CONTROLLER_NAMES = tuple(CONTROLLERS)
 
 
+IMPLICIT_GAINS = {paper_law: paper_implicit_gain, log_ppc_law: linear_gain, pd_gravity_law: linear_gain}
+"""Each law's ``ImplicitGain`` (what the implicit-kick integrator solves for implicitly), by law."""
+
+
+def implicit_gain(law: ControllerLaw):
+    """The ``ImplicitGain`` function of ``law``: (output, state, gains, b_underline) -> ImplicitGain. A law not
+    registered in ``IMPLICIT_GAINS`` gets ``linear_gain`` (its -K2 x2 implicit, the rest explicit)."""
+    return IMPLICIT_GAINS.get(law, linear_gain)
+
+
 def controller_law(name: str) -> ControllerLaw:
     """The law registered under ``name``; a ValueError naming the allowed names otherwise."""
     if name not in CONTROLLERS:
@@ -23,4 +33,4 @@ def controller_law(name: str) -> ControllerLaw:
 
 
 __all__ = ["CONTROLLERS", "CONTROLLER_NAMES", "ControllerLaw", "ControllerOutput", "ControllerState",
-           "controller_law", "log_ppc_law", "paper_law", "pd_gravity_law", "stateless_output", "virtual_control"]
+           "IMPLICIT_GAINS", "ImplicitGain", "controller_law", "implicit_gain", "linear_gain", "log_ppc_law", "paper_law", "pd_gravity_law", "stateless_output", "virtual_control"]

@@ -48,3 +48,32 @@ def stateless_output(u, v, x2, alpha, p_e, state: ControllerState) -> tuple[Cont
     rates = ControllerState(zeros(state.z1), zeros(state.z2), zeros(state.mu_hat))
     return ControllerOutput(tuple(u), tuple(v), tuple(x2), tuple(alpha), tuple(p_e), jnp.ones_like(alpha[0]),
                             zeros(state.mu_hat)), rates
+
+
+class ImplicitGain(NamedTuple):
+    """The velocity feedback of a law's torque that the implicit-kick integrator treats implicitly: with p, v,
+    theta, mu_hat frozen, u_i = u0_i - (linear_i + s(||x2||)) x2_i, where
+    s(r) = scalar + near1 theta^2 / (theta r + sigma0) + near2 / (r + sigma0) (the near-sign terms of eq. 28)
+    and u0 (the rest of the torque) does not depend on x2. Fields: ``linear`` per joint, the rest ()."""
+
+    linear: tuple
+    scalar: Array
+    near1: Array
+    theta: Array
+    near2: Array
+    sigma0: Array
+
+    def s(self, r: Array) -> Array:
+        """s(r) for r = ||x2|| >= 0."""
+        return self.scalar + self.near1 * self.theta ** 2 / (self.theta * r + self.sigma0) + self.near2 / (r + self.sigma0)
+
+    def ds_dr(self, r: Array) -> Array:
+        """s'(r) (<= 0 for non-negative coefficients)."""
+        return (-self.near1 * self.theta ** 3 / (self.theta * r + self.sigma0) ** 2
+                - self.near2 / (r + self.sigma0) ** 2)
+
+
+def linear_gain(out: ControllerOutput, state: ControllerState, gains, b_low: Array) -> ImplicitGain:
+    """The implicit part of a law whose velocity feedback is -K2 x2 (the comparison baselines): s = 0."""
+    zero = jnp.zeros_like(out.theta)
+    return ImplicitGain(tuple(gains.K2[i] + zero for i in range(len(out.x2))), zero, zero, zero + 1, zero, zero + 1)

@@ -10,7 +10,7 @@ from ..differentiator import td_rates
 from ..envelope import normalised_error
 from ..gains import Gains
 from ..norms import PerJoint, safe_norm
-from ._base import ControllerOutput, ControllerState
+from ._base import ControllerOutput, ControllerState, ImplicitGain
 
 
 def barrier_factor(x1: Array) -> Array:
@@ -61,3 +61,11 @@ def paper_law(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJoint, alpha
     rates = ControllerState(tuple(r[0] for r in td), tuple(r[1] for r in td),
                             tuple(adaptive_rates(state.mu_hat[k], drive[k]) for k in range(2)))
     return ControllerOutput(u, v, x2, tuple(alpha[i] for i in range(n)), p_e, theta, drive), rates
+
+
+def paper_implicit_gain(out: ControllerOutput, state: ControllerState, gains: Gains, b_low: Array) -> ImplicitGain:
+    """The whole of eq. (28) is velocity feedback: u0 = 0, linear K2, s(r) = 1/(4 b) + mu1 theta^2 /
+    (theta r + sigma0) + mu2 / (r + sigma0) at the law's theta and mu_hat (``ImplicitGain``)."""
+    n = len(out.x2)
+    return ImplicitGain(tuple(gains.K2[i] + 0 * out.theta for i in range(n)), 1 / (4 * b_low) + 0 * out.theta,
+                        state.mu_hat[0], out.theta, state.mu_hat[1], gains.sigma0)

@@ -14,13 +14,14 @@ from __future__ import annotations
 
 from typing import Union
 
+from .implicit_kick import ImplicitKick
 from .kvaerno5 import Kvaerno5
 from .rk4 import RK4, rk4_step, rk4_step_inputs
 from .sampled import Sampled
 
-INTEGRATORS = {cls.name: cls for cls in (RK4, Sampled, Kvaerno5)}
+INTEGRATORS = {cls.name: cls for cls in (RK4, ImplicitKick, Sampled, Kvaerno5)}
 """Every integrator by name (the names of config files and flags)."""
 
-Integrator = Union[RK4, Sampled, Kvaerno5]
+Integrator = Union[RK4, ImplicitKick, Sampled, Kvaerno5]
 
-__all__ = ["INTEGRATORS", "Integrator", "Kvaerno5", "RK4", "Sampled", "rk4_step", "rk4_step_inputs"]
+__all__ = ["INTEGRATORS", "ImplicitKick", "Integrator", "Kvaerno5", "RK4", "Sampled", "rk4_step", "rk4_step_inputs"]

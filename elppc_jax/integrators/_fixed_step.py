@@ -40,14 +40,16 @@ class StepInputs(NamedTuple):
     end: Exogenous
 
 
-def step_inputs(steps: Array, dt: float, gains: Gains, scenario: Scenario, grid: OnsetGrid, dtype) -> StepInputs:
-    """StepInputs for the steps ``steps`` (k -> k + 1), vectorised over them."""
+def step_inputs(steps: Array, dt: float, gains: Gains, scenario: Scenario, grid: OnsetGrid, dtype,
+                fractions: tuple[float, ...] = (0.0, 0.5, 1.0)) -> tuple[Exogenous, ...]:
+    """The exogenous signals of the steps ``steps`` (k -> k + 1) at the given fractions of each step (0: its
+    start, 1: its end), in its fault regime, vectorised over the steps."""
     t0 = node_time(steps, dt, grid, dtype)
     t1 = node_time(steps + 1, dt, grid, dtype)
     faulted = is_faulted(steps, grid)
     at = jax.vmap(exogenous, in_axes=(0, None, None, 0))
-    return StepInputs(at(t0, gains, scenario, faulted), at(t0 + (t1 - t0) / 2, gains, scenario, faulted),
-                      at(t1, gains, scenario, faulted))
+    times = [t0 if f == 0 else t1 if f == 1 else t0 + (t1 - t0) * f for f in fractions]
+    return tuple(at(t, gains, scenario, faulted) for t in times)
 
 
 def accept(m: MetricsCarry, x: LoopState, x_new: LoopState, end: Exogenous,
@@ -72,8 +74,10 @@ class FixedStep:
 
     compiler_options: ClassVar[Optional[dict]] = None
     shardable: ClassVar[bool] = True
-    node_quadrature: ClassVar[bool] = True
+    node_quadrature: ClassVar[bool] = True  # the scan's step gets each node's Simpson weight (the fuel gap of RK4)
+    fuel_gap: ClassVar[bool] = True         # the carry's fuel_nodes holds a second fuel integral (else gap = 0)
     grouped: ClassVar[bool] = False         # the scan's step is a controller update of steps_per_update steps
+    input_fractions: ClassVar[tuple[float, ...]] = (0.0, 0.5, 1.0)    # where in a step its inputs are needed
 
     @property
     def dt(self) -> float:
@@ -93,6 +97,9 @@ class FixedStep:
         """ValueError naming the setting unless the horizon and the sample interval are whole numbers of steps."""
         if not (self.dt > 0 and math.isfinite(self.dt)):
             raise ValueError(f"dt = {self.dt!r}: allowed range is dt > 0 seconds (finite)")
+        for name in ("horizon", "sample_interval"):
+            if not (getattr(config, name) > 0 and math.isfinite(getattr(config, name))):
+                raise ValueError(f"{name} = {getattr(config, name)!r}: allowed range is > 0 seconds (finite)")
         steps = config.horizon / self.dt
         if abs(steps - round(steps)) > 1e-6 * max(steps, 1) or round(steps) < 1:
             raise ValueError(f"horizon = {config.horizon:g}: must be a whole number (>= 1) of steps of dt = "
@@ -171,10 +178,12 @@ def integrate_fixed_step(method: FixedStep, plant: "Plant", law: "ControllerLaw"
     def outer(carry, b):
         x, m = carry
         steps = b * block + jnp.arange(block)
-        inputs = step_inputs(steps, dt, gains, scenario, grid, dtype)
+        inputs = step_inputs(steps, dt, gains, scenario, grid, dtype, method.input_fractions)
+        if method.input_fractions == (0.0, 0.5, 1.0):
+            inputs = StepInputs(*inputs)
         sample = None
         if record:
-            start = jax.tree.map(lambda leaf: leaf[0], inputs.start)
+            start = jax.tree.map(lambda leaf: leaf[0], inputs[0])
             x_vector = join(x)
             sample = snapshot(start.t, x_vector, signals_at(x_vector, start), m.alive)
         units = _per_update(inputs, unit, method.grouped)
@@ -192,7 +201,7 @@ def integrate_fixed_step(method: FixedStep, plant: "Plant", law: "ControllerLaw"
         m = observe_control(m, ex_end.t, s_end.u, s_end.x2, scenario.faults.onset,
                             simpson_weights(jnp.asarray(n_steps, jnp.int32), dt, grid, n_steps, x0.costs.dtype))
     metrics = finalize(m, x.costs, jnp.max(jnp.abs(s_end.p_e)), scenario.faults.onset, ex_end.t, n_steps,
-                       node_quadrature=method.node_quadrature)
+                       fuel_gap=method.fuel_gap)
     trajectory = None
     if record:
         last = snapshot(ex_end.t, x, s_end, m.alive)

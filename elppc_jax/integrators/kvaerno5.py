@@ -98,7 +98,7 @@ class Kvaerno5:
 
         m, alive = lax.scan(observe, m0, jnp.arange(1, n_samples))
         metrics = finalize(m, jax.tree.map(lambda leaf: leaf[-1], sol.ys).costs, jnp.max(jnp.abs(sig.p_e[-1])),
-                           onset, ts[-1], self.n_steps(config.horizon), node_quadrature=False)
+                           onset, ts[-1], self.n_steps(config.horizon), fuel_gap=False)
         metrics = metrics._replace(x2_sign_change_fraction=jnp.zeros_like(metrics.x2_sign_change_fraction))
         trajectory = None
         if record:

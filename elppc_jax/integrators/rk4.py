@@ -69,6 +69,8 @@ class RK4(FixedStep):
     name: ClassVar[str] = "rk4"
     time_model: ClassVar[str] = "continuous"
     trust_metrics: ClassVar[tuple[str, ...]] = ("x2_sign_change_fraction", "fuel_quadrature_gap")
+    gap_threshold: ClassVar[float] = 1e-4    # fuel quadrature gap above which RK4 is suspect (<= 4e-5 at the
+                                             # paper's gains on 200 scenarios, docs/numerics.md)
 
     def make_step(self, plant, law, execution, gains, scenario, field):
         return partial(_continuous_step, stage(field, execution.checkpoint), gains, scenario)

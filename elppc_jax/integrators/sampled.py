@@ -68,6 +68,7 @@ class Sampled(FixedStep):
     name: ClassVar[str] = "sampled"
     time_model: ClassVar[str] = "sampled"
     node_quadrature: ClassVar[bool] = False       # u is held between samples: the quadrature gap is undefined
+    fuel_gap: ClassVar[bool] = False
     grouped: ClassVar[bool] = True
     trust_metrics: ClassVar[tuple[str, ...]] = ()
 
