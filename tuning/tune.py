@@ -68,12 +68,14 @@ class TuneConfig:
     gradient_mode: str = "auto"
     explode_factor: float = 1e3
     trust_tolerance: float = 1e-4
-    gap_tolerance: float = 0.05     # the implicit-kick's gap; RK4's is 1e-3 (GAP_TOLERANCES)
+    gap_tolerance: Optional[float] = None     # None: the integrator's (GAP_TOLERANCES)
     ascent_tolerance: float = 0.01
     chaos_factor: float = 100.0
     line_search: tuple = (2.0, 1.0, 0.5, 0.25, 0.125, 0.0625)
 
     def __post_init__(self):
+        if self.gap_tolerance is None:
+            object.__setattr__(self, "gap_tolerance", GAP_TOLERANCES.get(self.sim.integrator.name, 1e-3))
         if self.gradient_mode not in GRADIENT_MODES:
             raise ValueError(f"tune.gradient_mode = {self.gradient_mode!r}: allowed: {', '.join(GRADIENT_MODES)}")
         require(self, "tune", ("iterations", "max_rejections", "patience"), is_count, "an integer >= 0")
