@@ -167,7 +167,7 @@ def work_precision() -> list[str]:
              "| gains | integrator | step / tolerance | max abs p error (rad) | fuel error (rel) | s per scenario |",
              "|---|---|---|---|---|---|"]
     methods = [("rk4", f"dt {dt:g}", ej.RK4(dt)) for dt in (1e-3, 5e-4, 2.5e-4)] + \
-              [("implicit-kick", f"dt {dt:g}", ej.ImplicitKick(dt)) for dt in (4e-3, 2e-3, 1e-3, 5e-4)] + \
+              [("implicit-kick", f"dt {dt:g}", ej.ImplicitKick(dt)) for dt in (5e-3, 2e-3, 1e-3, 5e-4)] + \
               [("kvaerno5", f"rtol {rtol:g}", ej.Kvaerno5(rtol=rtol, atol=rtol * 1e-2)) for rtol in (1e-5, 1e-7)]
     for label, K in (("paper", None), ("K1 = gamma = 1", 1.0)):
         gains = ej.paper_gains() if K is None else gains_at(K)

@@ -89,7 +89,7 @@ def test_dt_1e3_is_wrong_on_tracking_and_flagged(references):
     res = ej.simulate(ej.paper_gains(), ej.paper_case("paper-c"), ej.SimConfig(ej.RK4(1e-3)))
     err = np.max(np.abs(np.asarray(res.trajectory.p) - references["paper-c"][:, 0:2]))
     assert err > 1e-2 and not bool(res.metrics.violated)
-    assert float(res.metrics.fuel_quadrature_gap[0]) > ej.RK4.gap_threshold
+    assert float(res.metrics.fuel_quadrature_gap) > ej.RK4.gap_threshold
 
 
 @pytest.mark.parametrize("case", ["paper-b", "paper-c"])
