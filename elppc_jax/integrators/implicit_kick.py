@@ -12,14 +12,14 @@ splitting Phi_h = kick(h/2) . bristle(h/2) . drift(h) . bristle(h/2) . kick(h/2)
   The torque it applies is u(x2+): the discrete law of implicit sliding-mode control, which does not chatter.
 - bristle(tau): the LuGre state w (49) integrated exactly for p' frozen (w' is linear in w then), and its
   damping torque -chi1 w' applied as its exact impulse -chi1 (w+ - w) on p'.
-- drift(h): p moves exactly (p' frozen), the TD (30), the adaptive laws (29) and the ISE/IAE integrals by RK4
-  with p' and w frozen. The fuel integral of a step is h ||(u_a + u_b) / 2||^2 over its two kick torques.
+- drift(h): p moves exactly (p' frozen), the TD (30), the adaptive laws (29) and the ISE/IAE integrals by the
+  explicit midpoint rule with p' and w frozen. The fuel integral of a step is h ||(u_a + u_b) / 2||^2 over its two kick torques.
 
 Phi_h is first order (backward Euler kicks); its leading error term is cancelled by the extrapolation, which is
 second order and keeps backward Euler's damping of the stiff modes (the stability function of extrapolated
 backward Euler vanishes at infinity), so the step stays free of numerical chatter. docs/numerics.md gives the
-measured order, error and cost against RK4 and Kvaerno5. Trust metrics: as RK4's (x2 sign-change fraction and the
-fuel quadrature gap against Simpson's rule on the torques at the step nodes).
+measured order, error and cost against RK4 and Kvaerno5. Trust metrics: the x2 sign-change fraction (on the x2
+each first kick solves for) and the fuel gap, here the extrapolation's correction to the fuel integral.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from ..metrics import observe_control
 from ..norms import safe_norm
 from ..plant import dynamics, solve
 from ._fixed_step import FixedStep, accept, stage
-from .rk4 import _axpy
+from .rk4 import axpy
 
 NEWTON_ITERATIONS = 8
 """Newton iterations of the kick's scalar equation before the final differentiated one (docs/numerics.md)."""
@@ -167,8 +167,8 @@ def split_step(plant, law, checkpoint: bool, h: Array, x: LoopState, inputs: tup
     rates = stage(partial(_drift_rates, plant, law), checkpoint)
     y0 = DriftState(x.ctrl, x.costs[0], x.costs[1])
     k1, _ = rates(y0, (ex0, state.p), state, gains, scenario)          # explicit midpoint rule
-    k2, _ = rates(_axpy(y0, h / 2, k1), (ex_mid, p_at(0.5)), state, gains, scenario)
-    y1 = _axpy(y0, h, k2)
+    k2, _ = rates(axpy(y0, h / 2, k1), (ex_mid, p_at(0.5)), state, gains, scenario)
+    y1 = axpy(y0, h, k2)
     state = bristle(plant, h / 2, state._replace(p=p_at(1.0)), scenario)
     x_mid = LoopState(state, y1.ctrl, x.costs)
     pdot_b, end = kick(plant, law, h / 2, x_mid, ex1, gains, scenario)

@@ -17,7 +17,8 @@ from ._fixed_step import FixedStep, StepInputs, accept, stage
 VectorField = Callable[..., tuple[Any, Any]]
 
 
-def _axpy(x: Any, h: Array, k: Any) -> Any:
+def axpy(x: Any, h: Array, k: Any) -> Any:
+    """x + h k, leaf by leaf (pytrees of the same structure)."""
     return jax.tree.map(lambda a, b: a + h * b, x, k)
 
 
@@ -30,9 +31,9 @@ def rk4_step_inputs(f: VectorField, x: Any, h: Array, w_start: Any, w_mid: Any, 
     Precomputing w for many steps at once lets its transcendentals run vectorised, outside the vector field.
     """
     k1, aux = f(x, w_start, *args)
-    k2, _ = f(_axpy(x, h / 2, k1), w_mid, *args)
-    k3, _ = f(_axpy(x, h / 2, k2), w_mid, *args)
-    k4, _ = f(_axpy(x, h, k3), w_end, *args)
+    k2, _ = f(axpy(x, h / 2, k1), w_mid, *args)
+    k3, _ = f(axpy(x, h / 2, k2), w_mid, *args)
+    k4, _ = f(axpy(x, h, k3), w_end, *args)
     x_new = jax.tree.map(lambda x0, a, b, c, d: x0 + h / 6 * (a + 2 * b + 2 * c + d), x, k1, k2, k3, k4)
     return x_new, aux
 
