@@ -28,7 +28,8 @@ class Gains(NamedTuple):
     mu_hat0: Array
 
 
-TUNABLE_FIELDS = ("K1", "K2", "gamma", "sigma0")
+TUNABLE_FIELDS = ("K1", "K2", "gamma", "sigma0", "c0", "c1", "c2", "mu_hat0")
+"""Fields a tuner may change (alpha0 and alpha_inf are the requirement's, not design choices)."""
 
 
 def paper_gains(n_joints: int = 2) -> Gains:

@@ -56,6 +56,29 @@ def test_forward_reverse_and_finite_differences_agree(gradient_setup):
     np.testing.assert_allclose(np.asarray(g_fwd), fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
 
 
+def test_differentiator_and_initial_estimates_gradients_match_finite_differences(gradient_setup):
+    """The fields beyond the default free set (c0, c1, c2 of eq. 30, mu_hat0) carry exact gradients too."""
+    _, base, scen, scale, _ = gradient_setup
+    extra = tuple(f for f in ej.TUNABLE_FIELDS if f not in ParameterSpec().free)
+    assert set(extra) == {"c0", "c1", "c2", "mu_hat0"}
+    config = TuneConfig(sim=SHORT, spec=ParameterSpec(free=extra), objective=ObjectiveConfig(fuel_cap=math.inf))
+    theta = jnp.asarray(config.spec.flatten(base))
+    assert theta.size == 5
+    g, _ = make_value_and_grad(config, base, scen, scale, "forward")(theta)
+    scen64 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), scen)
+
+    @jax.jit
+    def loss(th):
+        tr, m = ej.simulate_batch(config.spec.unflatten(th, jax.tree.map(jnp.asarray, base)), scen64,
+                                  config=SHORT, record=True)
+        return evaluate(tr, m, scale, config.objective).loss
+
+    eps = 1e-5
+    fd = np.array([(loss(theta.at[i].add(eps)) - loss(theta.at[i].add(-eps))) / (2 * eps) for i in range(theta.size)])
+    assert np.all(np.abs(fd) > 0)      # each field moves the loss
+    np.testing.assert_allclose(np.asarray(g), fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
+
+
 def test_new_scenarios_do_not_recompile(gradient_setup):
     """The tuner's programs take the scenarios and base gains as arguments (only the settings are static): a new
     scenario set of the same shape, and new base gains, reuse the compiled programs."""

@@ -52,7 +52,7 @@ class ObjectiveConfig:
     softmin_sharpness: float = 200.0
     fuel_cap: float = 1.0
     fuel_penalty: float = 1000.0
-    fuel_slack: float = 0.005
+    fuel_slack: float = 0.02
 
     def __post_init__(self):
         if self.aggregate not in AGGREGATES:

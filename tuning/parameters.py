@@ -14,15 +14,21 @@ from elppc_jax import TUNABLE_FIELDS, Gains
 
 # gamma >= 0.3, the default requirement's own rate: the controller's envelope then lies inside the requirement's,
 # so its barrier (eq. 15) guards the requirement on every scenario, not only the sampled ones (docs/tuning.md).
+# The differentiator's bounds keep its poles (roots of s^2 + c0 c2 s + c0^2 c1, eq. 30) within |lambda| dt < 1.2
+# at the tuner's dt 2e-3, inside the explicit midpoint rule's stability interval [-2, 0].
 DEFAULT_BOUNDS: Mapping[str, tuple[float, float]] = {
-    "K1": (0.01, 5.0), "K2": (1.0, 1000.0), "gamma": (0.3, 3.0), "sigma0": (1e-4, 0.1)}
+    "K1": (0.01, 5.0), "K2": (1.0, 1000.0), "gamma": (0.3, 3.0), "sigma0": (1e-4, 0.1),
+    "c0": (10.0, 150.0), "c1": (0.25, 4.0), "c2": (0.5, 4.0), "mu_hat0": (0.01, 10.0)}
+DEFAULT_FREE = ("K1", "K2", "gamma", "sigma0")
+"""The gains tuned unless ``free`` says otherwise: the paper's design gains (7 numbers on two joints)."""
 
 
 @dataclass(frozen=True)
 class ParameterSpec:
-    """Free fields (a subset of K1, K2, gamma, sigma0; the rest stay at the base gains) and their bounds."""
+    """Free fields (a subset of ``TUNABLE_FIELDS``, by default ``DEFAULT_FREE``; the rest stay at the base gains)
+    and their bounds."""
 
-    free: tuple[str, ...] = TUNABLE_FIELDS
+    free: tuple[str, ...] = DEFAULT_FREE
     bounds: Mapping[str, tuple[float, float]] = field(default_factory=lambda: dict(DEFAULT_BOUNDS))
 
     def __post_init__(self):

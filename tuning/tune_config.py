@@ -95,7 +95,7 @@ _OBJECTIVE_NOTES = {   # ObjectiveConfig
     "fuel_slack": declare(NUMBER, NON_NEGATIVE, help="how far inside the budget the penalty starts"),
 }
 
-_GAIN_UNITS = {"gamma": "1/s"}
+_GAIN_UNITS = {"gamma": "1/s", "c0": "1/s"}
 _BOUNDS = Table(tuple(
     Field(name, RANGE, bounds, _GAIN_UNITS.get(name, ""), Check(lambda x: 0 < x < math.inf, "0 < low < high < inf"),
           f"box of the tuned {name}")
