@@ -98,7 +98,9 @@ def simulate(gains: Gains, scenarios: Scenario, config: SimConfig = SimConfig(),
         raise ValueError("dtype: float64 needs jax_enable_x64; call jax.config.update('jax_enable_x64', True) "
                          "at program start, or use dtype='float32'")
     n_batch = batch_size(scenarios)
-    placed = place(cast_tree(scenarios, dtype), n_batch)
+    placed = cast_tree(scenarios, dtype)
+    if config.integrator.shardable or not execution.monitor:   # a monitored solve stays on one device: its host
+        placed = place(placed, n_batch)                         # callback would gather the batch at every step
     trajectory, metrics = gather(program(config)(cast_tree(gains, dtype), placed, config=config, plant=plant,
                                                  execution=execution, record=record, gains_axis=gains_axis))
     trim = (lambda x: x[:, :n_batch]) if gains_axis else (lambda x: x[:n_batch])

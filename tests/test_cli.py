@@ -107,9 +107,10 @@ def test_simulate_config_with_gains_file_and_fault_zoom(tmp_path, capsys):
 
 
 def test_violation_is_warned_with_a_smaller_dt(tmp_path, capsys):
+    """Without the step-halving check (tests/test_step_check.py) the warning gives the generic smaller step."""
     out = tmp_path / "near"
     assert main(["simulate", "--config", str(ROOT / "configs" / "example-near-envelope.toml"), "--dt", "5e-4",
-                 "--out", str(out), *SHORT]) == 0
+                 "--out", str(out), "--no-step-check", *SHORT]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert "example-near-envelope" in err[0] and "violation_time" in err[0] and "--dt 0.0002" in err[0]

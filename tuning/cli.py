@@ -15,6 +15,8 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from .host import CACHE_DIR_ENV, enable_compilation_cache, set_host_xla_flags
+from .progress import KVAERNO5_TIME_LIMIT_S, TimeLimitReached
+from .step_check import TOLERANCES as STEP_TOLERANCES
 
 class _Parser(argparse.ArgumentParser):
     """argparse with usage errors as one line ``error: ...`` on stderr and exit status 2 (like bad input), and
@@ -61,6 +63,19 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--time-model", choices=("continuous", "sampled"), dest="time_model",
                      help="the paper's continuous loop (default) or a sampled-data controller with ZOH")
     sim.add_argument("--out", type=Path, metavar="DIR", help="output folder (default runs/simulate-<name>)")
+    sim.add_argument("--no-step-check", action="store_false", dest="step_check",
+                     help="do not check a flagged run at half the step. By default a fixed-step run that its trust "
+                          "metrics flag (x2 chatter, fuel quadrature gap) or that leaves the envelope is simulated "
+                          "again at dt / 2, and the warning reports the measured change of fuel, ISE and p with a "
+                          f"verdict (converged: fuel and ISE within {100 * STEP_TOLERANCES['fuel']:g} %%, p within "
+                          f"{STEP_TOLERANCES['p']:g} rad; inconclusive; not converged) and what to try; "
+                          "metrics.json records it as step_halving")
+    sim.add_argument("--time-limit", type=float, metavar="SECONDS", dest="time_limit",
+                     default=KVAERNO5_TIME_LIMIT_S,
+                     help="stop a kvaerno5 solve after this many seconds of solving (compilation not counted; "
+                          f"default {KVAERNO5_TIME_LIMIT_S:g}, inf: none) with a one-line error (exit 2) saying how "
+                          "far it got and the estimated total; metrics.json keeps the metrics up to the time "
+                          "reached. A progress line with the ETA is printed every 10 s")
     _memory_flag(sim)
 
     rep = commands.add_parser("reproduce", help="the paper's three cases, figures and report.md",
@@ -123,7 +138,8 @@ def _simulate(args: argparse.Namespace):
 
     overrides = {key: getattr(args, key) for key in ("dt", "horizon", "sample_interval", "dtype", "integrator",
                                                       "time_model")}
-    return simulate_command(args.case, args.config, args.gains, overrides, args.out, _progress, args.max_memory)
+    return simulate_command(args.case, args.config, args.gains, overrides, args.out, _progress, args.max_memory,
+                            args.step_check, args.time_limit)
 
 
 def _reproduce(args: argparse.Namespace):
@@ -176,7 +192,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(cache_warning, file=sys.stderr)
     try:
         result = {"simulate": _simulate, "reproduce": _reproduce, "tune": _tune, "sweep": _sweep}[args.command](args)
-    except (ValueError, OSError) as err:   # bad input, or an output folder that cannot be written
+    except (ValueError, OSError, TimeLimitReached) as err:   # bad input, an unwritable output folder, a time limit
         print(f"error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2
     for line in result.warnings:

@@ -9,6 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Mapping, Optional, Sequence
 
+from .progress import KVAERNO5_TIME_LIMIT_S
 from .runs import RunResult
 
 Progress = Callable[[str], None]
@@ -16,14 +17,20 @@ Progress = Callable[[str], None]
 
 def simulate_command(case: Optional[str], config: Optional[Path], gains: Optional[Path],
                      overrides: Mapping[str, object], out: Optional[Path], progress: Progress,
-                     max_memory: Optional[float] = None) -> RunResult:
-    """``elppc simulate``: a built-in case or a config file, optionally with a gains file on top; the inputs and
-    the memory estimate are checked before the run folder is taken (``tuning.rundir``)."""
+                     max_memory: Optional[float] = None, step_check: bool = True,
+                     time_limit: float = KVAERNO5_TIME_LIMIT_S) -> RunResult:
+    """``elppc simulate``: a built-in case or a config file, optionally with a gains file on top; the inputs,
+    ``time_limit`` (wall seconds of a Kvaerno5 solve, > 0; inf: none) and the memory estimate are checked before
+    the run folder is taken (``tuning.rundir``). ``step_check``: check a flagged fixed-step run at dt / 2
+    (``tuning.runs.check_steps``)."""
     from .config import experiment_from_dict, load_config, load_gains, validate_experiment
     from .diagnostics import friction_warnings
     from .memory import check_simulation
     from .rundir import run_folder
     from .runs import run_simulate
+
+    if not time_limit > 0:
+        raise ValueError(f"--time-limit = {time_limit:g}: allowed range is > 0 seconds (inf: no limit)")
 
     if case:
         name, exp = case, experiment_from_dict({"case": case}, f"case {case}", overrides)
@@ -34,7 +41,7 @@ def simulate_command(case: Optional[str], config: Optional[Path], gains: Optiona
     check_simulation(exp.sim, 1, max_memory)
     out_dir = out or Path("runs") / f"simulate-{name}"
     with run_folder(out_dir, "--out", "elppc simulate"):
-        result = run_simulate(exp, name, out_dir, progress)
+        result = run_simulate(exp, name, out_dir, progress, step_check, max_memory, time_limit)
     return result._replace(warnings=friction_warnings(exp.scenario) + result.warnings)
 
 

@@ -1,6 +1,16 @@
-"""A one-line text progress bar with throughput and ETA for long, chunked work (sweeps)."""
+"""Progress of long work: a one-line text progress bar with throughput and ETA for chunked work (sweeps), and
+the time limit of adaptive solves (``elppc simulate --integrator kvaerno5 --time-limit``)."""
 
 from __future__ import annotations
+
+KVAERNO5_TIME_LIMIT_S = 1800.0
+"""Default ``--time-limit`` (wall seconds of a Kvaerno5 solve, compilation not counted): stiff gains can stall
+the adaptive solve (K1 = gamma = 2 on paper-c: t = 0.0095 s after 60 s of solving, docs/numerics.md)."""
+
+
+class TimeLimitReached(Exception):
+    """An adaptive solve stopped at its ``--time-limit``; the message says how far it got and what it wrote (the
+    command line prints it as one ``error:`` line, exit status 2)."""
 
 
 def duration(seconds: float) -> str:

@@ -6,6 +6,10 @@ where its trust metrics flag a scenario; the metrics are taken on the output gri
 Its programs are compiled with XLA's legacy CPU emitters (``compiler_options``): the fusion emitters abort the
 process while compiling diffrax's solve under the host's multi-output fusion (docs/numerics.md). It runs as one
 vmap, not under ``shard_map`` (lineax's linear solves do not trace there): ``shardable = False``.
+
+Under ``Execution(monitor=True)`` every step reports to the host's ``integrators.monitor.MONITOR`` (progress,
+ETA), which can stop the solve at its time limit; the metrics of a stopped solve are those of the run over
+[0, t reached] (the output samples it reached), its trajectory is NaN after that.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from ..closed_loop import closed_loop_rates, exogenous, initial_state
 from ..joints import join, split
 from ..metrics import Metrics, finalize, init_carry, observe_control, observe_state
 from ..trajectory import Trajectory, all_finite, snapshot
+from .monitor import stop_requested
 
 
 @dataclass(frozen=True)
@@ -84,21 +89,26 @@ class Kvaerno5:
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(lambda t, x, args: rates_and_signals(t, x)[0]), diffrax.Kvaerno5(), 0.0, T, self.dt0,
             x0, saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller, max_steps=self.max_steps,
-            throw=False)
-        ok = sol.result == diffrax.RESULTS.successful
+            throw=False, event=diffrax.Event(stop_requested) if execution.monitor else None)
+        # stopped by the monitor's time limit: the samples it reached count, as a run over [0, t reached]
+        stopped = sol.result == diffrax.RESULTS.event_occurred
+        ok = (sol.result == diffrax.RESULTS.successful) | stopped
+        reached = jnp.where(stopped, jnp.sum(jnp.isfinite(sol.ts)), n_samples)
+        last = jnp.maximum(reached - 1, 0)
         sig = jax.vmap(lambda t, x: rates_and_signals(t, x)[1])(ts, sol.ys)
         m0 = init_carry(ts[0], sig.p_e[0], sig.alpha[0], sig.u[0], sig.x2[0], onset)
 
         def observe(m, i):
             t = ts[i]
             x = jax.tree.map(lambda leaf: leaf[i], sol.ys)
-            m = observe_control(m, t, sig.u[i], sig.x2[i], onset)
-            m = observe_state(m, t, sig.p_e[i], sig.alpha[i], all_finite(x) & ok, onset)
-            return m, m.alive
+            new = observe_control(m, t, sig.u[i], sig.x2[i], onset)
+            new = observe_state(new, t, sig.p_e[i], sig.alpha[i], all_finite(x) & ok, onset)
+            m = jax.tree.map(lambda a, b: jnp.where(i < reached, a, b), new, m)
+            return m, m.alive & (i < reached)
 
         m, alive = lax.scan(observe, m0, jnp.arange(1, n_samples))
-        metrics = finalize(m, jax.tree.map(lambda leaf: leaf[-1], sol.ys).costs, jnp.max(jnp.abs(sig.p_e[-1])),
-                           onset, ts[-1], self.n_steps(config.horizon), fuel_gap=False)
+        metrics = finalize(m, jax.tree.map(lambda leaf: leaf[last], sol.ys).costs, jnp.max(jnp.abs(sig.p_e[last])),
+                           onset, ts[last], self.n_steps(config.horizon), fuel_gap=False)
         metrics = metrics._replace(x2_sign_change_fraction=jnp.zeros_like(metrics.x2_sign_change_fraction))
         trajectory = None
         if record:
