@@ -11,8 +11,8 @@ import pytest
 
 import elppc_jax as ej
 from tuning.sampling import (AdditiveFaultDistribution, ReferenceDistribution, ScenarioDistribution,
-                             distribution_from_table, distribution_to_table, overlapping_rows, sample_scenarios,
-                             scenario_fingerprints)
+                             distribution_from_table, distribution_to_table, n_draws, overlapping_rows,
+                             sample_scenarios, scenario_fingerprints, scenarios_from_unit, unit_draws)
 
 GAINS = ej.paper_gains()
 DEFAULT = ScenarioDistribution()
@@ -29,6 +29,22 @@ def assert_rows_equal(a: ej.Scenario, rows_a, b: ej.Scenario, rows_b) -> None:
 
 def test_same_seed_same_batch():
     assert_rows_equal(sample(range(10)), slice(None), sample(range(10)), slice(None))
+
+
+def test_the_unit_map_traced_equals_the_sampler():
+    """``scenarios_from_unit`` on jax draws (the worst-case search's space) gives the sampler's scenarios, and its
+    derivative with respect to the draws is the map's slope: (high - low) for a uniform field."""
+    import jax.numpy as jnp
+
+    u = unit_draws(7, range(4), 2)
+    assert u.shape == (4, n_draws(2))
+    traced = jax.jit(lambda v: scenarios_from_unit(DEFAULT, v, GAINS))(jnp.asarray(u))
+    for x, y in zip(jax.tree.leaves(traced), jax.tree.leaves(sample(range(4)))):   # XLA's sin: last bits
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-14, atol=1e-15)
+    onset_column = 2 * 2 + 1 + 5 * 2           # p0, pdot0, family, reference (the layout of n_draws)
+    slope = jax.grad(lambda v: jnp.sum(scenarios_from_unit(DEFAULT, v, GAINS).faults.onset))(jnp.asarray(u))
+    np.testing.assert_allclose(np.asarray(slope[:, onset_column]), DEFAULT.onset[1] - DEFAULT.onset[0])
+    assert np.all(np.isfinite(np.asarray(slope)))
 
 
 def test_scenario_k_independent_of_batch_and_order():

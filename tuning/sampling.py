@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from elppc_jax import PAPER_CASES, AdditiveFault, Gains, Reference, Scenario, paper_case
@@ -271,52 +272,61 @@ def distribution_to_table(dist: ScenarioDistribution) -> dict[str, Any]:
 # -------------------------------------------------------------------------------------------------- sampling
 
 
-class _Draws:
-    """Uniform [0, 1) numbers of a batch, (N, width), handed out column block by column block in call order."""
+class _Columns:
+    """The columns of unit draws ``u`` (N, width), numpy or jax, handed out block by block in call order."""
 
-    def __init__(self, seed: int, indices: Sequence[int], width: int):
-        self._u = np.stack([np.random.default_rng([seed, k]).random(width) for k in indices])
+    def __init__(self, u: Any):
+        self._u = u
         self._next = 0
 
-    def take(self, *shape: int) -> np.ndarray:
+    def take(self, *shape: int) -> Any:
         """The next block of draws, shaped (N, *shape)."""
         size = int(np.prod(shape, dtype=int))
         block = self._u[:, self._next:self._next + size]
         if block.shape[1] != size:
-            raise RuntimeError("sampling: the draws taken exceed _n_draws (the layout)")
+            raise RuntimeError("sampling: the draws taken exceed n_draws (the layout)")
         self._next += size
         return block.reshape(-1, *shape)
 
 
-def _n_draws(n: int) -> int:
-    """Draws per scenario for n joints: p0, pdot0, family, reference (5n), onset, B_after, 2 x additive (4n),
+def n_draws(n: int) -> int:
+    """Unit draws per scenario for n joints: p0, pdot0, family, reference (5n), onset, B_after, 2 x additive (4n),
     masses, lengths, LuGre (6n). Changing this layout changes every sampled scenario."""
     return 2 * n + 1 + 5 * n + 1 + n + 8 * n + 2 * n + 6 * n
 
 
-def _uniform(u: np.ndarray, bounds: Range) -> np.ndarray:
+def unit_draws(seed: int, indices: Sequence[int], n: int) -> np.ndarray:
+    """(len(indices), n_draws(n)) uniform [0, 1) numbers: row k from ``np.random.default_rng([seed, k])``."""
+    return np.stack([np.random.default_rng([seed, k]).random(n_draws(n)) for k in indices])
+
+
+def _array_module(u: Any) -> Any:
+    return jnp if isinstance(u, jax.Array) else np
+
+
+def _uniform(u: Any, bounds: Range) -> Any:
     """low + (high - low) u; exactly low when low == high (also for an infinite fixed value)."""
     low, high = bounds
     if low == high:
-        return np.full(u.shape, low)
+        return u * 0.0 + low
     return low + (high - low) * u
 
 
-def _relative(u: np.ndarray, nominal: np.ndarray, spread: float) -> np.ndarray:
+def _relative(u: Any, nominal: np.ndarray, spread: float) -> Any:
     """nominal (1 + U(-spread, spread)); exactly nominal when spread = 0."""
     return nominal * (1.0 + _uniform(u, (-spread, spread)))
 
 
-def _sample_reference(draws: _Draws, ref: ReferenceDistribution, n: int) -> Reference:
+def _sample_reference(draws: _Columns, ref: ReferenceDistribution, n: int, xp: Any) -> Reference:
     sinusoid = draws.take(1) < ref.sinusoid_probability
     setpoint = _uniform(draws.take(n), ref.setpoint)
     wave = Reference(*(_uniform(draws.take(n), bounds) for bounds in
                        (ref.sinusoid_offset, ref.amplitude, ref.frequency, ref.phase)))
-    return Reference(np.where(sinusoid, wave.offset, setpoint),
-                     *(np.where(sinusoid, value, 0.0) for value in wave[1:]))
+    return Reference(xp.where(sinusoid, wave.offset, setpoint),
+                     *(xp.where(sinusoid, value, 0.0) for value in wave[1:]))
 
 
-def _sample_additive(draws: _Draws, dist: AdditiveFaultDistribution, n: int) -> AdditiveFault:
+def _sample_additive(draws: _Columns, dist: AdditiveFaultDistribution, n: int) -> AdditiveFault:
     return AdditiveFault(*(_uniform(draws.take(n), bounds) for bounds in
                            (dist.constant, dist.amplitude, dist.frequency, dist.phase)))
 
@@ -335,23 +345,26 @@ def _check_seed_and_indices(seed: int, indices: Sequence[int]) -> list[int]:
     return [int(k) for k in indices]
 
 
-def sample_scenarios(dist: ScenarioDistribution, seed: int, indices: Sequence[int], gains: Gains) -> Scenario:
-    """The scenarios ``indices`` of the stream ``seed`` of ``dist``, as a batch (leading axis len(indices)).
-
-    Scenario k depends only on (dist, seed, k, gains.alpha0): the same whatever the other indices. ``gains``
-    gives alpha0, the envelope that p0 is drawn in. Float64 numpy leaves; the batch passes ``validate_inputs``.
-    """
-    indices = _check_seed_and_indices(seed, indices)
+def scenarios_from_unit(dist: ScenarioDistribution, u: Any, gains: Gains) -> Scenario:
+    """The scenarios of the unit draws ``u`` (N, ``n_draws(n)``) in [0, 1]: the map the sampler applies to its
+    random draws, and the search space of a worst-case search (every point of the unit cube is a scenario of the
+    distribution's support). Numpy in, numpy out; a jax array in gives a traceable, differentiable batch (the
+    reference family, draw ``u < sinusoid_probability``, is a discrete choice with zero derivative; the fault
+    onset enters the simulation as a switch in time, also with zero derivative). Not validated (see
+    ``sample_scenarios``)."""
+    xp = _array_module(u)
     base = paper_case(dist.base_case)
-    n, count = len(base.p0), len(indices)
+    n, count = len(base.p0), int(u.shape[0])
     alpha0 = np.asarray(gains.alpha0, dtype=np.float64)
     if alpha0.shape != (n,):
         raise ValueError(f"gains.alpha0: expected one value per joint for {n} joints, got shape {alpha0.shape}")
-    draws = _Draws(seed, indices, _n_draws(n))
+    if u.shape[1:] != (n_draws(n),):
+        raise ValueError(f"unit draws: expected shape (N, {n_draws(n)}) for {n} joints, got {tuple(u.shape)}")
+    draws = _Columns(u)
     start = draws.take(n)
     pdot0 = _uniform(draws.take(n), dist.pdot0)
-    reference = _sample_reference(draws, dist.reference, n)
-    pd0 = reference.offset + reference.amplitude * np.sin(reference.phase)
+    reference = _sample_reference(draws, dist.reference, n, xp)
+    pd0 = reference.offset + reference.amplitude * xp.sin(reference.phase)
     p0 = pd0 + _uniform(start, (-dist.p0_fraction, dist.p0_fraction)) * alpha0
     fixed = _tiled(base, count)
     faults = fixed.faults._replace(
@@ -363,7 +376,19 @@ def sample_scenarios(dist: ScenarioDistribution, seed: int, indices: Sequence[in
                                  lengths=_relative(draws.take(n), fixed.plant.lengths, dist.length_spread))
     friction = type(fixed.friction)(*(_relative(draws.take(n), nominal, dist.friction_spread)
                                       for nominal in fixed.friction))
-    batch = Scenario(p0, pdot0, reference, faults, plant, friction)
+    return Scenario(p0, pdot0, reference, faults, plant, friction)
+
+
+def sample_scenarios(dist: ScenarioDistribution, seed: int, indices: Sequence[int], gains: Gains) -> Scenario:
+    """The scenarios ``indices`` of the stream ``seed`` of ``dist``, as a batch (leading axis len(indices)):
+    ``scenarios_from_unit`` of ``unit_draws``.
+
+    Scenario k depends only on (dist, seed, k, gains.alpha0): the same whatever the other indices. ``gains``
+    gives alpha0, the envelope that p0 is drawn in. Float64 numpy leaves; the batch passes ``validate_inputs``.
+    """
+    indices = _check_seed_and_indices(seed, indices)
+    n = len(paper_case(dist.base_case).p0)
+    batch = scenarios_from_unit(dist, unit_draws(seed, indices, n), gains)
     validate_scenarios(batch, n, gains)
     return batch
 
