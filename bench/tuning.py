@@ -1,19 +1,26 @@
 """Gradient tuning against a gradient-free optimiser (CMA-ES, package `cma`, bench-only) at equal budgets.
 
-    pip install cma; python bench/tuning.py [--iterations 30] [--horizon 10] [--n-random 3] [--n-heldout 50]
+    pip install cma; python bench/tuning.py [--problem paper|large] [--iterations 30] [--horizon 10]
+                                            [--n-random 3] [--n-heldout 50] [--cma-factor F] [--markdown]
 
-Both minimise the same loss (tuning.objective: relative ISE/fuel/TV cost + requirement barrier) over the same
-training set from the paper's gains, in the same log-parameters and bounds, under the same acceptance rule
-(feasible, RK4 no less trusted than at the start; CMA-ES sees a penalty of 1e3 otherwise). Two budgets:
+Both minimise the same loss (tuning.objective: relative ISE/fuel/TV cost + requirement barrier + fuel budget)
+over the same training set from the paper's gains, in the same log-parameters and bounds, simulated by the
+tuner's own integrator (implicit-kick at the tuner's dt), under the same acceptance rule (feasible, within the
+fuel budget, the integrator no less trusted than at the start; CMA-ES sees a penalty of 1e3 otherwise).
+Problems: ``paper`` tunes the 7 numbers of the default (K1, K2, gamma per joint, sigma0); ``large`` tunes every
+field of ``TUNABLE_FIELDS`` (12 numbers: also the differentiator's c0, c1, c2 and the adaptive estimates'
+initial values mu_hat0).
+Two budgets:
 - simulated scenario-steps: one loss evaluation simulates B scenarios x N steps; one gradient evaluation is
-  charged at its measured cost in forward simulations (value-and-gradient time / forward time, measured here),
-  each line-search candidate at one loss;
-- wall-clock seconds after compilation, with each optimiser batched as well as it can be: the gradient tuner
-  one value-and-gradient program per iteration, CMA-ES one program per generation (the whole population x the
-  training set in one vmapped simulation). CMA-ES gets the gradient run's loop time.
-The gradient tuner runs twice: with its default line search and without it (a step halved on each rejection).
-Prints the best training loss each reaches, the held-out ISE and fuel of each result, and the budget each needs
-to reach the other's loss. Both run with the batch split over 2 host devices (as the CLI does).
+  charged at its measured cost in forward simulations (value-and-gradient time / forward time, measured here in
+  the gradient mode the tuner uses), each line-search candidate at one loss;
+- wall-clock seconds after compilation, each optimiser batched as well as it can be: the gradient tuner one
+  value-and-gradient program per iteration and one program for its line-search candidates, CMA-ES one program
+  per generation (the whole population x the training set in one vmapped simulation).
+CMA-ES runs until it has spent ``--cma-factor`` times both of the gradient run's budgets (default 1 on the
+paper problem, 3 on the large one, where the question is whether the gradient tuner reaches CMA-ES's final loss
+with a third of its scenario-steps). Both results are then simulated on the held-out set and validated by
+Kvaerno5 on it (``tuning.tune_run.accurate_check``). The batch is split over the host devices as the CLI does.
 """
 
 from __future__ import annotations
@@ -35,14 +42,23 @@ def budget_to_reach(curve: list[tuple[float, float]], target: float) -> float:
     return float("inf")
 
 
+def best_within(curve: list[tuple[float, float]], limit: float) -> float:
+    """Lowest loss of ``curve`` at a budget <= limit."""
+    return min([loss for budget, loss in curve if budget <= limit], default=float("inf"))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
+    ap.add_argument("--problem", choices=("paper", "large"), default="paper")
     ap.add_argument("--iterations", type=int, default=30)
     ap.add_argument("--horizon", type=float, default=10.0)
     ap.add_argument("--n-random", type=int, default=3)
     ap.add_argument("--n-heldout", type=int, default=50)
-    ap.add_argument("--popsize", type=int, default=9)
+    ap.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default: cma's, 4 + 3 ln n)")
+    ap.add_argument("--cma-factor", type=float, default=None,
+                    help="CMA-ES's budgets as multiples of the gradient run's (default 1 paper, 3 large)")
     args = parse_and_configure(ap)
+    factor = args.cma_factor if args.cma_factor is not None else (1.0 if args.problem == "paper" else 3.0)
 
     import cma
     import jax
@@ -53,25 +69,31 @@ def main() -> None:
     import elppc_jax as ej
     from elppc_jax.simulate import cast_tree
     from tuning.objective import evaluate
-    from tuning.tune import TuneConfig, cost_scale, make_value_and_grad, tune
-    from tuning.tune_run import TuneRunConfig, scenario_sets, set_summary
+    from tuning.parameters import DEFAULT_FREE, ParameterSpec
+    from tuning.tune import TuneConfig, cost_scale, make_value_and_grad, resolve_mode, tune
+    from tuning.tune_run import TuneRunConfig, accurate_check, scenario_sets, set_summary
 
-    sim = ej.SimConfig(horizon=args.horizon)
-    config = TuneConfig(sim=sim, iterations=args.iterations)
-    run = TuneRunConfig(tune=config, n_train_random=args.n_random, n_heldout=args.n_heldout, n_accurate=0)
+    free = DEFAULT_FREE if args.problem == "paper" else ej.TUNABLE_FIELDS
+    default = TuneConfig()
+    config = TuneConfig(sim=replace(default.sim, horizon=args.horizon), spec=ParameterSpec(free=free),
+                        iterations=args.iterations)
+    sim = config.sim
+    run = TuneRunConfig(tune=config, n_train_random=args.n_random, n_heldout=args.n_heldout, n_accurate=16,
+                        n_accurate_sample=8)
     base = ej.paper_gains()
     train, heldout = scenario_sets(run, base)
     batch = int(np.shape(train.p0)[0])
     steps_per_eval = batch * sim.n_steps
     scale = cost_scale(base, train, sim)
     theta0 = config.spec.flatten(base)
+    n_params = theta0.size
     scen64, base64 = cast_tree(train, jnp.float64), cast_tree(base, jnp.float64)
 
     def loss_and_trust(theta):
-        tr, m = ej.simulate_batch(config.spec.unflatten(theta, base64), scen64, config=sim,
-                                  record=True)
+        tr, m = ej.simulate_batch(config.spec.unflatten(theta, base64), scen64, config=sim, record=True)
         ev = evaluate(tr, m, scale, config.objective)
-        return ev.loss, ev.trust
+        feasible = ev.feasible
+        return jnp.where(feasible, ev.loss, jnp.inf), ev.trust
 
     loss_fn = jax.jit(loss_and_trust)
     population_fn = jax.jit(jax.vmap(loss_and_trust))     # a CMA-ES generation in one program
@@ -82,44 +104,43 @@ def main() -> None:
         jax.block_until_ready(fn(x))
         return time.perf_counter() - t0
 
-    vg = make_value_and_grad(config, base, train, scale, "reverse")
+    mode = resolve_mode(config, n_params, batch)
+    vg = make_value_and_grad(config, base, train, scale, mode)
     trust0 = np.asarray(loss_fn(jnp.asarray(theta0))[1])
     t_fwd, t_grad = timed(loss_fn, jnp.asarray(theta0)), timed(vg, jnp.asarray(theta0))
     grad_cost = t_grad / t_fwd
-    print(f"# {batch} training scenarios x {args.horizon:g} s, {len(jax.devices())} devices; one loss = "
-          f"{steps_per_eval:.3g} scenario-steps ({t_fwd:.3f} s); one gradient = {grad_cost:.1f} losses "
-          f"({t_grad:.3f} s, measured)", flush=True)
-
+    header = (f"{args.problem} problem: {n_params} tuned numbers ({', '.join(free)}); {batch} training scenarios x "
+              f"{args.horizon:g} s, {sim.integrator.name} at dt = {sim.dt:g} s, {len(jax.devices())} devices; one "
+              f"loss = {steps_per_eval:.3g} scenario-steps ({t_fwd:.3f} s); one {mode}-mode gradient = "
+              f"{grad_cost:.1f} losses ({t_grad:.3f} s, measured)")
+    print("# " + header, flush=True)
     start_loss = float(loss_fn(jnp.asarray(theta0))[0])
 
-    def gradient_run(cfg):
-        """tune() with ``cfg``; its curves of (scenario-steps, loss) and (loop seconds, loss)."""
-        res = tune(cfg, train, base)
-        spent, seconds = grad_cost * steps_per_eval, 0.0        # the initial evaluation
-        curve, clock_curve = [(spent, start_loss)], [(0.0, start_loss)]
-        for row in res.history:
-            spent += steps_per_eval * (grad_cost * row["gradients"] + row["losses"])   # line-search losses: 1 each
-            seconds += row["seconds"]
-            curve.append((spent, row["loss"]))
-            clock_curve.append((seconds, row["loss"]))
-        return res, curve, clock_curve
-
-    # without the line search first: its compile is not charged to the default run either way (per-row seconds)
-    halving, halving_curve, halving_clock = gradient_run(replace(config, line_search=()))
-    result, grad_curve, grad_clock = gradient_run(config)
+    tune(replace(config, iterations=1), train, base)      # compiles the line search's programs, not charged
+    result = tune(config, train, base)
+    spent, seconds = grad_cost * steps_per_eval, t_grad      # the initial value and gradient
+    grad_curve, grad_clock = [(spent, start_loss)], [(seconds, start_loss)]
+    for row in result.history:
+        spent += steps_per_eval * (grad_cost * row["gradients"] + row["losses"])   # line-search losses: 1 each
+        seconds += row["seconds"]
+        grad_curve.append((spent, row["loss"]))
+        grad_clock.append((seconds, row["loss"]))
     budget, wall_budget = grad_curve[-1][0], grad_clock[-1][0]
-    evaluations = sum(row["gradients"] for row in result.history)
     grad_best = min(loss for _, loss in grad_curve)
-    halving_best = min(loss for _, loss in halving_curve)
+    print(f"gradient tuner: {result.status} after {len(result.history)} iterations, loss {grad_best:.4f}, "
+          f"{budget:.3g} scenario-steps, {wall_budget:.0f} s", flush=True)
 
     sizes = config.spec.sizes(base)
     lo = np.log([config.spec.bounds[n][0] for n, s in zip(config.spec.free, sizes) for _ in range(s)])
     hi = np.log([config.spec.bounds[n][1] for n, s in zip(config.spec.free, sizes) for _ in range(s)])
-    es = cma.CMAEvolutionStrategy(theta0, 0.3, {"bounds": [lo.tolist(), hi.tolist()], "seed": 1, "verbose": -9,
-                                                "popsize": args.popsize})
-    jax.block_until_ready(population_fn(jnp.asarray(np.tile(theta0, (args.popsize, 1)))))   # compile
+    options = {"bounds": [lo.tolist(), hi.tolist()], "seed": 1, "verbose": -9}
+    if args.popsize:
+        options["popsize"] = args.popsize
+    es = cma.CMAEvolutionStrategy(theta0, 0.3, options)
+    popsize = es.popsize
+    jax.block_until_ready(population_fn(jnp.asarray(np.tile(theta0, (popsize, 1)))))   # compile
     cma_curve, cma_clock, spent_cma, clock, best_theta, best = [], [], 0.0, 0.0, theta0, float("inf")
-    while spent_cma < budget or clock < wall_budget:
+    while spent_cma < factor * budget or clock < factor * wall_budget:
         candidates = es.ask()
         t0 = time.perf_counter()
         losses, trusts = jax.device_get(population_fn(jnp.asarray(np.array(candidates))))
@@ -127,7 +148,6 @@ def main() -> None:
         values = []
         for x, loss, trust in zip(candidates, losses, trusts):
             spent_cma += steps_per_eval
-            # the tuner's acceptance rule: infeasible, or RK4 chattering more than at the start -> penalty
             ok = np.isfinite(float(loss)) and np.all(trust <= trust0 + config.trust_tolerances)
             value = float(loss) if ok else 1e3
             values.append(value)
@@ -136,38 +156,60 @@ def main() -> None:
             if value < best:
                 best, best_theta = value, np.asarray(x)
         es.tell(candidates, values)
-
-    def best_within(curve, limit):
-        return min([loss for b, loss in curve if b <= limit], default=float("inf"))
-
     cma_steps_best, cma_clock_best = best_within(cma_curve, budget), best_within(cma_clock, wall_budget)
-    rows = {}
-    for name, gains in (("paper", base), ("gradient", result.gains), ("halving", halving.gains),
-                        ("cma-es", jax.tree.map(np.asarray, config.spec.unflatten(jnp.asarray(best_theta), base64)))):
+    cma_final = best
+    print(f"CMA-ES (popsize {popsize}): {len(cma_curve)} losses, {spent_cma:.3g} scenario-steps, {clock:.0f} s, "
+          f"final loss {cma_final:.4f}", flush=True)
+
+    cma_gains = jax.tree.map(np.asarray, config.spec.unflatten(jnp.asarray(best_theta), base64))
+    rows, checks = {}, {}
+    for name, gains in (("paper", base), ("gradient", result.gains), ("cma-es", cma_gains)):
         rows[name] = set_summary(gains, heldout, run)
-    print(f"\nbudgets: {budget:.3g} scenario-steps ({evaluations} gradient evaluations + "
-          f"{sum(row['losses'] for row in result.history)} line-search losses) and {wall_budget:.0f} s "
-          f"(the gradient run's loop); CMA-ES ran {len(cma_curve)} losses, {clock:.0f} s")
-    print("\n| optimiser | best training loss (steps budget) | (wall-clock budget) | held-out ISE | held-out fuel | "
-          "held-out violations | scenario-steps to reach the other's best | seconds to reach it |")
-    print("|---|---|---|---|---|---|---|---|")
+        if name != "paper":
+            checks[name] = accurate_check(gains, heldout, rows[name], run)
+
+    def validated(name: str) -> str:
+        c = checks[name]
+        verdict = "validated" if c["validated"] else "NOT validated"
+        return (f"{verdict} (Kvaerno5 on {c['checked']} flagged + {c['sampled']} sampled: ISE "
+                f"{100 * c['change_ise']:+.2f} %, fuel {100 * c['change_fuel']:+.2f} %)")
+
     paper = rows["paper"]
-    print(f"| paper's gains | {start_loss:.4f} | {start_loss:.4f} | {paper['ise']:.4g} | {paper['fuel']:.4g} | "
-          f"{paper['violations']} | - | - |")
-    for name, label, steps_best, clock_best, curve, clk, other in (
-            ("gradient", "gradient (clip + Adam + line search, default)", grad_best, grad_best, grad_curve,
-             grad_clock, min(cma_steps_best, cma_clock_best)),
-            ("halving", f"gradient without line search ({halving_curve[-1][0]:.3g} steps, "
-             f"{halving_clock[-1][0]:.0f} s)", halving_best, halving_best, halving_curve, halving_clock,
-             min(cma_steps_best, cma_clock_best)),
-            ("cma-es", f"CMA-ES (`cma`, popsize {args.popsize})", cma_steps_best, cma_clock_best, cma_curve,
-             cma_clock, grad_best)):
+    lines = [header + ".", "",
+             f"Budgets: the gradient run's {budget:.3g} scenario-steps ({sum(r['gradients'] for r in result.history)} "
+             f"value-and-gradients + {sum(r['losses'] for r in result.history)} line-search losses, "
+             f"{len(result.history)} iterations, {result.status}) and {wall_budget:.0f} s of its loop; CMA-ES "
+             f"(`cma`, popsize {popsize}) ran {len(cma_curve)} losses: {spent_cma:.3g} scenario-steps, {clock:.0f} s.",
+             "",
+             "| optimiser | training loss at the steps budget | at the wall-clock budget | final | "
+             "held-out ISE | held-out fuel | held-out violations | Kvaerno5 check |",
+             "|---|---|---|---|---|---|---|---|",
+             f"| paper's gains | {start_loss:.4f} | {start_loss:.4f} | - | {paper['ise']:.4g} | {paper['fuel']:.4g} | "
+             f"{paper['violations']} | - |"]
+    for name, label, steps_best, clock_best, final in (
+            ("gradient", "gradient (Adam + line search, the tuner)", grad_best, grad_best, grad_best),
+            ("cma-es", "CMA-ES", cma_steps_best, cma_clock_best, cma_final)):
         r = rows[name]
         d_ise, d_fuel = 100 * (r["ise"] / paper["ise"] - 1), 100 * (r["fuel"] / paper["fuel"] - 1)
-        print(f"| {label} | {steps_best:.4f} | {clock_best:.4f} | {r['ise']:.4g} ({d_ise:+.1f} %) | "
-              f"{r['fuel']:.4g} ({d_fuel:+.1f} %) | {r['violations']} | {budget_to_reach(curve, other):.3g} | "
-              f"{budget_to_reach(clk, other):.1f} |")
-    print("\n(CMA-ES's held-out row is its best point over the longer of the two budgets.)")
+        lines.append(f"| {label} | {steps_best:.4f} | {clock_best:.4f} | {final:.4f} | {r['ise']:.4g} "
+                     f"({d_ise:+.1f} %) | {r['fuel']:.4g} ({d_fuel:+.1f} %) | {r['violations']} | "
+                     f"{validated(name)} |")
+    steps_to_cma = budget_to_reach(grad_curve, cma_final)
+    lines += ["",
+              f"- At equal scenario-steps the gradient tuner's loss is {grad_best:.4f} against CMA-ES's "
+              f"{cma_steps_best:.4f} ({'lower' if grad_best < cma_steps_best else 'NOT lower'}); at equal wall-clock "
+              f"{grad_best:.4f} against {cma_clock_best:.4f} ({'lower' if grad_best < cma_clock_best else 'NOT lower'}).",
+              f"- CMA-ES needs {budget_to_reach(cma_curve, grad_best):.3g} scenario-steps and "
+              f"{budget_to_reach(cma_clock, grad_best):.0f} s to reach the gradient tuner's loss (inf: not within "
+              f"its {factor:g}x budget).",
+              f"- The gradient tuner reaches CMA-ES's final loss {cma_final:.4f} after {steps_to_cma:.3g} "
+              f"scenario-steps: {steps_to_cma / spent_cma:.3g} of CMA-ES's {spent_cma:.3g}."]
+    print("\n" + "\n".join(lines))
+    if args.markdown:
+        from markdown import write_section
+        title = {"paper": "Gradient tuner against CMA-ES, the 7-number problem (bench/tuning.py)",
+                 "large": "Gradient tuner against CMA-ES, the 12-number problem (bench/tuning.py --problem large)"}
+        write_section(f"tuning-{args.problem}", title[args.problem], lines)
 
 
 if __name__ == "__main__":
