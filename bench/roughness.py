@@ -180,10 +180,13 @@ def work_precision() -> list[str]:
             scen = ej.stack_scenarios([ej.paper_case("paper-c")] * batch)
             config = ej.SimConfig(integrator, horizon=horizon)
             r = ej.simulate(gains, ej.stack_scenarios([ej.paper_case("paper-c")]), config)
-            p_err = float(np.max(np.abs(np.asarray(r.trajectory.p[0]) - ref[:, 0:2])))
             fuel_err = float(abs(float(r.metrics.fuel[0]) / ref[-1, 14] - 1))
+            if bool(r.metrics.violated[0]):     # outputs after the crossing are NaN: say so, not "nan"
+                p_text = f"left the envelope at t = {float(r.metrics.violation_time[0]):.3g} s"
+            else:
+                p_text = fmt(float(np.max(np.abs(np.asarray(r.trajectory.p[0]) - ref[:, 0:2]))))
             seconds = timed(lambda: ej.simulate(gains, scen, config, record=False).metrics.ise.block_until_ready())
-            lines.append(f"| {label} | {name} | {setting} | {fmt(p_err)} | {fmt(fuel_err)} | {seconds / batch:.3g} |")
+            lines.append(f"| {label} | {name} | {setting} | {p_text} | {fmt(fuel_err)} | {seconds / batch:.3g} |")
             print(lines[-1], flush=True)
     return lines
 

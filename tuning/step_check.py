@@ -29,16 +29,21 @@ TOLERANCES = {"fuel": 0.01, "ise": 0.01, "p": 1e-3}
 p(dt / 2)| on the output samples (1 % of the paper's final envelope alpha_inf = 0.1 rad)."""
 
 
-def halved(integrator) -> Optional[Any]:
-    """The same fixed-step integrator at half its step (``Sampled``: twice the plant substeps per controller
-    period, the period being part of the physics); None for an adaptive one (``Kvaerno5``)."""
+def finer(integrator, factor: int = 2) -> Optional[Any]:
+    """The same fixed-step integrator at 1/``factor`` of its step (``Sampled``: ``factor`` x the plant substeps
+    per controller period, the period being part of the physics); None for an adaptive one (``Kvaerno5``)."""
     from elppc_jax import RK4, ImplicitKick, Sampled
 
     if isinstance(integrator, (RK4, ImplicitKick)):
-        return replace(integrator, dt=integrator.dt / 2)
+        return replace(integrator, dt=integrator.dt / factor)
     if isinstance(integrator, Sampled):
-        return replace(integrator, substeps=2 * integrator.substeps)
+        return replace(integrator, substeps=factor * integrator.substeps)
     return None
+
+
+def halved(integrator) -> Optional[Any]:
+    """``finer(integrator, 2)``: the step check's rerun."""
+    return finer(integrator, 2)
 
 
 def relative_change(before: Optional[float], after: Optional[float]) -> Optional[float]:

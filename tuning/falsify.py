@@ -1,0 +1,253 @@
+"""Worst-case fault search by gradient (falsification): the scenario of a distribution's support that brings the
+tracking error closest to the envelope (or maximises ISE, peak torque or the post-fault error) for given gains.
+
+Search space: the unit cube of the sampler's draws (``sampling.scenarios_from_unit``), so every point is a
+scenario of the distribution's support (p0 within its fraction of alpha0, the reference, onset, B after onset,
+additive faults, masses, lengths, LuGre parameters within their ranges). The search variable is z with
+u = sigmoid(z) (unconstrained, never leaves the box). Two coordinates carry no gradient and are held at their
+start: the reference family (a discrete choice, so each start keeps its own) and the fault onset (a switch in
+time). The onset is searched afterwards by a 1-D grid on the batched simulator (``refine_onset``) for the best
+starts.
+
+Search: ``starts`` starts drawn from the distribution (the sweep's scenarios 0..starts-1 of ``seed``), all
+advanced at once by Adam on the soft objective (one reverse-mode pass over checkpointed blocks gives every
+start's gradient, since the starts are independent), keeping the best hard value of every start. The soft
+objective of the margin is a soft-min over joints and output samples of 1 - |p_e| / alpha; the hard value is
+the controller's own minimum over every integration node (``Metrics.margin``; <= 0: the envelope was crossed).
+
+Objectives are minimised: ``margin`` (the envelope margin), ``ise`` (-ISE), ``torque`` (-peak |u|), ``post_fault``
+(-max |p_e| after the onset). ``envelope = "requirement"`` measures the margin against the tuner's requirement
+envelope (``tuning.objective.requirement_margins``) instead of the controller's alpha(t).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax import Array
+
+from elppc_jax import (Gains, ImplicitKick, Kvaerno5, Metrics, Sampled, SimConfig, Trajectory, paper_case, simulate,
+                       simulate_batch)
+from elppc_jax.sim_config import Execution
+from elppc_jax.simulate import cast_tree
+
+from .checks import is_count, require
+from .objective import ObjectiveConfig, requirement_margins
+from .sampling import ScenarioDistribution, n_draws, scenarios_from_unit, unit_draws
+from .step_check import finer
+
+OBJECTIVES = ("margin", "ise", "torque", "post_fault")
+ENVELOPES = ("controller", "requirement")
+_EDGE = 1e-6      # u stays in [_EDGE, 1 - _EDGE]: z finite at the starts
+SAMPLED_ACCURATE_FACTOR = 25
+"""The sampled-data loop's accurate path: 25 x the search's plant substeps per controller period."""
+
+
+@dataclass(frozen=True)
+class FalsifyConfig:
+    """Settings of a worst-case search: objective and envelope (module docstring), ``starts`` starts from the
+    distribution's stream ``seed``, ``iterations`` Adam steps of ``learning_rate`` on z (logits of the unit
+    draws), the soft-min/soft-max ``sharpness``, and the simulation of the search (``sim``; default the tuner's
+    implicit-kick at dt 2e-3 over 20 s)."""
+
+    objective: str = "margin"
+    envelope: str = "controller"
+    starts: int = 256
+    iterations: int = 30
+    learning_rate: float = 0.3
+    sharpness: float = 200.0
+    seed: int = 0
+    sim: SimConfig = field(default_factory=lambda: SimConfig(ImplicitKick(2e-3), horizon=20.0))
+    requirement: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+
+    def __post_init__(self):
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"falsify.objective = {self.objective!r}: allowed values are {', '.join(OBJECTIVES)}")
+        if self.envelope not in ENVELOPES:
+            raise ValueError(f"falsify.envelope = {self.envelope!r}: allowed values are {', '.join(ENVELOPES)}")
+        require(self, "falsify", ("starts",), lambda v: is_count(v) and v >= 1, "an integer >= 1")
+        require(self, "falsify", ("iterations", "seed"), is_count, "an integer >= 0")
+        require(self, "falsify", ("learning_rate", "sharpness"), lambda v: v > 0, "> 0")
+
+
+class Values(NamedTuple):
+    """Per start: the soft objective (what the gradient follows) and the hard value (the verdict), both to be
+    minimised; for the margin objective the hard value is the envelope margin (<= 0: crossed)."""
+
+    soft: Array
+    hard: Array
+
+
+def margins(trajectory: Trajectory, config: FalsifyConfig) -> Array:
+    """(B, T, n) margins 1 - |p_e| / envelope on the output grid; -1 where a run had ended (NaN)."""
+    if config.envelope == "requirement":
+        return requirement_margins(trajectory, config.requirement)
+    g = 1 - jnp.abs(trajectory.pe) / trajectory.alpha
+    return jnp.where(jnp.isfinite(g), g, -1.0)
+
+
+def values(trajectory: Trajectory, metrics: Metrics, onset: Array, config: FalsifyConfig) -> Values:
+    """Soft and hard objective of every scenario of a batch (``Values``)."""
+    k = config.sharpness
+    crossed = metrics.violated | ~metrics.finite
+    if config.objective == "margin":
+        g = margins(trajectory, config)
+        flat = g.reshape(g.shape[0], -1)
+        soft = -jax.nn.logsumexp(-k * flat, axis=1) / k
+        hard = jnp.min(flat, axis=1) if config.envelope == "requirement" else metrics.margin
+        return Values(soft, jnp.where(crossed, jnp.minimum(hard, 0.0), hard))
+    if config.objective == "ise":
+        return Values(-metrics.ise, -metrics.ise)
+    if config.objective == "torque":
+        u = jnp.abs(trajectory.u).reshape(trajectory.u.shape[0], -1)
+        return Values(-_soft_max(u, k), -metrics.peak_u)
+    after = trajectory.t[None, :, None] >= onset[:, None, None]
+    e = jnp.where(after & jnp.isfinite(trajectory.pe), jnp.abs(trajectory.pe), 0.0).reshape(onset.shape[0], -1)
+    return Values(-_soft_max(e, k), -jnp.max(e, axis=1))
+
+
+def _soft_max(x: Array, sharpness: float) -> Array:
+    """Row-wise smooth maximum of x >= 0 (B, N), in x's units: s log sum exp(k x / s) / k with s the row's
+    maximum (held constant for the derivative), so the sharpness is relative to the row's scale."""
+    scale = jax.lax.stop_gradient(jnp.maximum(jnp.max(x, axis=1, keepdims=True), 1e-12))
+    return scale[:, 0] * jax.nn.logsumexp(sharpness * x / scale, axis=1) / sharpness
+
+
+def _evaluate(z: Array, fixed_u: Array, held: Array, gains: Gains, dist: ScenarioDistribution,
+              config: FalsifyConfig, execution: Execution) -> Values:
+    u = jnp.where(held, fixed_u, jax.nn.sigmoid(z))
+    scenarios = scenarios_from_unit(dist, u, gains)
+    tr, m = simulate_batch(gains, cast_tree(scenarios, jnp.dtype(config.sim.dtype)), config=config.sim,
+                           execution=execution, record=True)
+    return values(tr, m, scenarios.faults.onset, config)
+
+
+class FalsifyResult(NamedTuple):
+    """``u`` (starts, n_draws): every start's best point; ``hard`` its hard value (minimised; the margin for
+    the margin objective); ``start_hard`` the starts' own values (what a random sample of the same scenarios
+    gives); ``history`` one dict per iteration (best hard value so far, mean soft value, seconds);
+    ``order`` the starts by their best hard value, worst first."""
+
+    u: np.ndarray
+    hard: np.ndarray
+    start_hard: np.ndarray
+    history: list[dict]
+    order: np.ndarray
+
+
+def held_columns(n_joints: int) -> np.ndarray:
+    """(n_draws,) True at the columns the gradient cannot move (the reference family and the fault onset; the
+    layout of ``sampling.n_draws``)."""
+    held = np.zeros(n_draws(n_joints), bool)
+    family = 2 * n_joints
+    held[family] = True
+    held[family + 1 + 5 * n_joints] = True          # onset, after the reference's 5n draws
+    return held
+
+
+def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = FalsifyConfig(),
+            progress: Optional[Callable[[dict], None]] = None) -> FalsifyResult:
+    """Worst-case search (module docstring) against ``gains`` over ``dist``'s support."""
+    n = len(paper_case(dist.base_case).p0)
+    u0 = np.clip(unit_draws(config.seed, range(config.starts), n), _EDGE, 1 - _EDGE)
+    held = jnp.asarray(held_columns(n))
+    fixed_u = jnp.asarray(u0)
+    gains_j = cast_tree(gains, jnp.float64)
+    execution = Execution(checkpoint=True)
+
+    def total_soft(z):
+        v = _evaluate(z, fixed_u, held, gains_j, dist, config, execution)
+        return jnp.sum(v.soft), v
+
+    step_program = jax.jit(jax.value_and_grad(total_soft, has_aux=True))
+    optimiser = optax.adam(config.learning_rate)
+    z = jnp.asarray(np.log(u0) - np.log1p(-u0))
+    opt_state = optimiser.init(z)
+    best_u, best_hard, start_hard, history = u0.copy(), None, None, []
+    for iteration in range(config.iterations + 1):
+        t0 = time.perf_counter()
+        (_, v), grad = step_program(z)
+        hard = np.asarray(v.hard)
+        u_now = np.where(np.asarray(held), u0, np.asarray(jax.nn.sigmoid(z)))
+        if best_hard is None:
+            best_hard, start_hard = hard.copy(), hard.copy()
+        better = hard < best_hard
+        best_hard = np.where(better, hard, best_hard)
+        best_u[better] = u_now[better]
+        grad = jnp.where(jnp.isfinite(grad), grad, 0.0)
+        row = dict(iteration=iteration, best=float(best_hard.min()), mean_soft=float(np.mean(np.asarray(v.soft))),
+                   improved=int(better.sum()), seconds=time.perf_counter() - t0)
+        history.append(row)
+        if progress is not None:
+            progress(row)
+        if iteration == config.iterations:
+            break
+        updates, opt_state = optimiser.update(grad, opt_state, z)
+        z = optax.apply_updates(z, updates)
+    return FalsifyResult(best_u, best_hard, start_hard, history, np.argsort(best_hard, kind="stable"))
+
+
+def evaluate_points(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, config: FalsifyConfig,
+                    sim: Optional[SimConfig] = None) -> np.ndarray:
+    """The hard values of the scenarios at unit points ``u`` (K, n_draws) under ``sim`` (default the search's),
+    e.g. Kvaerno5 or a finer fixed step to confirm what the search found."""
+    sim = sim or config.sim
+    scenarios = scenarios_from_unit(dist, np.asarray(u, np.float64), gains)
+    res = simulate(gains, scenarios, sim, record=True)
+    v = values(res.trajectory, res.metrics, jnp.asarray(scenarios.faults.onset), replace(config, sim=sim))
+    return np.asarray(v.hard)
+
+
+def refine_onset(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, config: FalsifyConfig,
+                 points: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """The onset of each of the points ``u`` (K, n_draws) searched on a grid of ``points`` values across its
+    range plus its own, the other coordinates held (one batched simulation of K x (points + 1) scenarios):
+    returns the points with their best onset and their hard values there (never worse than at their own)."""
+    n = len(paper_case(dist.base_case).p0)
+    column = int(np.flatnonzero(held_columns(n))[1])
+    u = np.asarray(u, np.float64)
+    grid = np.concatenate([u[:, column:column + 1], np.tile(np.linspace(_EDGE, 1 - _EDGE, points), (len(u), 1))],
+                          axis=1)                                  # (K, points + 1), own onset first
+    candidates = np.repeat(u, points + 1, axis=0)
+    candidates[:, column] = grid.ravel()
+    hard = evaluate_points(gains, dist, candidates, config).reshape(len(u), points + 1)
+    pick = np.argmin(hard, axis=1)
+    best = candidates.reshape(len(u), points + 1, -1)[np.arange(len(u)), pick]
+    return best, hard[np.arange(len(u)), pick]
+
+
+class Confirmation(NamedTuple):
+    """Per point: the hard value by the search's integrator, at a fifth of its step, and by Kvaerno5, and the
+    verdict: "violation" (Kvaerno5's margin <= 0), "numerical" (the fast path crossed and Kvaerno5 does not:
+    never to be reported as a real violation), or "holds"."""
+
+    fast: np.ndarray
+    fine: np.ndarray
+    accurate: np.ndarray
+    verdict: list[str]
+
+
+def confirm(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, config: FalsifyConfig,
+            rtol: float = 1e-6, atol: float = 1e-8) -> Confirmation:
+    """Re-simulate the points ``u`` at dt/5 with the search's integrator and with Kvaerno5 at ``rtol``/``atol``
+    (the sampled-data loop: at ``SAMPLED_ACCURATE_FACTOR`` x its substeps) (``Confirmation``). The verdict applies to the margin objective; for the others it is "holds"."""
+    fine_integrator = finer(config.sim.integrator, 5)
+    if fine_integrator is None:
+        raise ValueError("falsify: the search's integrator must be a fixed-step one (rk4, implicit-kick, sampled)")
+    fine_sim = replace(config.sim, integrator=fine_integrator)
+    sampled = isinstance(config.sim.integrator, Sampled)      # Kvaerno5 integrates the continuous loop only
+    accurate_sim = replace(config.sim, integrator=finer(config.sim.integrator, SAMPLED_ACCURATE_FACTOR) if sampled
+                           else Kvaerno5(rtol, atol, dt0=config.sim.dt / 5))
+    fast = evaluate_points(gains, dist, u, config)
+    fine = evaluate_points(gains, dist, u, config, fine_sim)
+    accurate = evaluate_points(gains, dist, u, config, accurate_sim)
+    margin = config.objective == "margin"
+    verdict = ["violation" if margin and a <= 0 else "numerical" if margin and min(f, g) <= 0 else "holds"
+               for f, g, a in zip(fast, fine, accurate)]
+    return Confirmation(fast, fine, accurate, verdict)
