@@ -35,7 +35,7 @@ def main() -> None:
     import elppc_jax as ej
     from elppc_jax.sim_config import Execution
     from elppc_jax.simulate import cast_tree
-    from tuning.falsify import FalsifyConfig, _evaluate, evaluate_points, falsify, held_columns, refine_onset
+    from tuning.falsify import FalsifyConfig, search_values, evaluate_points, falsify, held_columns, refine_onset
     from tuning.sampling import ScenarioDistribution, unit_draws
 
     dist = ScenarioDistribution(onset=(0.25 * args.horizon, 0.75 * args.horizon))
@@ -54,8 +54,8 @@ def main() -> None:
         gains_j = cast_tree(gains, jnp.float64)
         u0 = jnp.asarray(np.clip(unit_draws(config.seed, range(args.starts), 2), 1e-6, 1 - 1e-6))
         z0 = jnp.log(u0) - jnp.log1p(-u0)
-        forward = jax.jit(lambda z: _evaluate(z, u0, held, gains_j, dist, config, Execution()).soft)
-        vg = jax.jit(jax.grad(lambda z: jnp.sum(_evaluate(z, u0, held, gains_j, dist, config,
+        forward = jax.jit(lambda z: search_values(z, u0, held, gains_j, dist, config, Execution()).soft)
+        vg = jax.jit(jax.grad(lambda z: jnp.sum(search_values(z, u0, held, gains_j, dist, config,
                                                           Execution(checkpoint=True)).soft)))
 
         def timed(fn) -> float:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import elppc_jax as ej
-from tuning.falsify import FalsifyConfig, _evaluate, confirm, evaluate_points, falsify, held_columns, refine_onset
+from tuning.falsify import FalsifyConfig, search_values, confirm, evaluate_points, falsify, held_columns, refine_onset
 from tuning.sampling import ScenarioDistribution, n_draws, unit_draws
 from elppc_jax.sim_config import Execution
 
@@ -40,7 +40,7 @@ def test_gradient_matches_central_differences():
 
     @jax.jit
     def soft(z):
-        return jnp.sum(_evaluate(z, u0, held, gains, DIST, config, Execution()).soft)
+        return jnp.sum(search_values(z, u0, held, gains, DIST, config, Execution()).soft)
 
     grad = np.asarray(jax.grad(soft)(z0))[0]
     eps = 1e-5

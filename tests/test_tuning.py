@@ -25,6 +25,20 @@ def _scenarios():
     return ej.stack_scenarios([ej.paper_case(c) for c in ej.PAPER_CASES])
 
 
+def central_differences(config, base, scen, scale, theta, eps: float = 1e-5) -> np.ndarray:
+    """Central differences of the tuner's loss (on the SHORT simulation) at theta, one per tuned number."""
+    scen64 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), scen)
+
+    @jax.jit
+    def loss(th):
+        tr, m = ej.simulate_batch(config.spec.unflatten(th, jax.tree.map(jnp.asarray, base)), scen64,
+                                  config=SHORT, record=True)
+        return evaluate(tr, m, scale, config.objective).loss
+
+    return np.array([(loss(theta.at[i].add(eps)) - loss(theta.at[i].add(-eps))) / (2 * eps)
+                     for i in range(theta.size)])
+
+
 @pytest.fixture(scope="module")
 def gradient_setup():
     # no fuel budget here: the start sits on it, where the one-sided quadratic penalty puts an O(penalty * eps)
@@ -42,16 +56,7 @@ def test_forward_reverse_and_finite_differences_agree(gradient_setup):
     g_rev, _ = make_value_and_grad(config, base, scen, scale, "reverse")(theta)
     np.testing.assert_allclose(np.asarray(g_fwd), np.asarray(g_rev), rtol=1e-8, atol=1e-12)
 
-    scen64 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), scen)
-
-    @jax.jit
-    def loss(th):
-        tr, m = ej.simulate_batch(config.spec.unflatten(th, jax.tree.map(jnp.asarray, base)), scen64,
-                                  config=SHORT, record=True)
-        return evaluate(tr, m, scale, config.objective).loss
-
-    eps = 1e-5
-    fd = np.array([(loss(theta.at[i].add(eps)) - loss(theta.at[i].add(-eps))) / (2 * eps) for i in range(theta.size)])
+    fd = central_differences(config, base, scen, scale, theta)
     assert np.all(np.isfinite(np.asarray(g_fwd)))
     np.testing.assert_allclose(np.asarray(g_fwd), fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
 
@@ -65,16 +70,7 @@ def test_differentiator_and_initial_estimates_gradients_match_finite_differences
     theta = jnp.asarray(config.spec.flatten(base))
     assert theta.size == 5
     g, _ = make_value_and_grad(config, base, scen, scale, "forward")(theta)
-    scen64 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), scen)
-
-    @jax.jit
-    def loss(th):
-        tr, m = ej.simulate_batch(config.spec.unflatten(th, jax.tree.map(jnp.asarray, base)), scen64,
-                                  config=SHORT, record=True)
-        return evaluate(tr, m, scale, config.objective).loss
-
-    eps = 1e-5
-    fd = np.array([(loss(theta.at[i].add(eps)) - loss(theta.at[i].add(-eps))) / (2 * eps) for i in range(theta.size)])
+    fd = central_differences(config, base, scen, scale, theta)
     assert np.all(np.abs(fd) > 0)      # each field moves the loss
     np.testing.assert_allclose(np.asarray(g), fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
 

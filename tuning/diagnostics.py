@@ -10,7 +10,7 @@ from typing import Any, Mapping, Optional
 from elppc_jax import RK4, ImplicitKick, Kvaerno5, Sampled, SimConfig
 
 from .progress import KVAERNO5_TIME_LIMIT_S
-from .step_check import describe, tolerance_text
+from .step_check import describe, outcome, tolerance_text
 
 TRUST_THRESHOLD = 0.0    # chatter fraction above which a fixed-step run is suspect: exactly 0 at the paper's gains
 SMALLER_DT = 2e-4        # the step that held every start near the envelope (docs/numerics.md)
@@ -36,9 +36,7 @@ def trust_flags(row: Mapping[str, Any], sim: SimConfig) -> list[str]:
 def _flag_text(flag: str, row: Mapping[str, Any], sim: SimConfig) -> str:
     """One flag with its measured value, e.g. ``fuel_quadrature_gap = 0.0031 > 0.0001``."""
     if flag in ("finite", "violated"):
-        when = row["violation_time"]
-        at = "" if when is None else f" at t = {when:.4g} s"
-        return ("diverged" if flag == "finite" else "left the envelope") + at
+        return outcome(row)
     if flag == "x2_sign_change_fraction":
         return f"x2_sign_change_fraction = {row[flag]:.3g} > {TRUST_THRESHOLD:g}"
     return f"fuel_quadrature_gap = {row[flag]:.2g} > {sim.integrator.gap_threshold:g}"

@@ -39,7 +39,7 @@ from elppc_jax.simulate import cast_tree
 
 from .checks import is_count, require
 from .objective import ObjectiveConfig, requirement_margins
-from .sampling import ScenarioDistribution, n_draws, scenarios_from_unit, unit_draws
+from .sampling import ScenarioDistribution, draw_columns, n_draws, scenarios_from_unit, unit_draws
 from .step_check import finer
 
 OBJECTIVES = ("margin", "ise", "torque", "post_fault")
@@ -119,8 +119,10 @@ def _soft_max(x: Array, sharpness: float) -> Array:
     return scale[:, 0] * jax.nn.logsumexp(sharpness * x / scale, axis=1) / sharpness
 
 
-def _evaluate(z: Array, fixed_u: Array, held: Array, gains: Gains, dist: ScenarioDistribution,
-              config: FalsifyConfig, execution: Execution) -> Values:
+def search_values(z: Array, fixed_u: Array, held: Array, gains: Gains, dist: ScenarioDistribution,
+                  config: FalsifyConfig, execution: Execution) -> Values:
+    """``values`` of the scenarios at u = sigmoid(z) (B, n_draws), the ``held`` columns taken from ``fixed_u``;
+    traceable (the search differentiates it with respect to z)."""
     u = jnp.where(held, fixed_u, jax.nn.sigmoid(z))
     scenarios = scenarios_from_unit(dist, u, gains)
     tr, m = simulate_batch(gains, cast_tree(scenarios, jnp.dtype(config.sim.dtype)), config=config.sim,
@@ -142,12 +144,10 @@ class FalsifyResult(NamedTuple):
 
 
 def held_columns(n_joints: int) -> np.ndarray:
-    """(n_draws,) True at the columns the gradient cannot move (the reference family and the fault onset; the
-    layout of ``sampling.n_draws``)."""
+    """(n_draws,) True at the columns the gradient cannot move: the reference family and the fault onset."""
     held = np.zeros(n_draws(n_joints), bool)
-    family = 2 * n_joints
-    held[family] = True
-    held[family + 1 + 5 * n_joints] = True          # onset, after the reference's 5n draws
+    columns = draw_columns(n_joints)
+    held[[columns["family"], columns["onset"]]] = True
     return held
 
 
@@ -162,7 +162,7 @@ def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = Fa
     execution = Execution(checkpoint=True)
 
     def total_soft(z):
-        v = _evaluate(z, fixed_u, held, gains_j, dist, config, execution)
+        v = search_values(z, fixed_u, held, gains_j, dist, config, execution)
         return jnp.sum(v.soft), v
 
     step_program = jax.jit(jax.value_and_grad(total_soft, has_aux=True))
@@ -210,7 +210,7 @@ def refine_onset(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, config
     range plus its own, the other coordinates held (one batched simulation of K x (points + 1) scenarios):
     returns the points with their best onset and their hard values there (never worse than at their own)."""
     n = len(paper_case(dist.base_case).p0)
-    column = int(np.flatnonzero(held_columns(n))[1])
+    column = draw_columns(n)["onset"]
     u = np.asarray(u, np.float64)
     grid = np.concatenate([u[:, column:column + 1], np.tile(np.linspace(_EDGE, 1 - _EDGE, points), (len(u), 1))],
                           axis=1)                                  # (K, points + 1), own onset first

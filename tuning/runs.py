@@ -23,7 +23,7 @@ from .outputs import derived_metrics, failure_warning, metrics_row, trajectory_a
     write_trajectories
 from .progress import KVAERNO5_TIME_LIMIT_S, TimeLimitReached, duration
 from .report import render_report
-from .step_check import compare, describe as describe_check, halved
+from .step_check import compare, describe as describe_check, finer
 from .toml_dump import dump_experiment
 
 Progress = Callable[[str], None]
@@ -161,7 +161,7 @@ def check_steps(names: Sequence[str], gains: Gains, scenarios: Sequence[Scenario
     from .memory import check_simulation
 
     flagged = [i for i, name in enumerate(names) if trust_flags(rows[name], sim)]
-    integrator = halved(sim.integrator)
+    integrator = finer(sim.integrator, 2)
     if not flagged or integrator is None:
         return {}, []
     half = replace(sim, integrator=integrator)

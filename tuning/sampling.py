@@ -272,27 +272,48 @@ def distribution_to_table(dist: ScenarioDistribution) -> dict[str, Any]:
 # -------------------------------------------------------------------------------------------------- sampling
 
 
-class _Columns:
-    """The columns of unit draws ``u`` (N, width), numpy or jax, handed out block by block in call order."""
+def draw_layout(n: int) -> tuple[tuple[str, int], ...]:
+    """The unit draws of one scenario for n joints, in order: (field, count). Changing this layout changes every
+    sampled scenario."""
+    return (("p0", n), ("pdot0", n), ("family", 1), ("setpoint", n), ("sinusoid_offset", n), ("amplitude", n),
+            ("frequency", n), ("phase", n), ("onset", 1), ("B_after", n),
+            *((f"additive_before.{k}", n) for k in ("constant", "amplitude", "frequency", "phase")),
+            *((f"additive_after.{k}", n) for k in ("constant", "amplitude", "frequency", "phase")),
+            ("masses", n), ("lengths", n), ("friction", 6 * n))
 
-    def __init__(self, u: Any):
-        self._u = u
-        self._next = 0
 
-    def take(self, *shape: int) -> Any:
-        """The next block of draws, shaped (N, *shape)."""
-        size = int(np.prod(shape, dtype=int))
-        block = self._u[:, self._next:self._next + size]
-        if block.shape[1] != size:
-            raise RuntimeError("sampling: the draws taken exceed n_draws (the layout)")
-        self._next += size
-        return block.reshape(-1, *shape)
+def draw_columns(n: int) -> dict[str, int]:
+    """The first column of each field of ``draw_layout`` in the (N, ``n_draws(n)``) unit draws."""
+    starts, column = {}, 0
+    for name, count in draw_layout(n):
+        starts[name] = column
+        column += count
+    return starts
 
 
 def n_draws(n: int) -> int:
-    """Unit draws per scenario for n joints: p0, pdot0, family, reference (5n), onset, B_after, 2 x additive (4n),
-    masses, lengths, LuGre (6n). Changing this layout changes every sampled scenario."""
-    return 2 * n + 1 + 5 * n + 1 + n + 8 * n + 2 * n + 6 * n
+    """Unit draws per scenario for n joints (``draw_layout``)."""
+    return sum(count for _, count in draw_layout(n))
+
+
+class _Columns:
+    """The columns of unit draws ``u`` (N, width), numpy or jax, handed out field by field in ``draw_layout``
+    order (each ``take`` names its field, so the map and the layout cannot drift apart)."""
+
+    def __init__(self, u: Any, n: int):
+        self._u = u
+        self._layout = iter(draw_layout(n))
+        self._next = 0
+
+    def take(self, name: str, *shape: int) -> Any:
+        """The next field's block of draws, shaped (N, *shape)."""
+        size = int(np.prod(shape, dtype=int))
+        expected = next(self._layout, (None, 0))
+        if expected != (name, size):
+            raise RuntimeError(f"sampling: took {name} ({size}) where draw_layout has {expected}")
+        block = self._u[:, self._next:self._next + size]
+        self._next += size
+        return block.reshape(-1, *shape)
 
 
 def unit_draws(seed: int, indices: Sequence[int], n: int) -> np.ndarray:
@@ -318,17 +339,17 @@ def _relative(u: Any, nominal: np.ndarray, spread: float) -> Any:
 
 
 def _sample_reference(draws: _Columns, ref: ReferenceDistribution, n: int, xp: Any) -> Reference:
-    sinusoid = draws.take(1) < ref.sinusoid_probability
-    setpoint = _uniform(draws.take(n), ref.setpoint)
-    wave = Reference(*(_uniform(draws.take(n), bounds) for bounds in
-                       (ref.sinusoid_offset, ref.amplitude, ref.frequency, ref.phase)))
+    sinusoid = draws.take("family", 1) < ref.sinusoid_probability
+    setpoint = _uniform(draws.take("setpoint", n), ref.setpoint)
+    wave = Reference(*(_uniform(draws.take(name, n), getattr(ref, name)) for name in
+                       ("sinusoid_offset", "amplitude", "frequency", "phase")))
     return Reference(xp.where(sinusoid, wave.offset, setpoint),
                      *(xp.where(sinusoid, value, 0.0) for value in wave[1:]))
 
 
-def _sample_additive(draws: _Columns, dist: AdditiveFaultDistribution, n: int) -> AdditiveFault:
-    return AdditiveFault(*(_uniform(draws.take(n), bounds) for bounds in
-                           (dist.constant, dist.amplitude, dist.frequency, dist.phase)))
+def _sample_additive(draws: _Columns, dist: AdditiveFaultDistribution, n: int, which: str) -> AdditiveFault:
+    return AdditiveFault(*(_uniform(draws.take(f"{which}.{name}", n), getattr(dist, name)) for name in
+                           ("constant", "amplitude", "frequency", "phase")))
 
 
 def _tiled(tree: Any, count: int) -> Any:
@@ -360,22 +381,24 @@ def scenarios_from_unit(dist: ScenarioDistribution, u: Any, gains: Gains) -> Sce
         raise ValueError(f"gains.alpha0: expected one value per joint for {n} joints, got shape {alpha0.shape}")
     if u.shape[1:] != (n_draws(n),):
         raise ValueError(f"unit draws: expected shape (N, {n_draws(n)}) for {n} joints, got {tuple(u.shape)}")
-    draws = _Columns(u)
-    start = draws.take(n)
-    pdot0 = _uniform(draws.take(n), dist.pdot0)
+    draws = _Columns(u, n)
+    start = draws.take("p0", n)
+    pdot0 = _uniform(draws.take("pdot0", n), dist.pdot0)
     reference = _sample_reference(draws, dist.reference, n, xp)
     pd0 = reference.offset + reference.amplitude * xp.sin(reference.phase)
     p0 = pd0 + _uniform(start, (-dist.p0_fraction, dist.p0_fraction)) * alpha0
     fixed = _tiled(base, count)
     faults = fixed.faults._replace(
-        onset=_uniform(draws.take(), dist.onset), B_after=_uniform(draws.take(n), dist.B_after),
+        onset=_uniform(draws.take("onset"), dist.onset), B_after=_uniform(draws.take("B_after", n), dist.B_after),
         b_low_before=np.full(count, dist.b_low_before), b_low_after=np.full(count, dist.b_low_after),
-        additive_before=_sample_additive(draws, dist.additive_before, n),
-        additive_after=_sample_additive(draws, dist.additive_after, n))
-    plant = fixed.plant._replace(masses=_relative(draws.take(n), fixed.plant.masses, dist.mass_spread),
-                                 lengths=_relative(draws.take(n), fixed.plant.lengths, dist.length_spread))
-    friction = type(fixed.friction)(*(_relative(draws.take(n), nominal, dist.friction_spread)
-                                      for nominal in fixed.friction))
+        additive_before=_sample_additive(draws, dist.additive_before, n, "additive_before"),
+        additive_after=_sample_additive(draws, dist.additive_after, n, "additive_after"))
+    plant = fixed.plant._replace(masses=_relative(draws.take("masses", n), fixed.plant.masses, dist.mass_spread),
+                                 lengths=_relative(draws.take("lengths", n), fixed.plant.lengths,
+                                                   dist.length_spread))
+    lugre = draws.take("friction", len(fixed.friction), n)
+    friction = type(fixed.friction)(*(_relative(lugre[:, k], nominal, dist.friction_spread)
+                                      for k, nominal in enumerate(fixed.friction)))
     return Scenario(p0, pdot0, reference, faults, plant, friction)
 
 

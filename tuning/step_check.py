@@ -1,6 +1,6 @@
 """The step-halving check of ``elppc simulate`` and ``elppc reproduce``, measured instead of advised: a fixed-step
 scenario that its trust metrics flag (x2 chatter, fuel quadrature gap above its integrator's threshold) or that
-left the envelope or diverged is simulated once more at half the step with the same integrator (``halved``; one
+left the envelope or diverged is simulated once more at half the step with the same integrator (``finer``; one
 batched call over the flagged scenarios, ``tuning.runs.check_steps``), and the two results are compared on what
 a user reads (``compare``): the relative change of fuel and ISE, the largest |p difference| on the output grid,
 and whether the run left the envelope at one step and not at the other.
@@ -39,11 +39,6 @@ def finer(integrator, factor: int = 2) -> Optional[Any]:
     if isinstance(integrator, Sampled):
         return replace(integrator, substeps=factor * integrator.substeps)
     return None
-
-
-def halved(integrator) -> Optional[Any]:
-    """``finer(integrator, 2)``: the step check's rerun."""
-    return finer(integrator, 2)
 
 
 def relative_change(before: Optional[float], after: Optional[float]) -> Optional[float]:
@@ -116,11 +111,12 @@ def describe(record: Mapping[str, Any], row: Mapping[str, Any]) -> str:
     text = (f"fuel {_value(row['fuel'])} -> {_value(record['fuel'])} ({_percent(c['fuel'])}), ISE "
             f"{_value(row['ise'])} -> {_value(record['ise'])} ({_percent(c['ise'])}), max |p difference| {p}")
     if _envelope(row) != "held" or _envelope(record) != "held":
-        text += f"; at dt it {_outcome(row)}, at dt / 2 it {_outcome(record)}"
+        text += f"; at dt it {outcome(row)}, at dt / 2 it {outcome(record)}"
     return text
 
 
-def _outcome(row: Mapping[str, Any]) -> str:
+def outcome(row: Mapping[str, Any]) -> str:
+    """``held the envelope``, ``left the envelope at t = 1.2 s`` or ``diverged at t = 1.2 s``."""
     when = "" if row["violation_time"] is None else f" at t = {row['violation_time']:.4g} s"
     return {"held": "held the envelope", "left": f"left the envelope{when}", "diverged": f"diverged{when}"}[
         _envelope(row)]
