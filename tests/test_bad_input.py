@@ -22,6 +22,7 @@ from tuning.toml_dump import gains_toml
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP_TABLE = {"table": {"n": 8, "chunk": 4, "horizon": 0.05, "worst": 0, "confirm": 0},
                "candidates": [{"label": "sweep", "gains": None, "controller": "paper"}]}
+FALSIFY_TABLE = {"table": {"starts": 2, "iterations": 1, "horizon": 0.05}, "label": "paper-gains"}
 TUNE_TABLE = {"iterations": 1, "n_train_random": 0, "n_heldout": 2, "n_trust_probe": 2, "horizon": 0.05}
 
 
@@ -61,12 +62,20 @@ def tune_folder(folder: Path) -> None:
     (folder / "tune_table.json").write_text(json.dumps(TUNE_TABLE))
 
 
+def falsify_folder(folder: Path) -> None:
+    folder.mkdir(parents=True)
+    (folder / "falsify_table.json").write_text(json.dumps(FALSIFY_TABLE))
+    (folder / "gains.toml").write_text(gains_toml(paper_gains(), "Gains of this search"))
+
+
 def make_files(d: Path, files: dict) -> None:
-    """``files``: name -> text or bytes; the names '@sweep' and '@tune' create a run folder named by the value
-    (further entries then damage it)."""
+    """``files``: name -> text or bytes; the names '@sweep', '@tune' and '@falsify' create a run folder named by
+    the value (further entries then damage it)."""
     for name, content in files.items():
         if name == "@sweep":
             sweep_folder(d / content)
+        elif name == "@falsify":
+            falsify_folder(d / content)
         elif name == "@tune":
             tune_folder(d / content)
         else:
@@ -83,6 +92,8 @@ SIM = ["simulate", "--config", "{d}/c.toml", "--out", "{d}/out"]
 CASE = ["simulate", "--case", "paper-a", "--out", "{d}/out"]
 SWEEP = ["sweep", "--config", "{d}/c.toml", "--n", "4", "--chunk", "4", "--out", "{d}/out"]
 TUNE = ["tune", "--config", "{d}/c.toml", "--out", "{d}/out"]
+FALS = ["falsify", "--config", "{d}/c.toml", "--out", "{d}/out"]
+FALS_RESUME = ["falsify", "--resume", "{d}/r"]
 PK = b"PK\x03\x04" + b"\x00" * 30        # the start of a zip file, cut off
 
 CASES = [
@@ -277,6 +288,45 @@ CASES = [
     ("checkpoints-both-damaged", ["tune", "--resume", "{d}/r"],
      {"@tune": "r", "r/checkpoint.npz": PK, "r/checkpoint.prev.npz": b""}, "checkpoint.npz = damaged"),
     ("tune-out-holds-run", ["tune", "--out", "{d}/r"], {"@tune": "r", "r/checkpoint.npz": PK}, "holds a run already"),
+    # ---- elppc falsify
+    ("falsify-starts-0", FALS, S("[falsify]\nstarts = 0\n"), "falsify.starts = 0"),
+    ("falsify-starts-flag", ["falsify", "--starts", "-3", "--out", "{d}/out"], {}, "falsify.starts = -3"),
+    ("falsify-iterations-float", FALS, S("[falsify]\niterations = 2.5\n"), "falsify.iterations = 2.5"),
+    ("falsify-objective", FALS, S("[falsify]\nobjective = \"fuel\"\n"), "falsify.objective = 'fuel'"),
+    ("falsify-objective-flag", ["falsify", "--objective", "x", "--out", "{d}/out"], {}, "falsify.objective = 'x'"),
+    ("falsify-envelope", FALS, S("[falsify]\nenvelope = \"tight\"\n"), "falsify.envelope = 'tight'"),
+    ("falsify-kvaerno5", FALS, S("[falsify]\nintegrator = \"kvaerno5\"\n"), "falsify.integrator = 'kvaerno5'"),
+    ("falsify-learning-rate-0", FALS, S("[falsify]\nlearning_rate = 0.0\n"), "falsify.learning_rate = 0"),
+    ("falsify-onset-points-1", FALS, S("[falsify]\nonset_points = 1\n"), "falsify.onset_points = 1"),
+    ("falsify-top-negative", FALS, S("[falsify]\ntop = -1\n"), "falsify.top = -1"),
+    ("falsify-compare-random", FALS, S("[falsify]\ncompare_random = \"yes\"\n"), "falsify.compare_random"),
+    ("falsify-requirement-order", FALS, S("[falsify.requirement]\nrequirement_alpha_inf = 5.0\n"),
+     "falsify.requirement.requirement_alpha_inf = 5"),
+    ("falsify-unknown-key", FALS, S("[falsify]\nstart = 3\n"), "'start'"),
+    ("falsify-controller-flag", ["falsify", "--controller", "xx", "--out", "{d}/out"], {}, "falsify.controller = 'xx'"),
+    ("falsify-onset-reversed", FALS, S("[falsify]\nonset = [15.0, 5.0]\n"), "falsify.onset"),
+    ("falsify-dt-0", FALS, S("[falsify]\ndt = 0\n"), "falsify.dt = 0"),
+    ("falsify-top-level", FALS, S("starts = 3\n"), "'starts'"),
+    ("falsify-gains-missing", ["falsify", "--gains", "{d}/none.toml", "--out", "{d}/out"], {}, "none.toml"),
+    ("falsify-gains-bad", ["falsify", "--gains", "{d}/g.toml", "--out", "{d}/out"], {"g.toml": "[gains]\nK2 = -5\n"},
+     "gains.K2 = -5"),
+    ("falsify-resume-missing", ["falsify", "--resume", "{d}/none"], {}, "--resume = "),
+    ("falsify-resume-not-run", FALS_RESUME, {"r/x.txt": "x"}, "falsify_table.json"),
+    ("falsify-resume-with-gains", FALS_RESUME + ["--gains", "{d}/r/gains.toml"], {"@falsify": "r"}, "--resume"),
+    ("falsify-resume-other-starts", FALS_RESUME + ["--starts", "9"], {"@falsify": "r"}, "--starts differs"),
+    ("falsify-resume-and-out", FALS_RESUME + ["--out", "{d}/other"], {"@falsify": "r"}, "--resume and --out"),
+    ("falsify-table-truncated", FALS_RESUME, {"@falsify": "r", "r/falsify_table.json": '{"tab'}, "falsify_table.json"),
+    ("falsify-table-no-label", FALS_RESUME, {"@falsify": "r", "r/falsify_table.json": '{"table": {}}'},
+     "falsify_table.json"),
+    ("falsify-table-bad-setting", FALS_RESUME,
+     {"@falsify": "r", "r/falsify_table.json": json.dumps({**FALSIFY_TABLE, "table": {"starts": "x"}})},
+     "falsify.starts = 'x'"),
+    ("falsify-gains-toml-missing", FALS_RESUME, {"@falsify": "r", "r/gains.toml": None}, "gains.toml"),
+    ("falsify-checkpoint-garbage", FALS_RESUME, {"@falsify": "r", "r/checkpoint.npz": PK}, "checkpoint.npz"),
+    ("falsify-checkpoints-both-damaged", FALS_RESUME,
+     {"@falsify": "r", "r/checkpoint.npz": b"", "r/checkpoint.prev.npz": PK}, "checkpoint.npz"),
+    ("falsify-out-holds-run", ["falsify", "--out", "{d}/r"], {"@falsify": "r"}, "holds a search already"),
+    ("memory-falsify", ["falsify", "--starts", "100000000", "--out", "{d}/out"], {}, "falsify.starts"),
     # ---- the memory guard
     ("memory-simulate-horizon", ["simulate", "--case", "paper-c", "--horizon", "1e6", "--out", "{d}/out"], {},
      "memory = "),

@@ -36,8 +36,8 @@ def test_dumped_config_reads_back_identical(case, tmp_path):
 
 
 def test_example_configs_load():
-    """The simulate configs of configs/ (the [tune] and [sweep] examples: tests/test_schema.py)."""
-    paths = [p for p in sorted(CONFIGS.glob("*.toml")) if not {"tune", "sweep"} & set(read_toml(p))]
+    """The simulate configs of configs/ (the [tune], [sweep] and [falsify] examples: tests/test_schema.py)."""
+    paths = [p for p in sorted(CONFIGS.glob("*.toml")) if not {"tune", "sweep", "falsify"} & set(read_toml(p))]
     assert len(paths) >= 2
     for path in paths:
         load_config(path)

@@ -34,29 +34,29 @@ def test_held_columns_are_the_family_and_the_onset():
 def test_gradient_matches_central_differences():
     config = FalsifyConfig(starts=1, sim=SHORT)
     gains = jax.tree.map(jnp.asarray, ej.paper_gains())
-    u0 = jnp.asarray(np.clip(unit_draws(3, [0], 2), 1e-6, 1 - 1e-6))
-    z0 = jnp.log(u0) - jnp.log1p(-u0)
+    u0 = jnp.asarray(unit_draws(3, [0], 2))
     held = jnp.asarray(held_columns(2))
 
     @jax.jit
-    def soft(z):
-        return jnp.sum(search_values(z, u0, held, gains, DIST, config, Execution()).soft)
+    def soft(u):
+        return jnp.sum(search_values(u, u0, held, gains, DIST, config, Execution()).soft)
 
-    grad = np.asarray(jax.grad(soft)(z0))[0]
-    eps = 1e-5
+    grad = np.asarray(jax.grad(soft)(u0))[0]
+    eps = 1e-6
     columns = [0, 1, 2 * 2 + 1, n_draws(2) - 1]       # p0, a reference draw, a LuGre draw
     for c in columns:
-        e = jnp.zeros_like(z0).at[0, c].set(eps)
-        fd = float(soft(z0 + e) - soft(z0 - e)) / (2 * eps)
+        e = jnp.zeros_like(u0).at[0, c].set(eps)
+        fd = float(soft(u0 + e) - soft(u0 - e)) / (2 * eps)
         assert grad[c] == pytest.approx(fd, rel=1e-4, abs=1e-9)
     assert np.all(grad[np.flatnonzero(held_columns(2))] == 0)
 
 
 def test_search_goes_below_its_starts_on_weak_gains():
     weak = ej.paper_gains()._replace(K2=np.full(2, 5.0))
-    config = FalsifyConfig(starts=8, iterations=6, learning_rate=0.5, sim=SHORT)
+    config = FalsifyConfig(starts=8, iterations=6, learning_rate=0.1, sim=SHORT)
     result = falsify(weak, DIST, config)
     assert np.all(result.hard <= result.start_hard)          # the best of each start, never worse than it
+    assert np.all((result.u >= 0) & (result.u <= 1))         # the projection keeps every point in the box
     assert result.history[-1]["best"] <= result.history[0]["best"]
     worst = result.u[result.order[:2]]
     fast = evaluate_points(weak, DIST, worst, config)
@@ -69,7 +69,7 @@ def test_search_goes_below_its_starts_on_weak_gains():
 @pytest.mark.slow
 def test_the_default_search_is_confirmed_by_kvaerno5_and_a_fifth_of_the_step():
     weak = ej.paper_gains()._replace(K2=np.full(2, 5.0))
-    config = FalsifyConfig(starts=4, iterations=3, learning_rate=0.5,
+    config = FalsifyConfig(starts=4, iterations=3, learning_rate=0.1,
                            sim=ej.SimConfig(ej.ImplicitKick(2e-3), horizon=1.0))
     result = falsify(weak, DIST, config)
     checked = confirm(weak, DIST, result.u[result.order[:1]], config)

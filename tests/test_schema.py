@@ -19,6 +19,8 @@ from tuning.config import read_toml
 from tuning.objective import ObjectiveConfig
 from tuning.sampling import DISTRIBUTION_TABLE, AdditiveFaultDistribution, ReferenceDistribution, \
     ScenarioDistribution, distribution_from_table
+from tuning.falsify import FalsifyConfig
+from tuning.falsify_config import FALSIFY_TABLE, FalsifyRunConfig
 from tuning.sweep import SWEEP_TABLE, SweepConfig
 from tuning.tune import TuneConfig
 from tuning.tune_config import TUNE_TABLE, tune_run_from_table
@@ -43,7 +45,7 @@ def _is_default(command: str, loaded) -> bool:
         from tuning.config import Experiment
 
         return _same_experiment(loaded, Experiment(paper_gains(), paper_case("paper-a"), SimConfig()))
-    return loaded == {"tune": TuneRunConfig(), "sweep": SweepConfig()}[command]
+    return loaded == {"tune": TuneRunConfig(), "sweep": SweepConfig(), "falsify": FalsifyRunConfig()}[command]
 
 
 @pytest.mark.parametrize("command", schema.COMMANDS)
@@ -96,6 +98,8 @@ def test_every_dataclass_field_is_declared():
     _notes_cover(TUNE_TABLE, TuneRunConfig, skip=("tune", "distribution"))
     _notes_cover(TUNE_TABLE["objective"].table, ObjectiveConfig)
     _notes_cover(SWEEP_TABLE, SweepConfig, skip=("sim", "distribution"))
+    _notes_cover(FALSIFY_TABLE, FalsifyConfig, skip=("sim", "requirement"))
+    _notes_cover(FALSIFY_TABLE, FalsifyRunConfig, skip=("search", "distribution"))
     _notes_cover(DISTRIBUTION_TABLE, ScenarioDistribution)
     _notes_cover(DISTRIBUTION_TABLE["reference"].table, ReferenceDistribution)
     _notes_cover(DISTRIBUTION_TABLE["additive_after"].table, AdditiveFaultDistribution)
@@ -114,7 +118,7 @@ def test_defaults_come_from_the_dataclasses():
 
 
 def _command_of(data: dict) -> str:
-    return "tune" if "tune" in data else "sweep" if "sweep" in data else "simulate"
+    return next((command for command in ("tune", "sweep", "falsify") if command in data), "simulate")
 
 
 def test_configs_hold_a_loadable_example_per_command():

@@ -1,4 +1,4 @@
-"""The ``elppc`` command line: ``elppc simulate``, ``reproduce``, ``tune``, ``sweep`` and ``config``: parse the
+"""The ``elppc`` command line: ``elppc simulate``, ``reproduce``, ``tune``, ``sweep``, ``falsify`` and ``config``: parse the
 flags, call the command's function (``tuning.commands``, ``tuning.runs``), print.
 
 Only ``main`` reads flags. Before jax is imported it sets the host's XLA flags (``tuning.host``), which is why
@@ -120,12 +120,32 @@ def build_parser() -> argparse.ArgumentParser:
     multi.add_argument("--num-processes", type=int, metavar="N", help="number of processes (with --coordinator)")
     multi.add_argument("--process-id", type=int, metavar="K", help="this process, 0..N-1 (with --coordinator)")
 
+    fal = commands.add_parser("falsify", help="worst-case fault search by gradient, confirmed by Kvaerno5",
+                              description="Search the scenario distribution for the fault that brings the error "
+                                          "closest to the envelope (or maximises ISE, peak torque, the post-fault "
+                                          "error) by projected gradient steps from many starts at once; confirm "
+                                          "the worst at dt/5 and with Kvaerno5; compare with a random sample of "
+                                          "the same budget. Writes report.md, worst_<k>.toml (rerun with elppc "
+                                          "simulate --config), worst_<k>.png, history.csv and results.json.")
+    fal.add_argument("--config", type=Path, metavar="FILE", help="a TOML file with a [falsify] table (optional; "
+                     "elppc config --show falsify)")
+    fal.add_argument("--gains", type=Path, metavar="FILE", help="gains.toml (e.g. from elppc tune); default the "
+                     "paper's")
+    fal.add_argument("--controller", metavar="NAME", help="paper (default), log-ppc or pd")
+    fal.add_argument("--objective", metavar="NAME", help="margin (default), ise, torque or post_fault")
+    fal.add_argument("--starts", type=int, help="starts of the search (default 256)")
+    fal.add_argument("--iterations", type=int, help="gradient steps of every start (default 30)")
+    fal.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the search in RUN_DIR")
+    fal.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/falsify)")
+    fal.add_argument("--horizon", type=float, help=argparse.SUPPRESS)
+    _memory_flag(fal)
+
     cfg = commands.add_parser("config", help="print the annotated defaults of a command's config file",
                               description="Print every key of the config file of elppc simulate, tune or sweep "
                                           "with its default and a '# unit; allowed range; help' comment, as TOML "
                                           "that the command reads back to its defaults.")
-    cfg.add_argument("--show", required=True, choices=("simulate", "tune", "sweep"), metavar="COMMAND",
-                     help="simulate, tune or sweep")
+    cfg.add_argument("--show", required=True, choices=("simulate", "tune", "sweep", "falsify"), metavar="COMMAND",
+                     help="simulate, tune, sweep or falsify")
     return parser
 
 
@@ -170,6 +190,14 @@ def _sweep(args: argparse.Namespace):
                          args.max_memory)
 
 
+def _falsify(args: argparse.Namespace):
+    from .commands import falsify_command
+
+    flags = {"controller": args.controller, "objective": args.objective, "starts": args.starts,
+             "iterations": args.iterations, "horizon": args.horizon}
+    return falsify_command(args.config, args.resume, args.out, args.gains, flags, _progress, args.max_memory)
+
+
 def _config(args: argparse.Namespace) -> int:
     """``elppc config --show COMMAND``: the annotated defaults (tuning.tables.show) on stdout."""
     from .tables import show
@@ -191,7 +219,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if cache_warning:
         print(cache_warning, file=sys.stderr)
     try:
-        result = {"simulate": _simulate, "reproduce": _reproduce, "tune": _tune, "sweep": _sweep}[args.command](args)
+        result = {"simulate": _simulate, "reproduce": _reproduce, "tune": _tune, "sweep": _sweep,
+                  "falsify": _falsify}[args.command](args)
     except (ValueError, OSError, TimeLimitReached) as err:   # bad input, an unwritable output folder, a time limit
         print(f"error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2

@@ -289,3 +289,59 @@ def _sweep_in(folder: Path, config: Optional[Path], resume: Optional[Path], gain
                 f"(indices {s['violating_indices'][:10]})" + _numerical_note(s)
                 for label, s in summaries.items() if s.get("violations")]
     return RunResult(out_dir, {}, warnings, [])
+
+
+def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optional[Path], gains: Optional[Path],
+                    flags: Mapping[str, object], progress: Progress, max_memory: Optional[float] = None) -> RunResult:
+    """``elppc falsify``: a new worst-case search in ``out`` (default runs/falsify) from the [falsify] table of
+    ``config`` against ``gains`` (default the paper's), or the search in ``resume`` continued with its saved
+    settings and gains (flags that differ from them are refused). The run folder is locked for the run."""
+    from elppc_jax import paper_gains
+
+    from .config import load_gains
+    from .falsify_config import falsify_run_from_table
+    from .falsify_run import run_falsify
+    from .memory import check_simulation
+    from .outputs import write_atomic
+    from .rundir import run_folder
+    from .toml_dump import gains_toml
+
+    flags = {k: v for k, v in flags.items() if v is not None}
+    if resume is not None:
+        if out is not None and out != resume:
+            raise ValueError("--resume and --out name different folders; give one of them")
+        if gains is not None:
+            raise ValueError("--resume: the gains are those of the run; do not give --gains")
+        _resume_folder(resume, "falsify_table.json", "a falsify run folder")
+        folder, flag = resume, "--resume"
+    else:
+        folder, flag = out or Path("runs/falsify"), "--out"
+    with run_folder(folder, flag, "elppc falsify"):
+        if resume is not None:
+            saved = _saved_table(folder / "falsify_table.json", ("table", "label"))
+            table, label = saved["table"], saved["label"]
+            if not isinstance(table, dict) or not isinstance(label, str):
+                raise ValueError(f"{folder / 'falsify_table.json'}: the run's saved settings are damaged; start "
+                                 f"afresh with another --out")
+            changed = [k for k, v in flags.items() if table.get(k) != v]
+            if changed:
+                raise ValueError(f"--resume: --{changed[0]} differs from the run's {changed[0]} = "
+                                 f"{table.get(changed[0])!r}; a resumed search keeps its settings")
+            gains_ = load_gains(folder / "gains.toml")
+        else:
+            if (folder / "falsify_table.json").exists():
+                raise ValueError(f"--out = {folder}: holds a search already; use --resume {folder} or another --out")
+            table = {**_command_table(config, "falsify"), **flags}
+            gains_ = load_gains(gains) if gains is not None else paper_gains()
+            label = _candidate_label(gains)
+        run = falsify_run_from_table(table)
+        search = run.search
+        check_simulation(search.sim, max(search.starts, run.chunk), max_memory,
+                         "use fewer falsify.starts, a smaller falsify.chunk or a shorter horizon")
+        if resume is None:
+            write_atomic(folder / "gains.toml", gains_toml(gains_, f"Gains of this search ({label})"))
+            write_atomic(folder / "falsify_table.json", json.dumps({"table": table, "label": label}))
+        results = run_falsify(run, gains_, label, folder, progress)
+    warnings = [f"warning: {label}: worst point {k} crosses the envelope with Kvaerno5 too (a real violation), "
+                f"see worst_{k}.toml" for k, p in enumerate(results["points"], start=1) if p["verdict"] == "violation"]
+    return RunResult(folder, {}, warnings, [])

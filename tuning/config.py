@@ -76,13 +76,14 @@ SimConfig and its integrators, which hold them as an integrator value: RK4(dt), 
 substeps), Kvaerno5(rtol, atol, dt0, max_adaptive_steps))."""
 
 
-def simulation_config(settings: Mapping[str, Any], where: str = "simulation", controller: str = "paper") -> SimConfig:
+def simulation_config(settings: Mapping[str, Any], where: str = "simulation",
+                      controller: Optional[str] = None) -> SimConfig:
     """SimConfig from flat settings (keys of ``SIMULATION_DEFAULTS``; missing ones take the defaults), checked by
     ``schema.read`` with errors named ``<where>.<key>``: the integrator value from integrator, time_model, dt (for
     implicit-kick its own default 1e-3 s where dt is not given),
     controller_period, rtol, atol and max_adaptive_steps. ValueError if kvaerno5 is asked for with the sampled
     time model, or controller_period or sample_interval is not a whole multiple of dt (naming sample_interval if
-    it is in ``settings``, else dt)."""
+    it is in ``settings``, else dt). ``controller`` (given) wins over the settings' controller."""
     s = {**SIMULATION_DEFAULTS, **read(SIMULATION, settings, where)}
     dt = s["dt"]
     if s["integrator"] == "kvaerno5":
@@ -112,7 +113,7 @@ def simulation_config(settings: Mapping[str, Any], where: str = "simulation", co
                 raise
             raise ValueError(f"{where}.dt = {dt:g}: must divide the output interval sample_interval = "
                              f"{interval:g} s") from None
-    return SimConfig(integrator, s["horizon"], interval, s["dtype"], controller)
+    return SimConfig(integrator, s["horizon"], interval, s["dtype"], controller or s["controller"])
 
 
 def simulation_settings(sim: SimConfig) -> dict[str, Any]:
@@ -123,7 +124,8 @@ def simulation_settings(sim: SimConfig) -> dict[str, Any]:
             "controller_period": i.period if isinstance(i, Sampled) else SIMULATION_DEFAULTS["controller_period"],
             "rtol": i.rtol if isinstance(i, Kvaerno5) else SIMULATION_DEFAULTS["rtol"],
             "atol": i.atol if isinstance(i, Kvaerno5) else SIMULATION_DEFAULTS["atol"],
-            "max_adaptive_steps": i.max_steps if isinstance(i, Kvaerno5) else SIMULATION_DEFAULTS["max_adaptive_steps"]}
+            "max_adaptive_steps": i.max_steps if isinstance(i, Kvaerno5) else SIMULATION_DEFAULTS["max_adaptive_steps"],
+            "controller": sim.controller}
 
 
 def sim_config(table: Mapping[str, Any], overrides: Optional[Mapping[str, Any]] = None) -> SimConfig:

@@ -3,17 +3,18 @@ tracking error closest to the envelope (or maximises ISE, peak torque or the pos
 
 Search space: the unit cube of the sampler's draws (``sampling.scenarios_from_unit``), so every point is a
 scenario of the distribution's support (p0 within its fraction of alpha0, the reference, onset, B after onset,
-additive faults, masses, lengths, LuGre parameters within their ranges). The search variable is z with
-u = sigmoid(z) (unconstrained, never leaves the box). Two coordinates carry no gradient and are held at their
-start: the reference family (a discrete choice, so each start keeps its own) and the fault onset (a switch in
-time). The onset is searched afterwards by a 1-D grid on the batched simulator (``refine_onset``) for the best
-starts.
+additive faults, masses, lengths, LuGre parameters within their ranges). The search moves u itself by projected
+steps (clipped to [0, 1] after each), so it reaches the box's faces and corners, where the worst cases often lie
+(p0 at its +-fraction limit); a sigmoid parametrisation has a vanishing slope there. Two coordinates carry no
+gradient and are held at their start: the reference family (a discrete choice, so each start keeps its own) and
+the fault onset (a switch in time). The onset is searched afterwards by a 1-D grid on the batched simulator
+(``refine_onset``) for the best starts.
 
 Search: ``starts`` starts drawn from the distribution (the sweep's scenarios 0..starts-1 of ``seed``), all
-advanced at once by Adam on the soft objective (one reverse-mode pass over checkpointed blocks gives every
-start's gradient, since the starts are independent), keeping the best hard value of every start. The soft
-objective of the margin is a soft-min over joints and output samples of 1 - |p_e| / alpha; the hard value is
-the controller's own minimum over every integration node (``Metrics.margin``; <= 0: the envelope was crossed).
+advanced at once by Adam on the soft objective (one reverse-mode pass over checkpointed blocks gives every start's
+gradient, since the starts are independent), projected onto the box, keeping the best hard value of every start.
+The soft objective of the margin is a soft-min over joints and output samples of 1 - |p_e| / alpha; the hard value
+is the controller's own minimum over every integration node (``Metrics.margin``; <= 0: the envelope was crossed).
 
 Objectives are minimised: ``margin`` (the envelope margin), ``ise`` (-ISE), ``torque`` (-peak |u|), ``post_fault``
 (-max |p_e| after the onset). ``envelope = "requirement"`` measures the margin against the tuner's requirement
@@ -22,8 +23,10 @@ envelope (``tuning.objective.requirement_margins``) instead of the controller's 
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Callable, NamedTuple, Optional
 
 import jax
@@ -38,13 +41,13 @@ from elppc_jax.sim_config import Execution
 from elppc_jax.simulate import cast_tree
 
 from .checks import is_count, require
+from .outputs import atomic_open, previous_generation
 from .objective import ObjectiveConfig, requirement_margins
 from .sampling import ScenarioDistribution, draw_columns, n_draws, scenarios_from_unit, unit_draws
 from .step_check import finer
 
 OBJECTIVES = ("margin", "ise", "torque", "post_fault")
 ENVELOPES = ("controller", "requirement")
-_EDGE = 1e-6      # u stays in [_EDGE, 1 - _EDGE]: z finite at the starts
 SAMPLED_ACCURATE_FACTOR = 25
 """The sampled-data loop's accurate path: 25 x the search's plant substeps per controller period."""
 
@@ -52,17 +55,20 @@ SAMPLED_ACCURATE_FACTOR = 25
 @dataclass(frozen=True)
 class FalsifyConfig:
     """Settings of a worst-case search: objective and envelope (module docstring), ``starts`` starts from the
-    distribution's stream ``seed``, ``iterations`` Adam steps of ``learning_rate`` on z (logits of the unit
-    draws), the soft-min/soft-max ``sharpness``, and the simulation of the search (``sim``; default the tuner's
-    implicit-kick at dt 2e-3 over 20 s)."""
+    distribution's stream ``seed``, ``iterations`` projected Adam steps of ``learning_rate`` on the unit points
+    (a fraction of each coordinate's range), the soft-min/soft-max ``sharpness``, the simulation of the search
+    (``sim``; default the tuner's implicit-kick at dt 2e-3 over 20 s); after the search the ``top`` worst starts
+    are refined by an onset grid of ``onset_points`` values and confirmed (``confirm``)."""
 
     objective: str = "margin"
     envelope: str = "controller"
     starts: int = 256
     iterations: int = 30
-    learning_rate: float = 0.3
+    learning_rate: float = 0.05
     sharpness: float = 200.0
     seed: int = 0
+    top: int = 3
+    onset_points: int = 16
     sim: SimConfig = field(default_factory=lambda: SimConfig(ImplicitKick(2e-3), horizon=20.0))
     requirement: ObjectiveConfig = field(default_factory=ObjectiveConfig)
 
@@ -72,7 +78,8 @@ class FalsifyConfig:
         if self.envelope not in ENVELOPES:
             raise ValueError(f"falsify.envelope = {self.envelope!r}: allowed values are {', '.join(ENVELOPES)}")
         require(self, "falsify", ("starts",), lambda v: is_count(v) and v >= 1, "an integer >= 1")
-        require(self, "falsify", ("iterations", "seed"), is_count, "an integer >= 0")
+        require(self, "falsify", ("iterations", "seed", "top"), is_count, "an integer >= 0")
+        require(self, "falsify", ("onset_points",), lambda v: is_count(v) and v >= 2, "an integer >= 2")
         require(self, "falsify", ("learning_rate", "sharpness"), lambda v: v > 0, "> 0")
 
 
@@ -119,11 +126,11 @@ def _soft_max(x: Array, sharpness: float) -> Array:
     return scale[:, 0] * jax.nn.logsumexp(sharpness * x / scale, axis=1) / sharpness
 
 
-def search_values(z: Array, fixed_u: Array, held: Array, gains: Gains, dist: ScenarioDistribution,
+def search_values(u: Array, fixed_u: Array, held: Array, gains: Gains, dist: ScenarioDistribution,
                   config: FalsifyConfig, execution: Execution) -> Values:
-    """``values`` of the scenarios at u = sigmoid(z) (B, n_draws), the ``held`` columns taken from ``fixed_u``;
-    traceable (the search differentiates it with respect to z)."""
-    u = jnp.where(held, fixed_u, jax.nn.sigmoid(z))
+    """``values`` of the scenarios at the unit points ``u`` (B, n_draws) in [0, 1], the ``held`` columns taken
+    from ``fixed_u``; traceable (the search differentiates it with respect to u)."""
+    u = jnp.where(held, fixed_u, u)
     scenarios = scenarios_from_unit(dist, u, gains)
     tr, m = simulate_batch(gains, cast_tree(scenarios, jnp.dtype(config.sim.dtype)), config=config.sim,
                            execution=execution, record=True)
@@ -151,46 +158,126 @@ def held_columns(n_joints: int) -> np.ndarray:
     return held
 
 
+def start_points(config: FalsifyConfig, n_joints: int) -> np.ndarray:
+    """(starts, n_draws) the search's starts: the sweep's scenarios 0..starts-1 of ``config.seed``."""
+    return unit_draws(config.seed, range(config.starts), n_joints)
+
+
+class SearchState(NamedTuple):
+    """Where a search stands after ``iteration`` gradient steps: the current points ``u``, Adam's state, every
+    start's best point and hard value so far, the starts' own values, and the history rows."""
+
+    iteration: int
+    u: np.ndarray
+    opt_state: optax.OptState
+    best_u: np.ndarray
+    best_hard: np.ndarray
+    start_hard: np.ndarray
+    history: list[dict]
+
+
+def initial_state(config: FalsifyConfig, n_joints: int) -> SearchState:
+    """The state before the first iteration: the starts (``start_points``), Adam's initial state, no values yet."""
+    u0 = start_points(config, n_joints)
+    return SearchState(0, u0, optax.adam(config.learning_rate).init(jnp.asarray(u0)), u0.copy(),
+                       np.full(len(u0), np.inf), np.full(len(u0), np.inf), [])
+
+
+def save_state(path: Path, state: SearchState) -> None:
+    """The search state, written atomically (a kill loses at most the iteration in progress)."""
+    arrays = {f"opt_{i}": np.asarray(leaf) for i, leaf in enumerate(jax.tree.leaves(state.opt_state))}
+    meta = json.dumps(dict(iteration=state.iteration, history=state.history))
+    with atomic_open(path, "wb") as fh:
+        np.savez(fh, u=state.u, best_u=state.best_u, best_hard=state.best_hard, start_hard=state.start_hard,
+                 meta=meta, **arrays)
+
+
+def load_state(path: Path, like: SearchState) -> SearchState:
+    """``save_state``'s state; ``like`` (a fresh state of the same search) gives Adam's tree and the shapes.
+    ValueError naming the file if it is damaged or belongs to another search."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            arrays = {k: np.array(data[k]) for k in ("u", "best_u", "best_hard", "start_hard")}
+            treedef = jax.tree.structure(like.opt_state)
+            leaves = [jnp.asarray(data[f"opt_{i}"]) for i in range(treedef.num_leaves)]
+        iteration, history = int(meta["iteration"]), list(meta["history"])
+    except Exception as err:   # any failure to read the file means it is damaged
+        raise ValueError(f"{path}: cannot read the search's checkpoint ({type(err).__name__}); start afresh with "
+                         f"another --out") from None
+    if any(arrays[k].shape != np.shape(getattr(like, k)) for k in arrays) or len(history) != iteration + 1:
+        raise ValueError(f"{path}: the checkpoint belongs to another search (shapes or history differ); start "
+                         f"afresh with another --out")
+    return SearchState(iteration, arrays["u"], jax.tree.unflatten(treedef, leaves), arrays["best_u"],
+                       arrays["best_hard"], arrays["start_hard"], history)
+
+
+def resume_state(path: Path, fresh: SearchState) -> SearchState:
+    """The state saved in ``path`` (``fresh`` if there is none yet); a damaged file falls back to the previous
+    generation that ``atomic_open`` keeps beside it (the last iteration is then computed again). ValueError naming
+    the file if neither loads."""
+    previous = previous_generation(path)
+    if not path.exists() and not (previous and previous.exists()):
+        return fresh
+    try:
+        return load_state(path, fresh)
+    except ValueError as err:
+        if previous is None or not previous.exists():
+            raise
+        try:
+            return load_state(previous, fresh)
+        except ValueError:
+            raise err from None
+
+
 def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = FalsifyConfig(),
-            progress: Optional[Callable[[dict], None]] = None) -> FalsifyResult:
-    """Worst-case search (module docstring) against ``gains`` over ``dist``'s support."""
+            progress: Optional[Callable[[dict], None]] = None, checkpoint: Optional[Path] = None) -> FalsifyResult:
+    """Worst-case search (module docstring) against ``gains`` over ``dist``'s support: projected Adam steps on
+    the unit points (clipped to the box after every step, the held columns kept). ``progress`` receives each
+    iteration's history row (with ``eta`` in seconds). With ``checkpoint``, the state is saved atomically after
+    every iteration and a search whose checkpoint exists continues from it (to the same result)."""
     n = len(paper_case(dist.base_case).p0)
-    u0 = np.clip(unit_draws(config.seed, range(config.starts), n), _EDGE, 1 - _EDGE)
-    held = jnp.asarray(held_columns(n))
+    state = initial_state(config, n)
+    if checkpoint is not None:
+        state = resume_state(checkpoint, state)
+    u0 = start_points(config, n)
+    held = np.asarray(held_columns(n))
     fixed_u = jnp.asarray(u0)
     gains_j = cast_tree(gains, jnp.float64)
     execution = Execution(checkpoint=True)
 
-    def total_soft(z):
-        v = search_values(z, fixed_u, held, gains_j, dist, config, execution)
+    def total_soft(u):
+        v = search_values(u, fixed_u, jnp.asarray(held), gains_j, dist, config, execution)
         return jnp.sum(v.soft), v
 
     step_program = jax.jit(jax.value_and_grad(total_soft, has_aux=True))
     optimiser = optax.adam(config.learning_rate)
-    z = jnp.asarray(np.log(u0) - np.log1p(-u0))
-    opt_state = optimiser.init(z)
-    best_u, best_hard, start_hard, history = u0.copy(), None, None, []
-    for iteration in range(config.iterations + 1):
+    begun, done_before = time.perf_counter(), len(state.history)
+    while len(state.history) <= config.iterations:
         t0 = time.perf_counter()
-        (_, v), grad = step_program(z)
+        (_, v), grad = step_program(jnp.asarray(state.u))
         hard = np.asarray(v.hard)
-        u_now = np.where(np.asarray(held), u0, np.asarray(jax.nn.sigmoid(z)))
-        if best_hard is None:
-            best_hard, start_hard = hard.copy(), hard.copy()
-        better = hard < best_hard
-        best_hard = np.where(better, hard, best_hard)
-        best_u[better] = u_now[better]
-        grad = jnp.where(jnp.isfinite(grad), grad, 0.0)
-        row = dict(iteration=iteration, best=float(best_hard.min()), mean_soft=float(np.mean(np.asarray(v.soft))),
-                   improved=int(better.sum()), seconds=time.perf_counter() - t0)
-        history.append(row)
+        first = not state.history
+        start_hard = hard.copy() if first else state.start_hard
+        better = hard < state.best_hard
+        best_hard = np.where(better, hard, state.best_hard)
+        best_u = np.where(better[:, None], state.u, state.best_u)
+        row = dict(iteration=len(state.history), best=float(best_hard.min()),
+                   mean_soft=float(np.mean(np.asarray(v.soft))), improved=int(better.sum()) if not first else 0,
+                   seconds=time.perf_counter() - t0)
+        u, opt_state = state.u, state.opt_state
+        if len(state.history) < config.iterations:
+            grad = jnp.where(jnp.isfinite(grad) & ~jnp.asarray(held), grad, 0.0)
+            updates, opt_state = optimiser.update(grad, opt_state, jnp.asarray(u))
+            u = np.where(held, u0, np.clip(np.asarray(optax.apply_updates(jnp.asarray(u), updates)), 0.0, 1.0))
+        state = SearchState(len(state.history), u, opt_state, best_u, best_hard, start_hard, [*state.history, row])
+        if checkpoint is not None:
+            save_state(checkpoint, state)
         if progress is not None:
-            progress(row)
-        if iteration == config.iterations:
-            break
-        updates, opt_state = optimiser.update(grad, opt_state, z)
-        z = optax.apply_updates(z, updates)
-    return FalsifyResult(best_u, best_hard, start_hard, history, np.argsort(best_hard, kind="stable"))
+            per_iteration = (time.perf_counter() - begun) / (len(state.history) - done_before)
+            progress(dict(row, eta=per_iteration * (config.iterations + 1 - len(state.history))))
+    return FalsifyResult(state.best_u, state.best_hard, state.start_hard, state.history,
+                         np.argsort(state.best_hard, kind="stable"))
 
 
 def evaluate_points(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, config: FalsifyConfig,
@@ -212,7 +299,7 @@ def refine_onset(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, config
     n = len(paper_case(dist.base_case).p0)
     column = draw_columns(n)["onset"]
     u = np.asarray(u, np.float64)
-    grid = np.concatenate([u[:, column:column + 1], np.tile(np.linspace(_EDGE, 1 - _EDGE, points), (len(u), 1))],
+    grid = np.concatenate([u[:, column:column + 1], np.tile(np.linspace(0.0, 1.0, points), (len(u), 1))],
                           axis=1)                                  # (K, points + 1), own onset first
     candidates = np.repeat(u, points + 1, axis=0)
     candidates[:, column] = grid.ravel()

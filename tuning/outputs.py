@@ -61,7 +61,7 @@ def simulation_summary(sim: SimConfig) -> dict[str, Any]:
 
     s = simulation_settings(sim)
     return {"dt": s["dt"], "horizon": s["horizon"], "sample_interval": s["sample_interval"], "dtype": s["dtype"],
-            "integrator": s["integrator"], "time_model": s["time_model"],
+            "integrator": s["integrator"], "time_model": s["time_model"], "controller": s["controller"],
             "controller_period": s["controller_period"] if s["time_model"] == "sampled" else None}
 
 

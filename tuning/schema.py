@@ -48,7 +48,7 @@ NAMES = "names"        # a list of strings out of ``choices``
 TABLE = "table"        # a sub-table, ``table`` its schema
 JOINTS = "joints"
 
-COMMANDS = ("simulate", "tune", "sweep")
+COMMANDS = ("simulate", "tune", "sweep", "falsify")
 DEFAULT_CASE = "paper-a"
 
 

@@ -10,7 +10,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from elppc_jax import PAPER_CASES, RK4, TWO_LINK, Kvaerno5, Sampled, SimConfig, paper_case, paper_gains
+from elppc_jax import CONTROLLER_NAMES, PAPER_CASES, RK4, TWO_LINK, Kvaerno5, Sampled, SimConfig, paper_case, paper_gains
 from elppc_jax.sim_config import DTYPES
 
 from .schema import NUMBER, INTEGER, STRING, TABLE, JOINTS, COMMANDS, DEFAULT_CASE, Check, POSITIVE, NON_NEGATIVE, FINITE, FRACTION, OPEN_UNIT, AT_LEAST_ONE, POSITIVE_BOUNDED, NON_NEGATIVE_BOUNDED, BOUNDED, Field, Table, check_keys, shown, defaults, annotated_toml
@@ -37,6 +37,8 @@ SIMULATION = Table((
     Field("rtol", NUMBER, _KVAERNO5.rtol, "", OPEN_UNIT, "relative tolerance of kvaerno5"),
     Field("atol", NUMBER, _KVAERNO5.atol, "", POSITIVE, "absolute tolerance of kvaerno5"),
     Field("max_adaptive_steps", INTEGER, _KVAERNO5.max_steps, "", AT_LEAST_ONE, "step budget of kvaerno5"),
+    Field("controller", STRING, _SIM.controller, choices=CONTROLLER_NAMES,
+          help="the control law: the paper's, the log-barrier PPC or the PD baseline"),
 ), help="how the loop is simulated")
 """The [simulation] table of ``elppc simulate``; [tune] and [sweep] take some of its keys."""
 
@@ -139,6 +141,11 @@ def document(command: str) -> Table:
 
         return Table((Field("sweep", TABLE, help=SWEEP_TABLE.help, table=SWEEP_TABLE),),
                      "a config file of elppc sweep")
+    if command == "falsify":
+        from .falsify_config import FALSIFY_TABLE
+
+        return Table((Field("falsify", TABLE, help=FALSIFY_TABLE.help, table=FALSIFY_TABLE),),
+                     "a config file of elppc falsify")
     raise ValueError(f"command = {command!r}: allowed values are {', '.join(COMMANDS)}")
 
 
@@ -151,7 +158,7 @@ def show(command: str) -> str:
 
 def load(command: str, data: Mapping[str, Any], source: str = "config") -> Any:
     """A parsed config file of ``elppc <command>`` through that command's reader: an ``Experiment``
-    (simulate), a ``TuneRunConfig`` (tune) or a ``SweepConfig`` (sweep)."""
+    (simulate), a ``TuneRunConfig`` (tune), a ``SweepConfig`` (sweep) or a ``FalsifyRunConfig`` (falsify)."""
     if command == "simulate":
         from .config import experiment_from_dict
 
@@ -164,6 +171,8 @@ def load(command: str, data: Mapping[str, Any], source: str = "config") -> Any:
             raise ValueError(f"{key} = {shown(table)}: expected a table [{key}]")
         if command == "tune":
             from .tune_config import tune_run_from_table as reader
+        elif command == "falsify":
+            from .falsify_config import falsify_run_from_table as reader
         else:
             from .sweep import sweep_config_from_table as reader
         return reader(dict(table))

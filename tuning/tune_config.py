@@ -104,7 +104,7 @@ _BOUNDS = Table(tuple(
 _SIM_KEYS = ("integrator", "horizon", "dt", "time_model", "controller_period")
 _TUNE_FIELDS = from_dataclass(TuneConfig(), _TUNE_NOTES, skip=("sim", "spec", "objective"))
 _RUN_FIELDS = from_dataclass(TuneRunConfig(), _RUN_NOTES, skip=("tune", "distribution"))
-_OBJECTIVE = Table(from_dataclass(ObjectiveConfig(), _OBJECTIVE_NOTES),
+OBJECTIVE_TABLE = Table(from_dataclass(ObjectiveConfig(), _OBJECTIVE_NOTES),
                    help="the objective and the requirement envelope")
 
 TUNE_TABLE = Table(
@@ -112,7 +112,7 @@ TUNE_TABLE = Table(
     + SIMULATION.select(_SIM_KEYS, simulation_settings(TuneConfig().sim))
     + (Field("free", NAMES, ParameterSpec().free, choices=TUNABLE_FIELDS, help="the tuned gains"),
        Field("bounds", TABLE, help=_BOUNDS.help, table=_BOUNDS),
-       Field("objective", TABLE, help=_OBJECTIVE.help, table=_OBJECTIVE),
+       Field("objective", TABLE, help=OBJECTIVE_TABLE.help, table=OBJECTIVE_TABLE),
        Field("train", TABLE, help="the scenario distribution of the training, trust-probe and held-out sets",
              table=DISTRIBUTION_TABLE)),
     help="gain tuning: optimiser, scenario sets, validation, simulation")
@@ -129,16 +129,17 @@ def _build(cls: type, values: Mapping[str, Any], path: str) -> Any:
         raise ValueError(message if message.startswith("tune") else f"tune.{message}") from None
 
 
-def _objective_values(values: Mapping[str, Any]) -> Mapping[str, Any]:
-    """The read [tune.objective] values, with the requirement envelope's order checked (the error names the
-    value and the range; ObjectiveConfig checks it again)."""
-    full = {**defaults(_OBJECTIVE), **values}
+def objective_values(values: Mapping[str, Any], path: str = "tune.objective") -> Mapping[str, Any]:
+    """The read [tune.objective] values (or a table of some of its keys at ``path``), with the requirement
+    envelope's order checked (the error names ``path.<key>``, the value and the range; ObjectiveConfig checks it
+    again)."""
+    full = {**defaults(OBJECTIVE_TABLE), **values}
     a0, a_inf = full["requirement_alpha0"], full["requirement_alpha_inf"]
     if not a_inf < a0:
         name = "requirement_alpha_inf" if "requirement_alpha_inf" in values else "requirement_alpha0"
         allowed = f"< requirement_alpha0 = {a0:g}" if name == "requirement_alpha_inf" else \
             f"> requirement_alpha_inf = {a_inf:g}"
-        raise ValueError(f"tune.objective.{name} = {full[name]:g}: allowed range is {allowed}")
+        raise ValueError(f"{path}.{name} = {full[name]:g}: allowed range is {allowed}")
     return values
 
 
@@ -156,7 +157,7 @@ def tune_run_from_table(table: Mapping[str, Any], overrides: Mapping[str, Any] |
     validate_config(sim)
     if "gap_tolerance" not in values:
         values = {**values, "gap_tolerance": GAP_TOLERANCES.get(sim.integrator.name, GAP_TOLERANCES["rk4"])}
-    objective = _build(ObjectiveConfig, _objective_values(values.get("objective", {})), "tune.objective")
+    objective = _build(ObjectiveConfig, objective_values(values.get("objective", {})), "tune.objective")
     tune = _build(TuneConfig, dict(sim=sim, spec=spec, objective=objective,
                                    **{f.name: values[f.name] for f in _TUNE_FIELDS if f.name in values}), "tune")
     extra = {"distribution": distribution_from_values(values["train"], "tune.train")} if "train" in values else {}

@@ -1,0 +1,109 @@
+"""The ``[falsify]`` table of a TOML config -> ``FalsifyRunConfig``, through ``FALSIFY_TABLE``. ``elppc config
+--show falsify`` prints every key with its default, unit, allowed range and help; in short:
+
+    [falsify]
+    objective = "margin"     envelope = "controller"   starts = 256   iterations = 30   learning_rate = 0.05
+    sharpness = 200          seed = 0                  top = 3        onset_points = 16
+    compare_random = true    chunk = 256               accurate_rtol = 1e-6   accurate_atol = 1e-8
+    integrator = "implicit-kick"   dt = 2e-3   horizon = 20.0   controller = "paper"
+    p0_fraction = 0.6 ...    # the scenario distribution: the same keys as [sweep]
+    [falsify.requirement]    requirement_alpha0 = ...  (the tuner's requirement envelope, envelope = "requirement")
+
+The defaults are those of the dataclasses the table builds (FalsifyConfig, FalsifyRunConfig, ObjectiveConfig,
+ScenarioDistribution).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping
+
+from elppc_jax.validation import validate_config
+
+from .checks import is_count, require
+from .config import simulation_config, simulation_settings
+from .falsify import ENVELOPES, OBJECTIVES, FalsifyConfig
+from .objective import ObjectiveConfig
+from .sampling import DISTRIBUTION_TABLE, ScenarioDistribution, distribution_from_values
+from .schema import AT_LEAST_ONE, BOOLEAN, COUNT, INTEGER, NUMBER, OPEN_UNIT, POSITIVE, STRING, TABLE, Check, \
+    Field, Table, declare, from_dataclass, read
+from .tables import SIMULATION
+from .tune_config import OBJECTIVE_TABLE, objective_values
+
+
+@dataclass(frozen=True)
+class FalsifyRunConfig:
+    """A falsification run: the search (``FalsifyConfig``) over ``distribution``'s support; then its ``top`` worst
+    points refined and confirmed with Kvaerno5 at ``accurate_rtol``/``accurate_atol``; with ``compare_random``, a
+    random sample of the distribution with the same budget of scenario-steps (the gradient charged at its measured
+    cost in forward runs), simulated ``chunk`` scenarios at a time."""
+
+    search: FalsifyConfig = field(default_factory=FalsifyConfig)
+    distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
+    compare_random: bool = True
+    chunk: int = 256
+    accurate_rtol: float = 1e-6
+    accurate_atol: float = 1e-8
+
+    def __post_init__(self):
+        require(self, "falsify", ("chunk",), lambda v: is_count(v) and v >= 1, "an integer >= 1")
+        require(self, "falsify", ("accurate_rtol",), lambda v: 0 < v < 1, "(0, 1)")
+        require(self, "falsify", ("accurate_atol",), lambda v: 0 < v < float("inf"), "> 0 and finite")
+
+
+_SIM_KEYS = ("integrator", "horizon", "dt", "controller")
+SEARCH_INTEGRATORS = ("implicit-kick", "rk4")
+_SEARCH_NOTES = {   # FalsifyConfig
+    "objective": declare(STRING, choices=OBJECTIVES, help="margin: the smallest envelope margin; ise, torque, "
+                         "post_fault: the largest ISE, peak torque, error after the onset"),
+    "envelope": declare(STRING, choices=ENVELOPES, help="the margin against the controller's alpha(t) or the "
+                        "requirement envelope ([falsify.requirement])"),
+    "starts": declare(INTEGER, AT_LEAST_ONE, help="starts of the search (the stream's scenarios 0..starts-1)"),
+    "iterations": declare(INTEGER, COUNT, help="projected Adam steps of every start"),
+    "learning_rate": declare(NUMBER, POSITIVE, help="Adam's step, as a fraction of each coordinate's range"),
+    "sharpness": declare(NUMBER, POSITIVE, help="k of the soft-min / soft-max the gradient follows"),
+    "seed": declare(INTEGER, COUNT, help="seed of the scenario stream (the starts and the random comparison)"),
+    "top": declare(INTEGER, COUNT, help="worst starts refined by the onset grid, confirmed and written out"),
+    "onset_points": declare(INTEGER, Check(lambda x: x >= 2, "an integer >= 2"),
+                            help="values of the onset's 1-D grid"),
+}
+_RUN_NOTES = {   # FalsifyRunConfig
+    "compare_random": declare(BOOLEAN, help="also simulate a random sample with the search's budget"),
+    "chunk": declare(INTEGER, AT_LEAST_ONE, help="scenarios per chunk of the random comparison"),
+    "accurate_rtol": declare(NUMBER, OPEN_UNIT, help="relative tolerance of the Kvaerno5 confirmation"),
+    "accurate_atol": declare(NUMBER, POSITIVE, help="absolute tolerance of the Kvaerno5 confirmation"),
+}
+_REQUIREMENT_KEYS = ("requirement_alpha0", "requirement_alpha_inf", "requirement_gamma", "margin")
+_REQUIREMENT = Table(OBJECTIVE_TABLE.select(_REQUIREMENT_KEYS),
+                     help="the requirement envelope of envelope = 'requirement' (as in [tune.objective])")
+
+FALSIFY_TABLE = Table(
+    from_dataclass(FalsifyConfig(), _SEARCH_NOTES, skip=("sim", "requirement"))
+    + from_dataclass(FalsifyRunConfig(), _RUN_NOTES, skip=("search", "distribution"))
+    + tuple(replace(f, choices=SEARCH_INTEGRATORS) if f.name == "integrator" else f
+            for f in SIMULATION.select(_SIM_KEYS, simulation_settings(FalsifyConfig().sim)))
+    + (Field("requirement", TABLE, help=_REQUIREMENT.help, table=_REQUIREMENT),)
+    + DISTRIBUTION_TABLE.fields,
+    help="worst-case search: the search, the confirmation, the simulation and the scenario distribution")
+"""The [falsify] table: FalsifyConfig's and FalsifyRunConfig's own keys, integrator, horizon, dt and controller of
+the search's simulation, [falsify.requirement], and the keys of the scenario distribution (as in [sweep])."""
+
+
+def falsify_run_from_table(table: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> FalsifyRunConfig:
+    """FalsifyRunConfig from a [falsify] table (``FALSIFY_TABLE``); ``overrides`` (e.g. from flags; None: not
+    given) win. Missing keys keep the dataclasses' defaults; every error is a ValueError naming
+    ``falsify.<key>``, the value and the allowed range."""
+    table = {**table, **{k: v for k, v in (overrides or {}).items() if v is not None}}
+    values = read(FALSIFY_TABLE, table, "falsify")
+    default_sim = simulation_settings(FalsifyConfig().sim)
+    if values.get("integrator", default_sim["integrator"]) not in SEARCH_INTEGRATORS:
+        raise ValueError(f"falsify.integrator = {values['integrator']!r}: the search needs a fixed-step integrator; "
+                         f"allowed values are {', '.join(SEARCH_INTEGRATORS)} (Kvaerno5 confirms what it finds)")
+    sim = simulation_config({**{k: default_sim[k] for k in ("integrator", "horizon", "dt")},
+                             **{k: values[k] for k in _SIM_KEYS if k in values}}, "falsify")
+    validate_config(sim)
+    requirement = ObjectiveConfig(**objective_values(values.get("requirement", {}), "falsify.requirement"))
+    search = FalsifyConfig(sim=sim, requirement=requirement, **{k: values[k] for k in _SEARCH_NOTES if k in values})
+    dist = distribution_from_values({k: v for k, v in values.items() if k in DISTRIBUTION_TABLE.names}, "falsify")
+    return FalsifyRunConfig(search, dist, **{k: values[k] for k in _RUN_NOTES if k in values})
+

@@ -1,0 +1,237 @@
+"""A worst-case search in a run folder, behind ``elppc falsify``: the search (``tuning.falsify.falsify``,
+checkpointed after every iteration), the onset refinement and confirmation of its worst points, the random
+sample with the same budget, and the outputs.
+
+Stages and the files they leave (each written atomically; a resumed run redoes only what is missing):
+
+- search: ``checkpoint.npz`` after every iteration, ``history.csv`` at its end;
+- worst points: ``worst.json`` (the ``top`` worst starts after the onset grid, their values with the search's
+  integrator, at dt/5 and with Kvaerno5, the verdict, the time and joint of the closest approach);
+- random comparison: ``random.json`` after every chunk (the measured gradient cost, the budget in scenarios, how
+  many are done and the worst found);
+- outputs: ``worst_<k>.toml`` (a config that ``elppc simulate --config`` reruns exactly), ``worst_<k>.png``
+  (errors against the envelope and torques), ``results.json`` and ``report.md``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable, Optional
+
+import jax
+import numpy as np
+
+from elppc_jax import Gains, SimConfig, paper_case, simulate
+from elppc_jax.plots import fault_zoom_figure, mark_violation, save_figure
+
+from .config import Experiment
+from .falsify import FalsifyConfig, FalsifyResult, confirm, evaluate_points, falsify, refine_onset, start_points
+from .falsify_config import FalsifyRunConfig
+from .outputs import write_atomic
+from .progress import duration, progress_bar
+from .report import gains_summary
+from .runs import describe
+from .sampling import ScenarioDistribution, scenarios_from_unit, unit_draws
+from .toml_dump import dump_experiment
+
+Progress = Callable[[str], None]
+HISTORY_COLUMNS = ("iteration", "best", "mean_soft", "improved", "seconds")
+
+
+def _read_json(path: Path) -> Optional[dict]:
+    """A stage file's contents, or None if it is missing or damaged (the stage is then done again)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _history_csv(history: list[dict]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, HISTORY_COLUMNS, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(history)
+    return buf.getvalue()
+
+
+def _closest_approach(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, sim: SimConfig) -> list[dict]:
+    """Per point: the time and joint where 1 - |p_e| / alpha is smallest, on every integration node."""
+    every_node = replace(sim, sample_interval=sim.dt)
+    tr = simulate(gains, scenarios_from_unit(dist, u, gains), every_node, record=True).trajectory
+    g = 1 - np.abs(np.asarray(tr.pe)) / np.asarray(tr.alpha)
+    g = np.where(np.isfinite(g), g, np.inf)
+    out = []
+    for k in range(len(u)):
+        node, joint = np.unravel_index(np.argmin(g[k]), g[k].shape)
+        out.append({"time": float(np.asarray(tr.t)[k, node]), "joint": int(joint) + 1})
+    return out
+
+
+def _worst_points(run: FalsifyRunConfig, gains: Gains, result: FalsifyResult, progress: Progress) -> dict:
+    """The ``top`` worst starts after the onset grid, confirmed at dt/5 and by Kvaerno5 (``worst.json``)."""
+    search, dist = run.search, run.distribution
+    picked = result.order[:search.top]
+    if not len(picked):
+        return {"points": []}
+    progress(f"refining the onset of the {len(picked)} worst point(s) ({search.onset_points}-value grid) ...")
+    u, refined = refine_onset(gains, dist, result.u[picked], search, points=search.onset_points)
+    progress(f"confirming them at dt/5 and with Kvaerno5 (rtol {run.accurate_rtol:g}) ...")
+    t0 = time.perf_counter()
+    checked = confirm(gains, dist, u, search, run.accurate_rtol, run.accurate_atol)
+    progress(f"  confirmed in {duration(time.perf_counter() - t0)}")
+    approach = _closest_approach(gains, dist, u, search.sim)
+    return {"points": [dict(start=int(s), u=u[i].tolist(), search=float(result.hard[s]), refined=float(refined[i]),
+                            fast=float(checked.fast[i]), fine=float(checked.fine[i]),
+                            accurate=float(checked.accurate[i]), verdict=checked.verdict[i], **approach[i])
+                       for i, s in enumerate(picked)]}
+
+
+def gradient_cost(history: list[dict], forward_seconds: float) -> float:
+    """The measured cost of one search iteration in forward runs of the same batch: the median seconds of the
+    iterations after the first (which compiles) over the seconds of one forward run; at least 1."""
+    seconds = [row["seconds"] for row in history[1:]] or [row["seconds"] for row in history]
+    return max(1.0, float(np.median(seconds)) / forward_seconds)
+
+
+def _random_comparison(run: FalsifyRunConfig, gains: Gains, result: FalsifyResult, out_dir: Path,
+                       progress: Progress) -> dict:
+    """A random sample of the distribution (the stream's scenarios after the starts) with the search's budget of
+    scenario-steps: (1 + iterations) x starts x the gradient's measured cost in forward runs, the starts included.
+    Written to ``random.json`` after every chunk; a resumed run continues from it."""
+    search, dist = run.search, run.distribution
+    n = len(paper_case(dist.base_case).p0)
+    path = out_dir / "random.json"
+    state = _read_json(path) or {}
+    chunk = run.chunk
+
+    def evaluate(first: int) -> np.ndarray:
+        return evaluate_points(gains, dist, unit_draws(search.seed, range(first, first + chunk), n), search)
+
+    first = search.starts
+    if "budget" not in state:          # measure the forward cost: one chunk compiles, the next is timed
+        evaluate(first)
+        t0 = time.perf_counter()
+        values = evaluate(first)
+        per_scenario = (time.perf_counter() - t0) / chunk
+        cost = gradient_cost(result.history, per_scenario * search.starts)
+        budget = int(math.floor(search.starts * (1 + search.iterations) * cost))
+        state = dict(cost=cost, budget=budget, done=search.starts,
+                     best=float(np.min(result.start_hard)), best_index=int(np.argmin(result.start_hard)))
+    begun, counted, shown = time.perf_counter(), 0, -math.inf
+    while state["done"] < state["budget"]:
+        take = min(chunk, state["budget"] - state["done"])
+        values = evaluate(state["done"])[:take]
+        if np.min(values) < state["best"]:
+            state.update(best=float(np.min(values)), best_index=state["done"] + int(np.argmin(values)))
+        state["done"] += take
+        counted += take
+        write_atomic(path, json.dumps(state))
+        if time.perf_counter() - shown > 10 or state["done"] >= state["budget"]:     # a line every 10 s
+            shown = time.perf_counter()
+            progress("random comparison " + progress_bar(state["done"], state["budget"], shown - begun,
+                                                         counted=counted))
+    write_atomic(path, json.dumps(state))
+    return state
+
+
+def _write_worst(run: FalsifyRunConfig, gains: Gains, points: list[dict], out_dir: Path, label: str) -> None:
+    """``worst_<k>.toml`` and ``worst_<k>.png`` of every confirmed point (k = 1 the worst)."""
+    search, dist = run.search, run.distribution
+    if not points:
+        return
+    u = np.asarray([p["u"] for p in points])
+    scenarios = scenarios_from_unit(dist, u, gains)
+    res = simulate(gains, scenarios, search.sim, record=True)
+    for k, point in enumerate(points, start=1):
+        scenario = jax.tree.map(lambda x: np.asarray(x)[k - 1], scenarios)
+        header = (f"Worst scenario {k} found by elppc falsify against {label} ({search.objective}, "
+                  f"{search.envelope} envelope): value {point['fast']:.6g} with the search's integrator, "
+                  f"{point['accurate']:.6g} with Kvaerno5 ({point['verdict']}).\n"
+                  f"Rerun: elppc simulate --config worst_{k}.toml")
+        write_atomic(out_dir / f"worst_{k}.toml", dump_experiment(Experiment(gains, scenario, search.sim), header))
+        tr = res.trajectory
+        t, T = np.asarray(tr.t[k - 1]), search.sim.horizon
+        fig = fault_zoom_figure(t, np.asarray(tr.pe[k - 1]), np.asarray(tr.alpha[k - 1]), np.asarray(tr.u[k - 1]),
+                                np.asarray(tr.u_actual[k - 1]), float(np.asarray(scenario.faults.onset)), (0.0, T),
+                                title=f"worst {k}: {search.objective} {point['fast']:.4g} (Kvaerno5 "
+                                      f"{point['accurate']:.4g}, {point['verdict']}); closest at t = "
+                                      f"{point['time']:.3g} s, joint {point['joint']}")
+        if bool(np.asarray(res.metrics.violated)[k - 1]):
+            mark_violation(fig, float(np.asarray(res.metrics.violation_time)[k - 1]),
+                           not bool(np.asarray(res.metrics.finite)[k - 1]))
+        save_figure(fig, out_dir / f"worst_{k}.png")
+
+
+def _value_name(config: FalsifyConfig) -> str:
+    return {"margin": f"envelope margin ({config.envelope} envelope; <= 0: crossed)", "ise": "-ISE (rad^2 s)",
+            "torque": "-peak |u| (N m)", "post_fault": "-max |p_e| after the onset (rad)"}[config.objective]
+
+
+def _report(run: FalsifyRunConfig, label: str, gains: Gains, result: FalsifyResult, worst: dict,
+            random: Optional[dict], seconds: float) -> str:
+    search = run.search
+    lines = [f"# Worst-case search against {label}", "",
+             f"Objective: {search.objective}; the value minimised is the {_value_name(search)}. Search: "
+             f"{search.starts} starts x {search.iterations} projected Adam steps (learning rate "
+             f"{search.learning_rate:g}), {describe(search.sim)}, controller {search.sim.controller}; seed "
+             f"{search.seed}. The reference family and the fault onset are held during the gradient search; the "
+             f"onset of the worst points is then searched on a {search.onset_points}-value grid.", "",
+             "| | worst value |", "|---|---|",
+             f"| the search's starts (a random sample of {search.starts}) | {np.min(result.start_hard):.6g} |",
+             f"| the search | {np.min(result.hard):.6g} |"]
+    if random:
+        lines.append(f"| random sample, same budget ({random['budget']} scenarios; gradient charged at "
+                     f"{random['cost']:.1f} forward runs) | {random['best']:.6g} (scenario {random['best_index']}) |")
+    lines += ["", "## Worst points, confirmed", "",
+              "| k | start | search | after onset grid | dt/5 | Kvaerno5 | verdict | closest approach |",
+              "|---|---|---|---|---|---|---|---|"]
+    for k, p in enumerate(worst["points"], start=1):
+        lines.append(f"| {k} | {p['start']} | {p['search']:.6g} | {p['refined']:.6g} | {p['fine']:.6g} | "
+                     f"{p['accurate']:.6g} | {p['verdict']} | t = {p['time']:.4g} s, joint {p['joint']} |")
+    lines += ["", "Verdicts: violation = Kvaerno5 crosses the envelope too (a real violation); numerical = only a "
+              "fixed-step path crosses (an artefact of the step, not of the controller); holds = no crossing. "
+              "worst_<k>.toml reruns point k: `elppc simulate --config worst_<k>.toml`.", "",
+              f"Gains ({label}): {gains_summary(gains)}.", "",
+              f"Search history in history.csv; this run took {duration(seconds)}."]
+    return "\n".join(lines) + "\n"
+
+
+def run_falsify(run: FalsifyRunConfig, gains: Gains, label: str, out_dir: Path,
+                progress: Progress = print) -> dict:
+    """The whole run in ``out_dir`` (module docstring); a run whose files are there continues from them. Returns
+    the results (``results.json``): the search's and the random sample's worst values and the confirmed worst
+    points."""
+    search = run.search
+    begun = time.perf_counter()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    steps = search.sim.n_steps
+
+    def report_iteration(row: dict) -> None:
+        progress(f"iteration {row['iteration']:3d}/{search.iterations}  worst {row['best']:.6g}  improved "
+                 f"{row['improved']:4d}  {row['seconds']:.1f} s  ETA {duration(row['eta'])}")
+
+    progress(f"search: {search.starts} starts x {search.iterations} iterations, {describe(search.sim)} "
+             f"({search.starts * steps:,} scenario-steps per iteration)")
+    result = falsify(gains, run.distribution, search, report_iteration, out_dir / "checkpoint.npz")
+    write_atomic(out_dir / "history.csv", _history_csv(result.history))
+    worst = _read_json(out_dir / "worst.json")
+    if worst is None or len(worst.get("points", ())) != min(search.top, search.starts):
+        worst = _worst_points(run, gains, result, progress)
+        write_atomic(out_dir / "worst.json", json.dumps(worst))
+    random = _random_comparison(run, gains, result, out_dir, progress) if run.compare_random else None
+    _write_worst(run, gains, worst["points"], out_dir, label)
+    seconds = time.perf_counter() - begun
+    results = dict(objective=search.objective, envelope=search.envelope, label=label,
+                   start_worst=float(np.min(result.start_hard)), search_worst=float(np.min(result.hard)),
+                   random=random, points=worst["points"],
+                   violations=sum(p["verdict"] == "violation" for p in worst["points"]))
+    write_atomic(out_dir / "results.json", json.dumps(results, indent=2))
+    write_atomic(out_dir / "report.md", _report(run, label, gains, result, worst, random, seconds))
+    return results
