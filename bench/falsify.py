@@ -1,91 +1,132 @@
-"""Worst-case search by gradient (tuning/falsify.py) against random sampling at an equal budget of simulated
-scenario-steps.
+"""Worst-case search by gradient (tuning/falsify.py) against random sampling and CMA-ES at an equal budget of
+simulated scenario-steps, and its known answers.
 
-    python bench/falsify.py [--starts 64] [--iterations 20] [--horizon 10] [--markdown]
+    python bench/falsify.py [--starts 12] [--iterations 8] [--horizon 5] [--sweep 10000] [--markdown]
 
-For each gains setting (the paper's; the paper's with a weak K2 = 5), the search runs ``--starts`` starts for
-``--iterations`` Adam steps; one iteration simulates every start once with its reverse-mode gradient, charged
-at its measured cost in forward runs (value-and-gradient time / forward time, measured here). The random
-sweep of the same budget simulates that many scenario-steps' worth of further scenarios of the same
-distribution and seed. Reported: the worst margin each finds, the search's worst re-simulated by Kvaerno5
-(confirmed: the violation or the margin holds on the accurate path), and the search's worst after the onset's
-1-D grid refinement.
+Budget: one search iteration simulates every start once with its reverse-mode gradient, charged at its measured
+cost in forward runs (value-and-gradient time / forward time of the same batch, measured here); the search's
+budget is starts x (1 + iterations) x that cost, in scenarios of the same horizon and integrator. Compared at
+that budget: a random sample of the same distribution (the stream's scenarios after the starts) and CMA-ES
+(the bench extra's ``cma``; every draw of the unit cube, the reference family and the onset included, popsize =
+starts, bounds [0, 1]); and a random sweep of ``--sweep`` scenarios, of which the search uses the stated fraction.
+Known answers: the PD baseline (``controller = "pd"``), and the paper's controller with a weak K2, searched and
+confirmed by Kvaerno5 (violation, numerical or holds) with the iteration at which the search first crossed.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 from setup_devices import parse_and_configure  # bench/ is sys.path[0] when run as a script
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--starts", type=int, default=64)
-    ap.add_argument("--iterations", type=int, default=20)
-    ap.add_argument("--horizon", type=float, default=10.0)
+    ap.add_argument("--starts", type=int, default=12)
+    ap.add_argument("--iterations", type=int, default=8)
+    ap.add_argument("--horizon", type=float, default=5.0)
+    ap.add_argument("--sweep", type=int, default=10000)
+    ap.add_argument("--weak-k2", type=float, default=5.0, dest="weak_k2")
     args = parse_and_configure(ap)
 
+    import cma
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     jax.config.update("jax_enable_x64", True)
     import elppc_jax as ej
-    from elppc_jax.sim_config import Execution
     from elppc_jax.simulate import cast_tree
-    from tuning.falsify import FalsifyConfig, search_values, evaluate_points, falsify, held_columns, refine_onset
-    from tuning.sampling import ScenarioDistribution, unit_draws
+    from elppc_jax.sim_config import Execution
+    from tuning.falsify import FalsifyConfig, confirm, evaluate_points, falsify, held_columns, refine_onset, \
+        search_values, start_points
+    from tuning.falsify_run import gradient_cost
+    from tuning.sampling import ScenarioDistribution, n_draws, unit_draws
 
     dist = ScenarioDistribution(onset=(0.25 * args.horizon, 0.75 * args.horizon))
-    config = FalsifyConfig(starts=args.starts, iterations=args.iterations,
-                           sim=ej.SimConfig(ej.ImplicitKick(2e-3), horizon=args.horizon))
-    steps = config.sim.n_steps
-    accurate = ej.SimConfig(ej.Kvaerno5(1e-6, 1e-8), horizon=args.horizon)
-    lines = [f"{args.starts} starts x {args.iterations} iterations, {args.horizon:g} s scenarios, implicit-kick at "
-             f"dt 2e-3, the tuner's default distribution with the onset in [{dist.onset[0]:g}, {dist.onset[1]:g}] s; "
-             f"{len(jax.devices())} devices.", "",
-             "| gains | search: worst margin | Kvaerno5 | after onset grid | random, same budget: worst margin "
-             "(scenarios) | search's starts: worst | gradient cost (forward runs) | search s |",
+    sim = ej.SimConfig(ej.ImplicitKick(2e-3), horizon=args.horizon)
+    config = FalsifyConfig(starts=args.starts, iterations=args.iterations, sim=sim)
+    width = n_draws(2)
+
+    def forward_seconds(gains, config_) -> float:
+        """One forward run of the search's batch (the program the search differentiates, without gradient)."""
+        u0 = jnp.asarray(start_points(config_, 2))
+        held, gains_j = jnp.asarray(held_columns(2)), cast_tree(gains, jnp.float64)
+        program = jax.jit(lambda u: search_values(u, u0, held, gains_j, dist, config_, Execution()).hard)
+        jax.block_until_ready(program(u0))
+        t0 = time.perf_counter()
+        jax.block_until_ready(program(u0))
+        return time.perf_counter() - t0
+
+    def random_worst(gains, first: int, count: int, config_) -> float:
+        chunk, worst = 1024, np.inf
+        for i in range(first, first + count, chunk):
+            u = unit_draws(config_.seed, range(i, min(i + chunk, first + count)), 2)
+            worst = min(worst, float(np.min(evaluate_points(gains, dist, u, config_))))
+        return worst
+
+    def cma_worst(gains, evaluations: int, config_) -> float:
+        es = cma.CMAEvolutionStrategy(np.full(width, 0.5), 0.25, {"bounds": [0, 1], "popsize": config_.starts,
+                                                                   "seed": 1, "verbose": -9})
+        worst, done = np.inf, 0
+        while done + config_.starts <= evaluations:
+            xs = np.clip(np.asarray(es.ask()), 0, 1)
+            values = evaluate_points(gains, dist, xs, config_)
+            es.tell(list(xs), [float(v) for v in values])
+            worst, done = min(worst, float(np.min(values))), done + config_.starts
+        return worst
+
+    paper = ej.paper_gains()
+    lines = [f"{args.starts} starts x {args.iterations} iterations (projected Adam, learning rate "
+             f"{config.learning_rate:g}), {args.horizon:g} s scenarios, implicit-kick at dt 2e-3, the tuner's default "
+             f"distribution with the onset in [{dist.onset[0]:g}, {dist.onset[1]:g}] s; {len(jax.devices())} "
+             f"devices. Budgets in scenarios of this horizon and integrator.", "",
+             "| gains | search: worst margin (Kvaerno5; after onset grid) | gradient cost (forward runs) | budget "
+             "(scenarios) | random, same budget | CMA-ES, same budget | search's starts | search s |",
              "|---|---|---|---|---|---|---|---|"]
-    held = jnp.asarray(held_columns(2))
-    for label, gains in (("paper", ej.paper_gains()), ("paper, K2 = 5", ej.paper_gains()._replace(K2=np.full(2, 5.0)))):
-        gains_j = cast_tree(gains, jnp.float64)
-        u0 = jnp.asarray(np.clip(unit_draws(config.seed, range(args.starts), 2), 1e-6, 1 - 1e-6))
-        z0 = jnp.log(u0) - jnp.log1p(-u0)
-        forward = jax.jit(lambda z: search_values(z, u0, held, gains_j, dist, config, Execution()).soft)
-        vg = jax.jit(jax.grad(lambda z: jnp.sum(search_values(z, u0, held, gains_j, dist, config,
-                                                          Execution(checkpoint=True)).soft)))
-
-        def timed(fn) -> float:
-            jax.block_until_ready(fn(z0))
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn(z0))
-            return time.perf_counter() - t0
-
-        cost = timed(vg) / timed(forward)
+    weak = paper._replace(K2=np.full(2, args.weak_k2))
+    for label, gains in (("paper", paper), (f"paper, K2 = {args.weak_k2:g}", weak)):
         t0 = time.perf_counter()
         result = falsify(gains, dist, config)
         seconds = time.perf_counter() - t0
-        budget = args.starts * steps * (1 + args.iterations) * cost
-        n_random = int(budget // steps)
-        u_random = unit_draws(config.seed, range(args.starts, args.starts + n_random), 2)
-        random_hard = np.concatenate([evaluate_points(gains, dist, u_random[i:i + 1024], config)
-                                      for i in range(0, n_random, 1024)])
+        cost = gradient_cost(result.history, forward_seconds(gains, config))
+        budget = int(args.starts * (1 + args.iterations) * cost)
         worst = result.u[result.order[:1]]
-        confirmed = float(evaluate_points(gains, dist, worst, config, accurate)[0])
-        _, refined = refine_onset(gains, dist, worst, config)
-        lines.append(f"| {label} | {result.hard[result.order[0]]:.4f} | {confirmed:.4f} | {refined[0]:.4f} | "
-                     f"{random_hard.min():.4f} ({n_random}) | {result.start_hard.min():.4f} | {cost:.1f} | "
-                     f"{seconds:.0f} |")
+        checked = confirm(gains, dist, worst, config)
+        _, onset_value = refine_onset(gains, dist, worst, config)
+        rand = min(float(result.start_hard.min()), random_worst(gains, args.starts, budget - args.starts, config))
+        cmaes = cma_worst(gains, budget, config)
+        lines.append(f"| {label} | {result.hard.min():.4f} ({checked.accurate[0]:.4f}, {checked.verdict[0]}; "
+                     f"{onset_value[0]:.4f}) | {cost:.1f} | {budget} | {rand:.4f} | {cmaes:.4f} | "
+                     f"{result.start_hard.min():.4f} | {seconds:.0f} |")
+        print(lines[-1], flush=True)
+        if label == "paper" and args.sweep:
+            t0 = time.perf_counter()
+            sweep = random_worst(paper, 0, args.sweep, config)
+            sweep_seconds = time.perf_counter() - t0
+            sweep_line = (f"Random sweep of {args.sweep} scenarios against the paper's gains: worst margin {sweep:.4f} "
+                          f"({sweep_seconds:.0f} s); the search used {budget} scenarios' worth "
+                          f"({100 * budget / args.sweep:.1f} % of its scenario-steps) and found {result.hard.min():.4f}"
+                          f" ({'lower' if result.hard.min() <= sweep else 'higher'}).")
+            print(sweep_line, flush=True)
+    lines += ["", sweep_line if args.sweep else "", "",
+              "| known answer | iteration of the first crossing | worst margin | Kvaerno5 | verdict |", "|---|---|---|---|---|"]
+    pd_search = replace(config, sim=replace(sim, controller="pd"))
+    for label, gains, config_ in (("PD baseline", paper, pd_search),):
+        result = falsify(gains, dist, config_)
+        crossed = [row["iteration"] for row in result.history if row["best"] <= 0]
+        checked = confirm(gains, dist, result.u[result.order[:1]], config_)
+        lines.append(f"| {label} | {crossed[0] if crossed else 'none'} | {result.hard.min():.4f} | "
+                     f"{checked.accurate[0]:.4f} | {checked.verdict[0]} |")
         print(lines[-1], flush=True)
     lines += ["", "Margins are min over joints and integration nodes of 1 - |p_e| / alpha (<= 0: the envelope was "
-              "crossed); lower is worse for the controller."]
+              "crossed); lower is worse for the controller. Iteration 0 is the starts themselves."]
     print("\n".join(lines))
     if args.markdown:
         from markdown import write_section
-        write_section("falsify", "Worst-case search against random sampling (bench/falsify.py)", lines)
+        write_section("falsify", "Worst-case search against random sampling and CMA-ES (bench/falsify.py)", lines)
 
 
 if __name__ == "__main__":

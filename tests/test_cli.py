@@ -190,6 +190,7 @@ def test_unwritable_compilation_cache_is_a_warning_not_an_error(tmp_path):
     assert path is None and warning.startswith("warning: compilation cache off") and str(blocker) in warning
 
 
+@pytest.mark.slow
 def test_repeated_run_loads_its_programs_from_the_compilation_cache(tmp_path):
     """Two runs of the real entry point with one cache folder: the first writes the compiled simulation, the
     second reads them (no entry added or rewritten) and gives the same metrics."""
@@ -208,6 +209,7 @@ def test_repeated_run_loads_its_programs_from_the_compilation_cache(tmp_path):
     assert metrics[1] == metrics[0]
 
 
+@pytest.mark.slow
 def test_reproduce_short_run(tmp_path, capsys):
     out = tmp_path / "rep"
     assert main(["reproduce", "--out", str(out), *SHORT]) == 0
@@ -230,6 +232,7 @@ def test_reproduce_short_run(tmp_path, capsys):
     assert "log-PPC (Bechlioulis-Rovithakis)" in report and "PD + gravity" in report
 
 
+@pytest.mark.slow
 def test_sweep_cli_compares_gains_and_controllers(tmp_path, capsys):
     """Two --gains under one controller, then two controllers: a folder per candidate, comparison files, a
     resume that refuses new candidates or settings."""

@@ -30,6 +30,7 @@ def test_same_signature():
 
 @pytest.mark.parametrize("name", ["log-ppc", "pd"])
 @pytest.mark.parametrize("index,case", list(enumerate(ej.PAPER_CASES)))
+@pytest.mark.slow
 def test_baselines_match_independent_integration(runs, name, index, case):
     """RK4 at the default dt against LSODA on the independent NumPy model, up to the end of the run (PD leaves
     the envelope, after which the simulator stops the scenario)."""

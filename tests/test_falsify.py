@@ -31,6 +31,7 @@ def test_held_columns_are_the_family_and_the_onset():
     np.testing.assert_allclose(onset, DIST.onset)
 
 
+@pytest.mark.slow
 def test_gradient_matches_central_differences():
     config = FalsifyConfig(starts=1, sim=SHORT)
     gains = jax.tree.map(jnp.asarray, ej.paper_gains())
@@ -51,6 +52,7 @@ def test_gradient_matches_central_differences():
     assert np.all(grad[np.flatnonzero(held_columns(2))] == 0)
 
 
+@pytest.mark.slow
 def test_search_goes_below_its_starts_on_weak_gains():
     weak = ej.paper_gains()._replace(K2=np.full(2, 5.0))
     config = FalsifyConfig(starts=8, iterations=6, learning_rate=0.1, sim=SHORT)

@@ -1,7 +1,7 @@
 """``elppc falsify`` in a run folder (tuning/falsify_run.py): every worst scenario it writes reruns from its TOML
 through ``elppc simulate`` to the same margin; no point leaves the distribution's box; the report and results
 agree with the stage files; a run killed in the search or in the random comparison and resumed ends with the
-same search result; (slow) the PD baseline's known answer: a violation confirmed by Kvaerno5."""
+same search result (slow); (slow) the PD baseline's known answer: a violation confirmed by Kvaerno5."""
 
 from __future__ import annotations
 
@@ -93,6 +93,7 @@ def _kill_at(prefix: str):
     return progress
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["iteration   1", "random comparison"])
 def test_a_run_killed_and_resumed_ends_with_the_same_search(run_dir, tmp_path, where):
     config = write_config(tmp_path, SMALL)

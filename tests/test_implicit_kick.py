@@ -85,6 +85,7 @@ def _stiff_loss(checkpoint: bool = False):
     return loss
 
 
+@pytest.mark.slow
 def test_gradient_matches_central_differences_at_stiff_gains():
     """d loss / d scale along K1 = gamma = scale at (1, 1) by forward mode equals the central difference at
     h = 1e-4 to 1e-5 relative: the loss is smooth there (RK4's is not, bench/roughness.py)."""

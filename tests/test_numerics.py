@@ -45,6 +45,7 @@ def test_default_dt_matches_stiff_reference(paper_run, references, index, case):
     assert float(m.fuel_quadrature_gap[index]) < 1e-6        # measured 2e-7, 7e-8, 7e-8
 
 
+@pytest.mark.slow
 def test_fuel_quadrature_gap_flags_what_the_chatter_metric_misses():
     """A held-out scenario of the default tuning set at gains the tuner reached: x2 never chatters, yet RK4's
     fuel at the default dt is > 1 % off its own value at dt / 5 (5 % off Kvaerno5's, measured); the fuel
@@ -93,6 +94,7 @@ def test_dt_1e3_is_wrong_on_tracking_and_flagged(references):
 
 
 @pytest.mark.parametrize("case", ["paper-b", "paper-c"])
+@pytest.mark.slow
 def test_onset_off_the_grid(case):
     """An onset that is not a multiple of dt keeps the 1e-6 rad accuracy (the grid node moves onto it)."""
     onset = 10.000371
@@ -115,6 +117,7 @@ def test_float32_accuracy(paper_run):
     assert np.all(np.asarray(r32.metrics.margin) > 0)
 
 
+@pytest.mark.slow
 def test_sampled_mode_converges_to_continuous(paper_run):
     """Sampled-data loop (zero-order-hold controller): first-order convergence to the continuous loop as
     Ts -> dt, and a too-slow controller (Ts = 2 ms) shows up as violation and exploding TV of u."""

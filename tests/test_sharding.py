@@ -52,6 +52,7 @@ def _run(devices: int, script: str = SCRIPT) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_two_devices_equal_one():
     """5 scenarios (odd: the batch is padded to a multiple of the device count) on 2 devices and on 1."""
     sharded, single = _run(2), _run(1)

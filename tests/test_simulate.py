@@ -25,6 +25,7 @@ def test_batch_equals_one_by_one():
         np.testing.assert_allclose(np.asarray(batch.trajectory.p[i]), np.asarray(single.trajectory.p), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_chunked_batch_equals_one_vmap():
     """A device's share of the batch run as lax.map over chunks (Execution.device_chunk) gives the results of one
     vmap: 7 scenarios on the suite's 2 devices are 4 per device (one padded), i.e. 2 chunks of 2 with

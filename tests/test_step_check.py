@@ -71,6 +71,7 @@ def test_no_step_check_skips_it_and_keeps_the_generic_advice(tmp_path, capsys):
     assert "fuel_quadrature_gap" in line and "rerun with --dt 0.0005 and compare the fuel" in line
 
 
+@pytest.mark.slow
 def test_stiff_gains_are_not_converged_and_the_advice_names_what_to_try(tmp_path, capsys):
     """K1 = gamma = 2: RK4 at dt 5e-4 leaves the envelope at 7 ms, at 2.5e-4 at 0.22 s with chatter (measured):
     not converged, still flagged at dt / 2, so the advice is the implicit kick, dt / 4 or Kvaerno5 with its
@@ -156,6 +157,7 @@ def test_monitor_reports_and_stops_a_vmapped_jitted_solve():
         MONITOR.start(1.0, limit_s=0.0)
 
 
+@pytest.mark.slow
 def test_kvaerno5_time_limit_stops_with_exit_2_and_keeps_its_metrics(tmp_path, capsys):
     """A tiny --time-limit: one error line (exit 2) naming the time reached of the horizon, the steps, the
     seconds and the estimated total; metrics.json holds the metrics of the samples reached and adaptive_solve."""

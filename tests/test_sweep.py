@@ -132,6 +132,7 @@ def test_candidates_must_share_alpha0():
         check_candidates([Candidate("x", ej.paper_gains()), Candidate("x", ej.paper_gains())])
 
 
+@pytest.mark.slow
 def test_violating_scenarios_are_counted_and_the_others_unaffected(tmp_path):
     """PD + gravity with the paper's K1 = 0.1: the error decays at ~0.1 /s, the envelope at 0.3 /s, so the
     scenarios with a large initial error leave it within 6 s and the others do not (a physical violation: the
@@ -168,6 +169,7 @@ def test_progress_bar():
     assert duration(7300) == "2 h 01 min"
 
 
+@pytest.mark.slow
 def test_numerical_violations_are_told_apart(tmp_path):
     """At K1 = gamma = 2, RK4 at dt 5e-4 leaves the envelope within 0.01 s through instability; at dt 1e-4 the
     same scenarios keep it. The sweep counts the violations (they are what the fast path gave) and marks them

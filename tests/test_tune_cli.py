@@ -25,6 +25,7 @@ def _history(run: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.slow
 def test_tune_writes_the_run_directory_and_resumes(tmp_path):
     run = tmp_path / "run"
     assert main(["tune", "--out", str(run), "--iterations", "1", *TINY]) == 0
@@ -75,6 +76,7 @@ def test_line_search_from_toml():
     assert tune_run_from_table({"line_search": [1, 0.5]}).tune.line_search == (1.0, 0.5)
 
 
+@pytest.mark.slow
 def test_accurate_check_estimates_the_set_change():
     """The stratified Kvaerno5 check: with a sample that covers every unchecked scenario it is the exact relative
     change of the set's mean ISE and fuel (recomputed here from a full Kvaerno5 run); at the paper's gains, where

@@ -50,6 +50,7 @@ def gradient_setup():
     return config, base, scen, scale, theta
 
 
+@pytest.mark.slow
 def test_forward_reverse_and_finite_differences_agree(gradient_setup):
     config, base, scen, scale, theta = gradient_setup
     g_fwd, ev = make_value_and_grad(config, base, scen, scale, "forward")(theta)
@@ -61,6 +62,7 @@ def test_forward_reverse_and_finite_differences_agree(gradient_setup):
     np.testing.assert_allclose(np.asarray(g_fwd), fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
 
 
+@pytest.mark.slow
 def test_differentiator_and_initial_estimates_gradients_match_finite_differences(gradient_setup):
     """The fields beyond the default free set (c0, c1, c2 of eq. 30, mu_hat0) carry exact gradients too."""
     _, base, scen, scale, _ = gradient_setup
@@ -75,6 +77,7 @@ def test_differentiator_and_initial_estimates_gradients_match_finite_differences
     np.testing.assert_allclose(np.asarray(g), fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
 
 
+@pytest.mark.slow
 def test_new_scenarios_do_not_recompile(gradient_setup):
     """The tuner's programs take the scenarios and base gains as arguments (only the settings are static): a new
     scenario set of the same shape, and new base gains, reuse the compiled programs."""
@@ -108,6 +111,7 @@ def test_auto_gradient_mode():
     assert resolve_mode(replace(auto, gradient_mode="forward"), 20, 512) == "forward"
 
 
+@pytest.mark.slow
 def test_gradient_finite_near_the_envelope():
     """A start at 80 % of the envelope: the error passes close to the barrier; the gradient stays finite."""
     config = TuneConfig(sim=ej.SimConfig(ej.RK4(2e-4), horizon=1.0))
@@ -120,6 +124,7 @@ def test_gradient_finite_near_the_envelope():
     assert np.all(np.isfinite(np.asarray(grad)))
 
 
+@pytest.mark.slow
 def test_short_run_lowers_the_loss_and_stays_feasible():
     config = TuneConfig(sim=ej.SimConfig(horizon=3.0), iterations=6)
     result = tune(config, _scenarios())
@@ -133,6 +138,7 @@ def test_short_run_lowers_the_loss_and_stays_feasible():
 
 
 @pytest.mark.parametrize("line_search", [(), (2.0, 1.0, 0.5, 0.25, 0.125, 0.0625)])
+@pytest.mark.slow
 def test_bad_steps_are_rejected(line_search):
     """A learning rate of 3 in log space (gains x 20 per step) lands infeasible or untrusted: without a line
     search those candidates are rejected and retried with smaller steps; the line search instead picks a step

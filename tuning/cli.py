@@ -92,7 +92,11 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--config", type=Path, metavar="FILE", help="a TOML file with a [tune] table (optional)")
     tun.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR from its checkpoint")
     tun.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/tune)")
-    tun.add_argument("--iterations", type=int, help="maximum iterations (default 30)")
+    tun.add_argument("--iterations", type=int, help="maximum iterations (default 30; per round with --adversarial)")
+    tun.add_argument("--adversarial", type=int, metavar="K", help="robust tuning: rounds (default 2, "
+                     "[tune.adversarial] rounds) alternated with a worst-case search against the current gains, each "
+                     "adding its K worst scenarios to the training set; the report gives the worst requirement "
+                     "margin found against the initial and the tuned gains")
     _memory_flag(tun)
     for name in ("n-train-random", "n-heldout", "n-trust-probe", "horizon"):   # small settings for tests, quick looks
         tun.add_argument(f"--{name}", type=float if name == "horizon" else int, help=argparse.SUPPRESS)
@@ -172,7 +176,7 @@ def _tune(args: argparse.Namespace):
     from .commands import tune_command
 
     flags = {"iterations": args.iterations, "n_train_random": args.n_train_random, "n_heldout": args.n_heldout,
-             "n_trust_probe": args.n_trust_probe, "horizon": args.horizon}
+             "n_trust_probe": args.n_trust_probe, "horizon": args.horizon, "adversarial": args.adversarial}
     return tune_command(args.config, args.resume, args.out, flags, _progress, args.max_memory)
 
 

@@ -160,10 +160,18 @@ def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[P
         table, out_dir, flag = _command_table(config, "tune"), out or Path("runs/tune"), "--out"
     with run_folder(out_dir, flag, "elppc tune"):
         if resume is not None:
-            _verified_checkpoint(resume, progress)
             table = _saved_table(resume / "tune_table.json")
-        elif any((out_dir / name).exists() for name in ("checkpoint.npz", "checkpoint.prev.npz")):
+            adversarial = table.get("adversarial")
+            if not (isinstance(adversarial, dict) and adversarial.get("rounds")):   # robust runs: round_<r>/
+                _verified_checkpoint(resume, progress)
+        elif any((out_dir / name).exists() for name in ("checkpoint.npz", "checkpoint.prev.npz", "round_0")):
             raise ValueError(f"--out = {out_dir}: holds a run already; use --resume {out_dir} or another --out")
+        flags = dict(flags)
+        add = flags.pop("adversarial", None)
+        if add is not None:
+            given = table.get("adversarial", {})
+            given = given if isinstance(given, dict) else {}
+            table = {**table, "adversarial": {**given, "add": add, "rounds": given.get("rounds") or 2}}
         run = tune_run_from_table(table, flags)
         check_tune(run, max_memory)
         table = {**table, **{k: v for k, v in flags.items() if v is not None}}

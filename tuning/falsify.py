@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import time
+from functools import partial
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, NamedTuple, Optional
@@ -137,6 +138,19 @@ def search_values(u: Array, fixed_u: Array, held: Array, gains: Gains, dist: Sce
     return values(tr, m, scenarios.faults.onset, config)
 
 
+@partial(jax.jit, static_argnames=("dist", "config"))
+def _soft_and_gradient(u: Array, fixed_u: Array, held: Array, gains: Gains, dist: ScenarioDistribution,
+                       config: FalsifyConfig) -> tuple[tuple[Array, Values], Array]:
+    """The summed soft objective of every start, their ``Values`` and the gradient with respect to ``u``, by one
+    reverse pass over checkpointed blocks. One compiled program per (distribution, search settings, shapes):
+    a later search with other gains (robust tuning's rounds) reuses it."""
+    def total_soft(u):
+        v = search_values(u, fixed_u, held, gains, dist, config, Execution(checkpoint=True))
+        return jnp.sum(v.soft), v
+
+    return jax.value_and_grad(total_soft, has_aux=True)(u)
+
+
 class FalsifyResult(NamedTuple):
     """``u`` (starts, n_draws): every start's best point; ``hard`` its hard value (minimised; the margin for
     the margin objective); ``start_hard`` the starts' own values (what a random sample of the same scenarios
@@ -242,20 +256,13 @@ def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = Fa
         state = resume_state(checkpoint, state)
     u0 = start_points(config, n)
     held = np.asarray(held_columns(n))
-    fixed_u = jnp.asarray(u0)
-    gains_j = cast_tree(gains, jnp.float64)
-    execution = Execution(checkpoint=True)
-
-    def total_soft(u):
-        v = search_values(u, fixed_u, jnp.asarray(held), gains_j, dist, config, execution)
-        return jnp.sum(v.soft), v
-
-    step_program = jax.jit(jax.value_and_grad(total_soft, has_aux=True))
+    program_key = replace(config, iterations=0, seed=0, top=0, onset_points=2, learning_rate=1.0)
+    arguments = (jnp.asarray(u0), jnp.asarray(held), cast_tree(gains, jnp.float64))
     optimiser = optax.adam(config.learning_rate)
     begun, done_before = time.perf_counter(), len(state.history)
     while len(state.history) <= config.iterations:
         t0 = time.perf_counter()
-        (_, v), grad = step_program(jnp.asarray(state.u))
+        (_, v), grad = _soft_and_gradient(jnp.asarray(state.u), *arguments, dist, program_key)
         hard = np.asarray(v.hard)
         first = not state.history
         start_hard = hard.copy() if first else state.start_hard

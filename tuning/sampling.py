@@ -376,9 +376,9 @@ def scenarios_from_unit(dist: ScenarioDistribution, u: Any, gains: Gains) -> Sce
     xp = _array_module(u)
     base = paper_case(dist.base_case)
     n, count = len(base.p0), int(u.shape[0])
-    alpha0 = np.asarray(gains.alpha0, dtype=np.float64)
-    if alpha0.shape != (n,):
-        raise ValueError(f"gains.alpha0: expected one value per joint for {n} joints, got shape {alpha0.shape}")
+    alpha0 = xp.asarray(gains.alpha0, dtype=u.dtype) if xp is not np else np.asarray(gains.alpha0, np.float64)
+    if np.shape(alpha0) != (n,):
+        raise ValueError(f"gains.alpha0: expected one value per joint for {n} joints, got shape {np.shape(alpha0)}")
     if u.shape[1:] != (n_draws(n),):
         raise ValueError(f"unit draws: expected shape (N, {n_draws(n)}) for {n} joints, got {tuple(u.shape)}")
     draws = _Columns(u, n)

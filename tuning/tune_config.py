@@ -14,6 +14,7 @@ unit, allowed range and help; in short:
     [tune.bounds]              K2 = [1.0, 1000.0]   gamma = [0.3, 3.0]   ...
     [tune.objective]           w_ise = 1.0  w_fuel = 0.3  w_tv = 0.2  aggregate = "mean"  margin = 0.05 ...
     [tune.train]               the scenario distribution (tuning.sampling), for training and held-out sets
+    [tune.adversarial]         rounds = 0  add = 4  starts = 32  iterations = 10   # robust tuning (--adversarial K)
 
 The defaults are those of the dataclasses the table builds (TuneConfig, TuneRunConfig, ObjectiveConfig,
 ParameterSpec, ScenarioDistribution); the kinds, units, ranges and help are declared here, next to the reader.
@@ -27,6 +28,7 @@ from typing import Any, Mapping
 from elppc_jax import TUNABLE_FIELDS
 from elppc_jax.validation import validate_config
 
+from .adversarial import AdversarialConfig
 from .config import simulation_config, simulation_settings
 from .objective import AGGREGATES, ObjectiveConfig
 from .parameters import ParameterSpec
@@ -95,6 +97,19 @@ _OBJECTIVE_NOTES = {   # ObjectiveConfig
     "fuel_slack": declare(NUMBER, NON_NEGATIVE, help="how far inside the budget the penalty starts"),
 }
 
+_ADVERSARIAL_NOTES = {   # AdversarialConfig
+    "rounds": declare(INTEGER, COUNT, help="tuning rounds, each after a worst-case search (0: plain tuning; "
+                      "--adversarial K sets 2 when 0)"),
+    "add": declare(INTEGER, Check(lambda x: x >= 1, "an integer >= 1"),
+                   help="worst scenarios each search adds to the training set (--adversarial K)"),
+    "starts": declare(INTEGER, Check(lambda x: x >= 1, "an integer >= 1"), help="starts of each search"),
+    "iterations": declare(INTEGER, COUNT, help="projected Adam steps of each search"),
+    "learning_rate": declare(NUMBER, POSITIVE, help="the search's step, a fraction of each coordinate's range"),
+    "seed": declare(INTEGER, COUNT, help="seed of the searches' starts, != heldout_seed"),
+}
+_ADVERSARIAL = Table(from_dataclass(AdversarialConfig(), _ADVERSARIAL_NOTES),
+                     help="robust tuning: rounds alternated with a worst-case search (tuning.adversarial)")
+
 _GAIN_UNITS = {"gamma": "1/s", "c0": "1/s"}
 _BOUNDS = Table(tuple(
     Field(name, RANGE, bounds, _GAIN_UNITS.get(name, ""), Check(lambda x: 0 < x < math.inf, "0 < low < high < inf"),
@@ -103,7 +118,7 @@ _BOUNDS = Table(tuple(
 
 _SIM_KEYS = ("integrator", "horizon", "dt", "time_model", "controller_period")
 _TUNE_FIELDS = from_dataclass(TuneConfig(), _TUNE_NOTES, skip=("sim", "spec", "objective"))
-_RUN_FIELDS = from_dataclass(TuneRunConfig(), _RUN_NOTES, skip=("tune", "distribution"))
+_RUN_FIELDS = from_dataclass(TuneRunConfig(), _RUN_NOTES, skip=("tune", "distribution", "adversarial"))
 OBJECTIVE_TABLE = Table(from_dataclass(ObjectiveConfig(), _OBJECTIVE_NOTES),
                    help="the objective and the requirement envelope")
 
@@ -114,7 +129,8 @@ TUNE_TABLE = Table(
        Field("bounds", TABLE, help=_BOUNDS.help, table=_BOUNDS),
        Field("objective", TABLE, help=OBJECTIVE_TABLE.help, table=OBJECTIVE_TABLE),
        Field("train", TABLE, help="the scenario distribution of the training, trust-probe and held-out sets",
-             table=DISTRIBUTION_TABLE)),
+             table=DISTRIBUTION_TABLE),
+       Field("adversarial", TABLE, help=_ADVERSARIAL.help, table=_ADVERSARIAL)),
     help="gain tuning: optimiser, scenario sets, validation, simulation")
 """The [tune] table: TuneConfig's and TuneRunConfig's own keys, horizon, dt, time_model and controller_period of
 the simulation, free, and the sub-tables [tune.bounds], [tune.objective] and [tune.train]."""
@@ -161,5 +177,7 @@ def tune_run_from_table(table: Mapping[str, Any], overrides: Mapping[str, Any] |
     tune = _build(TuneConfig, dict(sim=sim, spec=spec, objective=objective,
                                    **{f.name: values[f.name] for f in _TUNE_FIELDS if f.name in values}), "tune")
     extra = {"distribution": distribution_from_values(values["train"], "tune.train")} if "train" in values else {}
+    if "adversarial" in values:
+        extra["adversarial"] = _build(AdversarialConfig, values["adversarial"], "tune.adversarial")
     return _build(TuneRunConfig, dict(tune=tune, **{f.name: values[f.name] for f in _RUN_FIELDS if f.name in values},
                                       **extra), "tune")

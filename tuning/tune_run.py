@@ -19,6 +19,7 @@ import numpy as np
 from elppc_jax import PAPER_CASES, Gains, Kvaerno5, Sampled, Scenario, paper_case, paper_gains, simulate, stack_scenarios
 from elppc_jax.plots import before_after_errors_figure, save_figure, tuning_history_figure
 
+from .adversarial import AdversarialConfig, robust_tune
 from .checks import is_count, require
 from .objective import requirement_envelope, requirement_margins
 from .outputs import atomic_open, failure_warning, write_atomic
@@ -45,6 +46,7 @@ class TuneRunConfig:
 
     tune: TuneConfig = field(default_factory=TuneConfig)
     distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
+    adversarial: AdversarialConfig = field(default_factory=AdversarialConfig)
     n_train_random: int = 9
     train_seed: int = 0
     n_heldout: int = 200
@@ -63,6 +65,9 @@ class TuneRunConfig:
         if self.n_heldout < 1:
             raise ValueError("tune.n_heldout = 0: allowed range is >= 1")
         require(self, "tune", ("accurate_rtol", "accurate_atol", "validation_tolerance"), lambda v: v > 0, "> 0")
+        if self.adversarial.rounds and self.adversarial.seed == self.heldout_seed:
+            raise ValueError(f"tune.adversarial.seed = {self.adversarial.seed}: must differ from tune.heldout_seed "
+                             f"(the search would start from the held-out scenarios)")
         if self.train_seed == self.heldout_seed:
             raise ValueError(f"tune.heldout_seed = {self.heldout_seed}: must differ from tune.train_seed (the "
                              f"held-out set would repeat the training set)")
@@ -218,7 +223,29 @@ def refused_steps(history: list[dict]) -> str:
             + (f" (why, by iterations: {why})." if why else "."))
 
 
-def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, elapsed: float) -> str:
+def _adversarial_lines(run: TuneRunConfig, adversarial: dict) -> list[str]:
+    """The robust-tuning section of the report: per round the worst requirement margin the search found against
+    the gains it started from, and the final search against the tuned gains with Kvaerno5's values."""
+    a = run.adversarial
+    lines = ["", "## Robust tuning", "",
+             f"{a.rounds} rounds; before each, a worst-case search ({a.starts} starts x {a.iterations} steps, the "
+             f"requirement margin) against the current gains added its {a.add} worst scenarios to the training set "
+             f"({adversarial['points']} in all, kept in adversarial.npz).", "",
+             "| round | searched against | worst requirement margin found | tuning iterations |", "|---|---|---|---|"]
+    for r in adversarial["rounds"]:
+        against = "the initial gains" if r["round"] == 0 else f"round {r['round']}'s tuned gains"
+        lines.append(f"| {r['round'] + 1} | {against} | {r['worst']:.4f} | {r.get('iterations', '-')} |")
+    fast, accurate = adversarial["tuned_fast"], adversarial["tuned_accurate"]
+    lines += ["", f"Against the tuned gains the search finds a worst requirement margin of "
+              f"{adversarial['tuned_worst']:.4f} (initial gains: {adversarial['initial_worst']:.4f}); its "
+              f"{len(fast)} worst scenarios by Kvaerno5: " + ", ".join(f"{x:.4f}" for x in accurate) + " ("
+              + ("all positive: the requirement holds on every scenario found" if min(accurate) > 0 else
+                 "**a scenario crosses the requirement**") + ")."]
+    return lines
+
+
+def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, elapsed: float,
+            adversarial: Optional[dict] = None) -> str:
     names = ("K1", "K2", "gamma", "sigma0")
     fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
     lines = ["# Gain tuning report", "",
@@ -255,6 +282,8 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
                  f"discretisation artefacts; do not use these gains without checking them"), "",
               "Figures: `history.png` (loss and margin per iteration), `worst_heldout.png` (errors of the worst "
               "held-out scenario before and after, against the requirement)."]
+    if adversarial is not None:
+        lines += _adversarial_lines(run, adversarial)
     return "\n".join(lines) + "\n"
 
 
@@ -300,7 +329,13 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
         history.append(row)
         progress(progress_line(row))
 
-    result = tune(run.tune, train, base, progress=on_iteration, checkpoint=ckpt, trust_probe=probe)
+    if run.adversarial.rounds:
+        result, adversarial = robust_tune(run.adversarial, run.tune, train, base, run.distribution, out_dir, progress,
+                                          on_iteration, probe, run.accurate_rtol, run.accurate_atol)
+        write_atomic(out_dir / "adversarial.json", json.dumps(adversarial, indent=2))
+    else:
+        result, adversarial = tune(run.tune, train, base, progress=on_iteration, checkpoint=ckpt,
+                                   trust_probe=probe), None
     _write_history(out_dir / "history.csv", result.history)
     write_atomic(out_dir / "gains.toml", gains_toml(result.gains, "Tuned by `elppc tune`; load with `elppc simulate --gains gains.toml`"))
     progress(f"tuning {result.status}; validating on {run.n_heldout} held-out scenarios ...")
@@ -310,7 +345,7 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
             rows[(set_name, which)] = set_summary(gains, scen, run)
     check = accurate_check(result.gains, heldout, rows[("held-out", "tuned")], run)
     elapsed = time.perf_counter() - start
-    write_atomic(out_dir / "report.md", _report(run, result, rows, check, elapsed))
+    write_atomic(out_dir / "report.md", _report(run, result, rows, check, elapsed, adversarial))
     hist = result.history
     try:
         _figures(run, hist, rows, out_dir)

@@ -1,0 +1,72 @@
+"""Robust tuning (tuning/adversarial.py, ``elppc tune --adversarial K``): every round adds the K worst scenarios its
+search found, the later round's tuning starts from the earlier round's gains with the costs still relative to the
+initial gains', a run killed in round 2 resumes with the points round 1 found (not searched again), and the
+report gives the worst requirement margin against the initial and the tuned gains, Kvaerno5's included."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tuning.commands import tune_command
+
+SMALL = """[tune]
+iterations = 2
+n_train_random = 0
+n_heldout = 4
+n_trust_probe = 2
+n_accurate = 1
+n_accurate_sample = 1
+horizon = 1.0
+integrator = "rk4"
+dt = 1e-3
+[tune.train]
+onset = [0.3, 0.7]
+[tune.adversarial]
+rounds = 2
+starts = 4
+iterations = 2
+"""
+
+
+class Killed(Exception):
+    pass
+
+
+def _kill_at(prefix: str):
+    def progress(line: str) -> None:
+        if line.startswith(prefix):
+            raise Killed(line)
+    return progress
+
+
+@pytest.mark.slow
+def test_robust_tuning_rounds_add_the_found_scenarios_and_resume(tmp_path: Path):
+    config = tmp_path / "c.toml"
+    config.write_text(SMALL)
+    flags = {"adversarial": 2}
+    with pytest.raises(Killed):
+        tune_command(config, None, tmp_path / "run", flags, _kill_at("searching the worst requirement margin "
+                                                                     "against round 1"))
+    run = tmp_path / "run"
+    with np.load(run / "adversarial.npz") as data:
+        first = np.array(data["points"])
+    assert first.shape[0] == 2 and np.all((first >= 0) & (first <= 1))
+    tune_command(None, run, None, {}, lambda _: None)
+    summary = json.loads((run / "adversarial.json").read_text())
+    with np.load(run / "adversarial.npz") as data:
+        points = np.array(data["points"])
+    np.testing.assert_array_equal(points[:2], first)              # round 1's points kept, not searched again
+    assert points.shape[0] == 4 and summary["points"] == 4 and len(summary["rounds"]) == 2
+    assert all(r["added"] == 2 and r["iterations"] >= 1 for r in summary["rounds"])
+    assert summary["initial_worst"] == summary["rounds"][0]["worst"]
+    # the tuned gains' worst found, confirmed by Kvaerno5 within the fast path's error
+    assert summary["tuned_accurate"][0] == pytest.approx(summary["tuned_fast"][0], abs=2e-2)
+    report = (run / "report.md").read_text()
+    assert "## Robust tuning" in report and f"{summary['tuned_worst']:.4f}" in report
+    history = (run / "history.csv").read_text().splitlines()[1:]
+    iterations = [int(row.split(",")[0]) for row in history]
+    assert iterations == list(range(1, len(iterations) + 1))      # numbered on across the rounds

@@ -1,0 +1,130 @@
+"""Robust tuning (``elppc tune --adversarial K``, ``[tune.adversarial]``): tuning rounds alternated with a
+worst-case search against the current gains, each adding the K worst scenarios found to the training set.
+
+Round r: the falsifier (``tuning.falsify``; margin against the tuner's requirement envelope, the tuner's
+integrator and horizon) searches the training distribution against the gains of round r - 1 (round 0: the
+initial gains), the ``add`` worst points are appended to ``adversarial.npz``, and the tuner runs on the training
+set plus every point found so far, from the gains of round r - 1, its costs and fuel budget still relative to
+the initial gains'. After the last round the falsifier searches once more against the tuned gains and its worst
+points are confirmed by Kvaerno5: the report gives the worst requirement margin found against the initial and
+the tuned gains. Every stage is checkpointed in the run folder (``round_<r>/``), so a resumed run continues with
+the points it had found.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+import jax
+import numpy as np
+
+from elppc_jax import Gains, Scenario, paper_case
+
+from .checks import is_count, require
+from .falsify import FalsifyConfig, FalsifyResult, confirm, falsify
+from .outputs import atomic_open
+from .sampling import ScenarioDistribution, n_draws, scenarios_from_unit
+from .tune import TuneConfig, TuneResult, tune
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class AdversarialConfig:
+    """``rounds`` tuning rounds (0: plain tuning), each after a search of ``starts`` starts x ``iterations`` steps
+    (learning rate ``learning_rate``, starts from the stream ``seed``) that adds its ``add`` worst points."""
+
+    rounds: int = 0
+    add: int = 4
+    starts: int = 32
+    iterations: int = 10
+    learning_rate: float = 0.05
+    seed: int = 2
+
+    def __post_init__(self):
+        require(self, "tune.adversarial", ("rounds", "seed"), is_count, "an integer >= 0")
+        require(self, "tune.adversarial", ("add", "starts"), lambda v: is_count(v) and v >= 1, "an integer >= 1")
+        require(self, "tune.adversarial", ("iterations",), is_count, "an integer >= 0")
+        require(self, "tune.adversarial", ("learning_rate",), lambda v: 0 < v < float("inf"), "> 0 and finite")
+
+
+def search_config(adversarial: AdversarialConfig, tune_config: TuneConfig) -> FalsifyConfig:
+    """The falsifier of every round: the requirement margin, on the tuner's simulation."""
+    return FalsifyConfig(objective="margin", envelope="requirement", starts=adversarial.starts,
+                         iterations=adversarial.iterations, learning_rate=adversarial.learning_rate,
+                         seed=adversarial.seed, top=adversarial.add, sim=tune_config.sim,
+                         requirement=tune_config.objective)
+
+
+def _load_points(path: Path, width: int) -> tuple[np.ndarray, list[dict]]:
+    """The points found so far and one record per round that found them (empty if the file is missing)."""
+    if not path.exists():
+        return np.zeros((0, width)), []
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            points, rounds = np.array(data["points"]), json.loads(str(data["rounds"]))
+    except Exception as err:   # any failure to read the file means it is damaged
+        raise ValueError(f"{path}: cannot read the scenarios found so far ({type(err).__name__}); start afresh "
+                         f"with another --out") from None
+    if points.ndim != 2 or points.shape[1] != width or not isinstance(rounds, list):
+        raise ValueError(f"{path}: the scenarios found so far do not match this run; start afresh with another --out")
+    return points, rounds
+
+
+def _save_points(path: Path, points: np.ndarray, rounds: list[dict]) -> None:
+    with atomic_open(path, "wb") as fh:
+        np.savez(fh, points=points, rounds=json.dumps(rounds))
+
+
+def _search(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig, checkpoint: Path,
+            progress: Progress, what: str) -> FalsifyResult:
+    progress(f"searching the worst requirement margin against {what}: {config.starts} starts x "
+             f"{config.iterations} iterations ...")
+    return falsify(gains, dist, config, lambda row: progress(
+        f"  search {row['iteration']}/{config.iterations}: worst {row['best']:.4f}  ETA {row['eta']:.0f} s"),
+        checkpoint)
+
+
+def robust_tune(adversarial: AdversarialConfig, tune_config: TuneConfig, train: Scenario, base: Gains,
+                dist: ScenarioDistribution, out_dir: Path, progress: Progress,
+                on_iteration: Callable[[dict], None], trust_probe: Optional[Scenario] = None,
+                rtol: float = 1e-6, atol: float = 1e-8) -> tuple[TuneResult, dict]:
+    """The rounds (module docstring) from ``base``. Returns the last round's result (its history is every
+    round's, the iterations numbered on) and the summary: per round the worst margin found and the iterations,
+    the points' count, and the final search against the tuned gains with its Kvaerno5 confirmation."""
+    search = search_config(adversarial, tune_config)
+    points_path = out_dir / "adversarial.npz"
+    points, rounds = _load_points(points_path, n_draws(len(paper_case(dist.base_case).p0)))
+    gains, history, result = base, [], None
+    for r in range(adversarial.rounds):
+        folder = out_dir / f"round_{r}"
+        folder.mkdir(exist_ok=True)
+        if len(rounds) <= r:
+            found = _search(gains, dist, search, folder / "falsify.npz", progress,
+                            "the initial gains" if r == 0 else f"round {r}'s tuned gains")
+            picked = found.order[:adversarial.add]
+            points = np.concatenate([points, found.u[picked]])
+            rounds.append(dict(round=r, worst=float(found.hard[picked[0]]), added=len(picked),
+                               margins=[float(x) for x in found.hard[picked]]))
+            _save_points(points_path, points, rounds)
+        progress(f"round {r + 1}/{adversarial.rounds}: worst requirement margin found {rounds[r]['worst']:.4f}; "
+                 f"tuning on {int(np.shape(train.p0)[0])} + {len(points)} found scenarios ...")
+        found_scenarios = scenarios_from_unit(dist, points, base)
+        train_r = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]), train, found_scenarios)
+        offset = len(history)
+        result = tune(tune_config, train_r, base, lambda row: on_iteration(dict(row, iteration=row["iteration"] + offset)),
+                      folder / "checkpoint.npz", trust_probe, start=gains)
+        history += [dict(row, iteration=row["iteration"] + offset) for row in result.history]
+        rounds[r]["iterations"] = len(result.history)
+        gains = result.gains
+    final = _search(gains, dist, search, out_dir / "falsify_tuned.npz", progress, "the tuned gains")
+    worst = final.u[final.order[:adversarial.add]]
+    progress(f"confirming the {len(worst)} worst against the tuned gains with Kvaerno5 ...")
+    checked = confirm(gains, dist, worst, search, rtol, atol)
+    summary = dict(rounds=rounds, points=len(points), tuned_worst=float(final.hard[final.order[0]]),
+                   tuned_accurate=[float(x) for x in checked.accurate], tuned_fast=[float(x) for x in checked.fast],
+                   initial_worst=rounds[0]["worst"] if rounds else None)
+    return result._replace(history=history), summary
