@@ -94,10 +94,18 @@ def _worst_points(run: FalsifyRunConfig, gains: Gains, result: FalsifyResult, pr
 
 
 def gradient_cost(history: list[dict], forward_seconds: float) -> float:
-    """The measured cost of one search iteration in forward runs of the same batch: the median seconds of the
-    iterations after the first (which compiles) over the seconds of one forward run; at least 1."""
+    """The measured cost of one search iteration in forward runs: the median seconds of the iterations after the
+    first (which compiles) over ``forward_seconds``, the seconds of a forward run of as many scenarios; at
+    least 1."""
     seconds = [row["seconds"] for row in history[1:]] or [row["seconds"] for row in history]
     return max(1.0, float(np.median(seconds)) / forward_seconds)
+
+
+def _count(state: dict, values: np.ndarray) -> None:
+    """Add the values of the next ``len(values)`` scenarios of the random sample to its record."""
+    if len(values) and np.min(values) < state["best"]:
+        state.update(best=float(np.min(values)), best_index=state["done"] + int(np.argmin(values)))
+    state["done"] += len(values)
 
 
 def _random_comparison(run: FalsifyRunConfig, gains: Gains, result: FalsifyResult, out_dir: Path,
@@ -124,14 +132,13 @@ def _random_comparison(run: FalsifyRunConfig, gains: Gains, result: FalsifyResul
         budget = int(math.floor(search.starts * (1 + search.iterations) * cost))
         state = dict(cost=cost, budget=budget, done=search.starts,
                      best=float(np.min(result.start_hard)), best_index=int(np.argmin(result.start_hard)))
+        _count(state, values[:max(0, budget - first)])            # the timed chunk counts
+        write_atomic(path, json.dumps(state))
     begun, counted, shown = time.perf_counter(), 0, -math.inf
     while state["done"] < state["budget"]:
-        take = min(chunk, state["budget"] - state["done"])
-        values = evaluate(state["done"])[:take]
-        if np.min(values) < state["best"]:
-            state.update(best=float(np.min(values)), best_index=state["done"] + int(np.argmin(values)))
-        state["done"] += take
-        counted += take
+        values = evaluate(state["done"])[:state["budget"] - state["done"]]
+        _count(state, values)
+        counted += len(values)
         write_atomic(path, json.dumps(state))
         if time.perf_counter() - shown > 10 or state["done"] >= state["budget"]:     # a line every 10 s
             shown = time.perf_counter()
