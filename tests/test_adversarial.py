@@ -1,6 +1,6 @@
 """Robust tuning (tuning/adversarial.py, ``elppc tune --adversarial K``): every round adds the K worst scenarios its
-search found, the later round's tuning starts from the earlier round's gains with the costs still relative to the
-initial gains', a run killed in round 2 resumes with the points round 1 found (not searched again), and the
+search found, a run killed in round 2 resumes with the points found (not searched again), each round tuning on
+the points found up to it, and the
 report gives the worst requirement margin against the initial and the tuned gains, Kvaerno5's included."""
 
 from __future__ import annotations
@@ -48,18 +48,21 @@ def test_robust_tuning_rounds_add_the_found_scenarios_and_resume(tmp_path: Path)
     config = tmp_path / "c.toml"
     config.write_text(SMALL)
     flags = {"adversarial": 2}
-    with pytest.raises(Killed):
-        tune_command(config, None, tmp_path / "run", flags, _kill_at("searching the worst requirement margin "
-                                                                     "against round 1"))
+    with pytest.raises(Killed):       # killed after round 2's search, before its tuning
+        tune_command(config, None, tmp_path / "run", flags, _kill_at("round 2/2"))
     run = tmp_path / "run"
     with np.load(run / "adversarial.npz") as data:
         first = np.array(data["points"])
-    assert first.shape[0] == 2 and np.all((first >= 0) & (first <= 1))
-    tune_command(None, run, None, {}, lambda _: None)
+    assert first.shape[0] == 4 and np.all((first >= 0) & (first <= 1))
+    lines: list[str] = []
+    tune_command(None, run, None, {}, lines.append)
+    assert not any(line.startswith("searching the worst requirement margin against the initial") for line in lines)
+    assert any(line.startswith("round 1/2") and "tuning on 3 + 2 found" in line for line in lines)  # its own points
+    assert any(line.startswith("round 2/2") and "tuning on 3 + 4 found" in line for line in lines)
     summary = json.loads((run / "adversarial.json").read_text())
     with np.load(run / "adversarial.npz") as data:
         points = np.array(data["points"])
-    np.testing.assert_array_equal(points[:2], first)              # round 1's points kept, not searched again
+    np.testing.assert_array_equal(points, first)                  # the points found kept, not searched again
     assert points.shape[0] == 4 and summary["points"] == 4 and len(summary["rounds"]) == 2
     assert all(r["added"] == 2 and r["iterations"] >= 1 for r in summary["rounds"])
     assert summary["initial_worst"] == summary["rounds"][0]["worst"]

@@ -2,13 +2,14 @@
 worst-case search against the current gains, each adding the K worst scenarios found to the training set.
 
 Round r: the falsifier (``tuning.falsify``; margin against the tuner's requirement envelope, the tuner's
-integrator and horizon) searches the training distribution against the gains of round r - 1 (round 0: the
-initial gains), the ``add`` worst points are appended to ``adversarial.npz``, and the tuner runs on the training
-set plus every point found so far, from the gains of round r - 1, its costs and fuel budget still relative to
-the initial gains'. After the last round the falsifier searches once more against the tuned gains and its worst
-points are confirmed by Kvaerno5: the report gives the worst requirement margin found against the initial and
-the tuned gains. Every stage is checkpointed in the run folder (``round_<r>/``), so a resumed run continues with
-the points it had found.
+integrator and horizon) searches the training distribution against the gains of round r - 1 (round 0: the initial
+gains), the ``add`` worst points are appended to ``adversarial.npz``, and the tuner runs on the training set plus
+every point found so far, from the initial gains (costs and fuel budget relative to theirs). Not from round r -
+1's gains: on the larger set those may be over the fuel budget (on the default run, round 1's gains were, with
+round 2's points added: loss 85.7, the fuel penalty's), and the tuner starts only from a feasible point. After the
+last round the falsifier searches once more against the tuned gains and its worst points are confirmed by
+Kvaerno5: the report gives the worst requirement margin found against the initial and the tuned gains. Every stage
+is checkpointed in the run folder (``round_<r>/``), so a resumed run continues with the points it had found.
 """
 
 from __future__ import annotations
@@ -92,7 +93,7 @@ def robust_tune(adversarial: AdversarialConfig, tune_config: TuneConfig, train: 
                 dist: ScenarioDistribution, out_dir: Path, progress: Progress,
                 on_iteration: Callable[[dict], None], trust_probe: Optional[Scenario] = None,
                 rtol: float = 1e-6, atol: float = 1e-8) -> tuple[TuneResult, dict]:
-    """The rounds (module docstring) from ``base``. Returns the last round's result (its history is every
+    """The rounds (module docstring), each tuning from ``base``. Returns the last round's result (its history is every
     round's, the iterations numbered on) and the summary: per round the worst margin found and the iterations,
     the points' count, and the final search against the tuned gains with its Kvaerno5 confirmation."""
     search = search_config(adversarial, tune_config)
@@ -111,12 +112,14 @@ def robust_tune(adversarial: AdversarialConfig, tune_config: TuneConfig, train: 
                                margins=[float(x) for x in found.hard[picked]]))
             _save_points(points_path, points, rounds)
         progress(f"round {r + 1}/{adversarial.rounds}: worst requirement margin found {rounds[r]['worst']:.4f}; "
-                 f"tuning on {int(np.shape(train.p0)[0])} + {len(points)} found scenarios ...")
-        found_scenarios = scenarios_from_unit(dist, points, base)
+                 f"tuning on {int(np.shape(train.p0)[0])} + {sum(x['added'] for x in rounds[:r + 1])} found "
+                 f"scenarios ...")
+        known = points[:sum(record["added"] for record in rounds[:r + 1])]    # found by rounds 0..r only
+        found_scenarios = scenarios_from_unit(dist, known, base)
         train_r = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]), train, found_scenarios)
         offset = len(history)
         result = tune(tune_config, train_r, base, lambda row: on_iteration(dict(row, iteration=row["iteration"] + offset)),
-                      folder / "checkpoint.npz", trust_probe, start=gains)
+                      folder / "checkpoint.npz", trust_probe)
         history += [dict(row, iteration=row["iteration"] + offset) for row in result.history]
         rounds[r]["iterations"] = len(result.history)
         gains = result.gains

@@ -155,13 +155,10 @@ class TunerState(NamedTuple):
     status: str                         # "running", "converged" or "stalled"
 
 
-def make_tuner(config: TuneConfig, scenarios: Scenario, base: Gains, trust_probe: Optional[Scenario] = None,
-               start: Optional[Gains] = None) -> Tuner:
-    """Bind the programs to the scenario sets and evaluate the start (value-and-gradient, trust probe). The costs
-    are relative to ``base``'s (and the fuel budget to its mean fuel); the iterate starts at ``start`` (default
-    ``base``; its fields that are not tuned must equal ``base``'s)."""
+def make_tuner(config: TuneConfig, scenarios: Scenario, base: Gains, trust_probe: Optional[Scenario] = None) -> Tuner:
+    """Bind the programs to the scenario sets and evaluate the start (value-and-gradient, trust probe)."""
     scale = cost_scale(base, scenarios, config.sim)
-    theta0 = config.spec.flatten(base if start is None else start)
+    theta0 = config.spec.flatten(base)
     mode = resolve_mode(config, theta0.size, int(np.shape(scenarios.p0)[0]))
     value_and_grad = make_value_and_grad(config, base, scenarios, scale, mode)
     candidate_losses = make_candidate_losses(config, base, scenarios, scale) if config.line_search else None
@@ -260,19 +257,18 @@ def load_checkpoint(path: Path) -> dict:
 
 def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
          progress: Optional[Progress] = None, checkpoint: Optional[Path] = None,
-         trust_probe: Optional[Scenario] = None, start: Optional[Gains] = None) -> TuneResult:
+         trust_probe: Optional[Scenario] = None) -> TuneResult:
     """Minimise the objective over ``scenarios`` (a batch) from ``base`` (default: the paper's gains).
 
     ``progress`` receives one dict per iteration (the history row plus ``eta``). With ``checkpoint``, the state
     is saved atomically after every iteration and, if the file exists, the run resumes from it. With
     ``trust_probe`` (a batch not in the objective), a candidate is also rejected if RK4 is less trusted on one of
     those scenarios than at ``base``, or the requirement is lost on one (see ``probe_reason``). The result's gains
-    are the accepted iterate with the lowest loss. ``start`` (default ``base``): the gains the iterate starts
-    from, the costs and the fuel budget staying relative to ``base``'s (robust tuning's later rounds).
+    are the accepted iterate with the lowest loss.
     """
     base = base if base is not None else paper_gains()
-    began = time.perf_counter()
-    tuner = make_tuner(config, scenarios, base, trust_probe, start)
+    start = time.perf_counter()
+    tuner = make_tuner(config, scenarios, base, trust_probe)
     saved = load_checkpoint(checkpoint) if checkpoint is not None and checkpoint.exists() else None
     state = init(tuner, saved)
     history = list(saved["history"]) if saved is not None else []
@@ -285,7 +281,7 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
             if checkpoint is not None:
                 save_checkpoint(checkpoint, state, history)
             if progress is not None:
-                per_it = (time.perf_counter() - began) / max(1, len(history))
+                per_it = (time.perf_counter() - start) / max(1, len(history))
                 progress(dict(row, eta=per_it * (config.iterations - state.iteration)))
         status = state.status if state.status != "running" else "max_iterations"
     except KeyboardInterrupt:
