@@ -74,6 +74,8 @@ def test_report_and_results_agree_with_the_stage_files(run_dir):
     assert random["budget"] >= SMALL["starts"] * (1 + SMALL["iterations"])      # the gradient costs >= 1 run
     assert random["best"] <= results["start_worst"]                             # the starts are in the sample
     assert f"{results['search_worst']:.6g}" in report and f"{random['best']:.6g}" in report
+    fast = [p["fast"] for p in results["points"]]
+    assert fast == sorted(fast) and results["worst"] == min([results["search_worst"]] + fast)   # worst first
     history = (run_dir / "history.csv").read_text().splitlines()
     assert len(history) == 1 + SMALL["iterations"] + 1
     assert float(history[-1].split(",")[1]) == pytest.approx(results["search_worst"])

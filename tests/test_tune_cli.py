@@ -45,6 +45,7 @@ def test_tune_writes_the_run_directory_and_resumes(tmp_path):
                  "--out", str(out)]) == 0
 
 
+@pytest.mark.slow   # 190 s once the heavier tune test (slow) no longer compiles its programs first
 def test_tune_refuses_to_overwrite_and_bad_resume(tmp_path, capsys):
     run = tmp_path / "run"
     assert main(["tune", "--out", str(run), "--iterations", "1", *TINY]) == 0

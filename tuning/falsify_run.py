@@ -87,10 +87,10 @@ def _worst_points(run: FalsifyRunConfig, gains: Gains, result: FalsifyResult, pr
     checked = confirm(gains, dist, u, search, run.accurate_rtol, run.accurate_atol)
     progress(f"  confirmed in {duration(time.perf_counter() - t0)}")
     approach = _closest_approach(gains, dist, u, search.sim)
-    return {"points": [dict(start=int(s), u=u[i].tolist(), search=float(result.hard[s]), refined=float(refined[i]),
-                            fast=float(checked.fast[i]), fine=float(checked.fine[i]),
-                            accurate=float(checked.accurate[i]), verdict=checked.verdict[i], **approach[i])
-                       for i, s in enumerate(picked)]}
+    points = [dict(start=int(s), u=u[i].tolist(), search=float(result.hard[s]), refined=float(refined[i]),
+                   fast=float(checked.fast[i]), fine=float(checked.fine[i]), accurate=float(checked.accurate[i]),
+                   verdict=checked.verdict[i], **approach[i]) for i, s in enumerate(picked)]
+    return {"points": sorted(points, key=lambda p: p["fast"])}      # worst first, after the onset grid
 
 
 def gradient_cost(history: list[dict], forward_seconds: float) -> float:
@@ -192,7 +192,9 @@ def _report(run: FalsifyRunConfig, label: str, gains: Gains, result: FalsifyResu
              f"onset of the worst points is then searched on a {search.onset_points}-value grid.", "",
              "| | worst value |", "|---|---|",
              f"| the search's starts (a random sample of {search.starts}) | {np.min(result.start_hard):.6g} |",
-             f"| the search | {np.min(result.hard):.6g} |"]
+             f"| the search | {np.min(result.hard):.6g} |",
+             f"| the search, after the onset grid of its {len(worst['points'])} worst | "
+             f"{min([np.min(result.hard)] + [p['fast'] for p in worst['points']]):.6g} |"]
     if random:
         lines.append(f"| random sample, same budget ({random['budget']} scenarios; gradient charged at "
                      f"{random['cost']:.1f} forward runs) | {random['best']:.6g} (scenario {random['best_index']}) |")
@@ -237,6 +239,7 @@ def run_falsify(run: FalsifyRunConfig, gains: Gains, label: str, out_dir: Path,
     seconds = time.perf_counter() - begun
     results = dict(objective=search.objective, envelope=search.envelope, label=label,
                    start_worst=float(np.min(result.start_hard)), search_worst=float(np.min(result.hard)),
+                   worst=min([float(np.min(result.hard))] + [p["fast"] for p in worst["points"]]),
                    random=random, points=worst["points"],
                    violations=sum(p["verdict"] == "violation" for p in worst["points"]))
     write_atomic(out_dir / "results.json", json.dumps(results, indent=2))
