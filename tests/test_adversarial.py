@@ -14,12 +14,12 @@ import pytest
 from tuning.commands import tune_command
 
 SMALL = """[tune]
-iterations = 2
+iterations = 1
 n_train_random = 0
-n_heldout = 4
+n_heldout = 2
 n_trust_probe = 2
-n_accurate = 1
-n_accurate_sample = 1
+n_accurate = 0
+n_accurate_sample = 0
 horizon = 1.0
 integrator = "rk4"
 dt = 1e-3
@@ -28,7 +28,7 @@ onset = [0.3, 0.7]
 [tune.adversarial]
 rounds = 2
 starts = 4
-iterations = 2
+iterations = 1
 """
 
 

@@ -96,11 +96,12 @@ def _kill_at(prefix: str):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("where", ["iteration   1", "random comparison"])
-def test_a_run_killed_and_resumed_ends_with_the_same_search(run_dir, tmp_path, where):
+def test_a_run_killed_and_resumed_ends_with_the_same_search(run_dir, tmp_path):
     config = write_config(tmp_path, SMALL)
-    with pytest.raises(Killed):
-        falsify_command(config, None, tmp_path / "run", None, {}, _kill_at(where))
+    with pytest.raises(Killed):                       # killed in the search
+        falsify_command(config, None, tmp_path / "run", None, {}, _kill_at("iteration   1"))
+    with pytest.raises(Killed):                       # resumed, killed again in the random comparison
+        falsify_command(None, tmp_path / "run", None, None, {}, _kill_at("random comparison"))
     assert not (tmp_path / "run" / "results.json").exists()
     falsify_command(None, tmp_path / "run", None, None, {}, lambda _: None)
     again = json.loads((tmp_path / "run" / "results.json").read_text())
