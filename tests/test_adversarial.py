@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.killing import Killed, kill_at
 from tuning.commands import tune_command
 
 SMALL = """[tune]
@@ -32,16 +33,6 @@ iterations = 1
 """
 
 
-class Killed(Exception):
-    pass
-
-
-def _kill_at(prefix: str):
-    def progress(line: str) -> None:
-        if line.startswith(prefix):
-            raise Killed(line)
-    return progress
-
 
 @pytest.mark.slow
 def test_robust_tuning_rounds_add_the_found_scenarios_and_resume(tmp_path: Path):
@@ -49,7 +40,7 @@ def test_robust_tuning_rounds_add_the_found_scenarios_and_resume(tmp_path: Path)
     config.write_text(SMALL)
     flags = {"adversarial": 2}
     with pytest.raises(Killed):       # killed after round 2's search, before its tuning
-        tune_command(config, None, tmp_path / "run", flags, _kill_at("round 2/2"))
+        tune_command(config, None, tmp_path / "run", flags, kill_at("round 2/2"))
     run = tmp_path / "run"
     with np.load(run / "adversarial.npz") as data:
         first = np.array(data["points"])

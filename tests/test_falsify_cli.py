@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import elppc_jax as ej
+from tests.killing import Killed, kill_at
 from tuning.commands import falsify_command, simulate_command
 from tuning.config import load_config
 from tuning.falsify import initial_state, load_state
@@ -84,24 +85,14 @@ def test_report_and_results_agree_with_the_stage_files(run_dir):
     assert float(scenario.faults.onset[0]) == pytest.approx(float(load_config(run_dir / "worst_1.toml").scenario.faults.onset))
 
 
-class Killed(Exception):
-    pass
-
-
-def _kill_at(prefix: str):
-    def progress(line: str) -> None:
-        if line.startswith(prefix):
-            raise Killed(line)
-    return progress
-
 
 @pytest.mark.slow
 def test_a_run_killed_and_resumed_ends_with_the_same_search(run_dir, tmp_path):
     config = write_config(tmp_path, SMALL)
     with pytest.raises(Killed):                       # killed in the search
-        falsify_command(config, None, tmp_path / "run", None, {}, _kill_at("iteration   1"))
+        falsify_command(config, None, tmp_path / "run", None, {}, kill_at("iteration   1"))
     with pytest.raises(Killed):                       # resumed, killed again in the random comparison
-        falsify_command(None, tmp_path / "run", None, None, {}, _kill_at("random comparison"))
+        falsify_command(None, tmp_path / "run", None, None, {}, kill_at("random comparison"))
     assert not (tmp_path / "run" / "results.json").exists()
     falsify_command(None, tmp_path / "run", None, None, {}, lambda _: None)
     again = json.loads((tmp_path / "run" / "results.json").read_text())

@@ -251,10 +251,9 @@ def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = Fa
     iteration's history row (with ``eta`` in seconds). With ``checkpoint``, the state is saved atomically after
     every iteration and a search whose checkpoint exists continues from it (to the same result)."""
     n = len(paper_case(dist.base_case).p0)
-    state = initial_state(config, n)
-    if checkpoint is not None:
-        state = resume_state(checkpoint, state)
-    u0 = start_points(config, n)
+    fresh = initial_state(config, n)
+    state = fresh if checkpoint is None else resume_state(checkpoint, fresh)
+    u0 = fresh.u
     held = np.asarray(held_columns(n))
     program_key = replace(config, iterations=0, seed=0, top=0, onset_points=2, learning_rate=1.0)
     arguments = (jnp.asarray(u0), jnp.asarray(held), cast_tree(gains, jnp.float64))

@@ -144,7 +144,6 @@ def _random_comparison(run: FalsifyRunConfig, gains: Gains, result: FalsifyResul
             shown = time.perf_counter()
             progress("random comparison " + progress_bar(state["done"], state["budget"], shown - begun,
                                                          counted=counted))
-    write_atomic(path, json.dumps(state))
     return state
 
 
