@@ -9,8 +9,11 @@ budget is starts x (1 + iterations) x that cost, in scenarios of the same horizo
 that budget: a random sample of the same distribution (the stream's scenarios after the starts) and CMA-ES
 (the bench extra's ``cma``; every draw of the unit cube, the reference family and the onset included, popsize =
 starts, bounds [0, 1]); and a random sweep of ``--sweep`` scenarios, of which the search uses the stated fraction.
-Known answers: the PD baseline (``controller = "pd"``), and the paper's controller with a weak K2, searched and
-confirmed by Kvaerno5 (violation, numerical or holds) with the iteration at which the search first crossed.
+Known answers, searched and confirmed by Kvaerno5 (violation, numerical or holds) with the iteration at which the
+search first crossed: the PD baseline (``controller = "pd"``) against the envelope, and the paper's controller with
+a weak K2 against a requirement stricter than its envelope (``--requirement-margin``: |e| <= (1 - m) alpha(t)),
+beside the paper's K2 on the same requirement. Against its own envelope the paper's controller holds for any
+K2 > 0 (its barrier), which the first table's weak-K2 row shows.
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ def main() -> None:
     ap.add_argument("--horizon", type=float, default=5.0)
     ap.add_argument("--sweep", type=int, default=10000)
     ap.add_argument("--weak-k2", type=float, default=5.0, dest="weak_k2")
+    ap.add_argument("--requirement-margin", type=float, default=0.3, dest="requirement_margin",
+                    help="the weak-K2 known answer's requirement: |e| <= (1 - this) alpha(t)")
     args = parse_and_configure(ap)
 
     import cma
@@ -43,6 +48,7 @@ def main() -> None:
     from tuning.falsify import FalsifyConfig, confirm, evaluate_points, falsify, held_columns, refine_onset, \
         search_values, start_points
     from tuning.falsify_run import gradient_cost
+    from tuning.objective import ObjectiveConfig
     from tuning.sampling import ScenarioDistribution, n_draws, unit_draws
 
     dist = ScenarioDistribution(onset=(0.25 * args.horizon, 0.75 * args.horizon))
@@ -112,17 +118,26 @@ def main() -> None:
                           f" ({'lower' if result.hard.min() <= sweep else 'higher'}).")
             print(sweep_line, flush=True)
     lines += ["", sweep_line if args.sweep else "", "",
-              "| known answer | iteration of the first crossing | worst margin | Kvaerno5 | verdict |", "|---|---|---|---|---|"]
+              "| known answer | envelope | margin of the starts | iteration of the first crossing | worst margin | "
+              "Kvaerno5 | verdict |", "|---|---|---|---|---|---|---|"]
     pd_search = replace(config, sim=replace(sim, controller="pd"))
-    for label, gains, config_ in (("PD baseline", paper, pd_search),):
+    fraction = 1 - args.requirement_margin
+    strict = replace(config, envelope="requirement", requirement=ObjectiveConfig(margin=args.requirement_margin))
+    strict_label = f"requirement \\|e\\| <= {fraction:g} alpha(t)"
+    for label, envelope, gains, config_ in (("PD baseline", "controller", paper, pd_search),
+                                            (f"paper, K2 = {args.weak_k2:g}", strict_label, weak, strict),
+                                            ("paper (K2 = 100)", strict_label, paper, strict)):
         result = falsify(gains, dist, config_)
         crossed = [row["iteration"] for row in result.history if row["best"] <= 0]
         checked = confirm(gains, dist, result.u[result.order[:1]], config_)
-        lines.append(f"| {label} | {crossed[0] if crossed else 'none'} | {result.hard.min():.4f} | "
-                     f"{checked.accurate[0]:.4f} | {checked.verdict[0]} |")
+        lines.append(f"| {label} | {envelope} | {result.start_hard.min():.4f} | {crossed[0] if crossed else 'none'} "
+                     f"| {result.hard.min():.4f} | {checked.accurate[0]:.4f} | {checked.verdict[0]} |")
         print(lines[-1], flush=True)
     lines += ["", "Margins are min over joints and integration nodes of 1 - |p_e| / alpha (<= 0: the envelope was "
-              "crossed); lower is worse for the controller. Iteration 0 is the starts themselves."]
+              "crossed); lower is worse for the controller. Iteration 0 is the starts themselves. Against its own "
+              "envelope the paper's controller holds for any K2 > 0 within the distribution's assumptions (its "
+              "barrier; the K2 row of the first table), so its weak-K2 known answer is a requirement stricter than "
+              f"that envelope, |e| <= {fraction:g} alpha(t), which the paper's K2 meets and the weak K2 does not."]
     print("\n".join(lines))
     if args.markdown:
         from markdown import write_section

@@ -80,3 +80,22 @@ def test_the_default_search_is_confirmed_by_kvaerno5_and_a_fifth_of_the_step():
     assert checked.fast[0] == pytest.approx(checked.accurate[0], abs=2e-2)
     assert checked.verdict[0] == ("violation" if checked.accurate[0] <= 0 else
                                   "numerical" if min(checked.fast[0], checked.fine[0]) <= 0 else "holds")
+
+
+def test_a_damaged_search_checkpoint_falls_back_to_the_previous_generation(tmp_path):
+    """resume_state: the newest checkpoint cut short -> the previous generation's state; both damaged -> a
+    ValueError naming the files; none yet -> the fresh state."""
+    from tuning.falsify import initial_state, resume_state, save_state
+
+    config = FalsifyConfig(starts=3)
+    fresh = initial_state(config, 2)
+    path = tmp_path / "checkpoint.npz"
+    assert resume_state(path, fresh) is fresh
+    for k in (1, 2):
+        save_state(path, fresh._replace(iteration=k, history=[{"iteration": i} for i in range(k + 1)]))
+    assert resume_state(path, fresh).iteration == 2
+    path.write_bytes(path.read_bytes()[:100])
+    assert resume_state(path, fresh).iteration == 1
+    (tmp_path / "checkpoint.prev.npz").write_bytes(b"")
+    with pytest.raises(ValueError, match=r"checkpoint.npz = damaged .*checkpoint.prev.npz is not usable"):
+        resume_state(path, fresh)

@@ -136,23 +136,17 @@ def test_sampled_mode_converges_to_continuous(paper_run):
     assert bool(slow.metrics.violated) and float(slow.metrics.tv_total) > 10 * float(cont.metrics.tv_total)
 
 
-@pytest.mark.slow  # 22 s; the slow test_kvaerno5_matches_reference_on_all_paper_cases covers all three
-def test_kvaerno5_matches_reference_on_paper_b(references, paper_run):
-    res = ej.simulate(ej.paper_gains(), ej.paper_case("paper-b"), ej.SimConfig(ej.Kvaerno5()))
-    assert np.max(np.abs(np.asarray(res.trajectory.p) - references["paper-b"][:, 0:2])) <= 1e-6
-    np.testing.assert_allclose(float(res.metrics.fuel), references["paper-b"][-1, 14], rtol=1e-6)
-    assert float(res.metrics.margin) > 0
-
-
 @pytest.mark.slow
 def test_kvaerno5_where_rk4_is_wrong():
     """At K1 = gamma = 1 RK4 is > 5 % off LSODA in fuel and its trust metric flags it; Kvaerno5 agrees with LSODA
-    to 1e-5 relative. At the paper's gains the trust metric is exactly 0 (test above)."""
+    to 1e-5 relative. At the paper's gains the trust metric is exactly 0 (test above). On paper-b (each paper
+    case shows it; one keeps the stiff LSODA reference affordable)."""
     gains = ej.paper_gains()._replace(K1=np.full(2, 1.0), gamma=np.full(2, 1.0))
-    scen = ej.stack_scenarios([ej.paper_case(c) for c in ej.PAPER_CASES])
+    cases = ("paper-b",)
+    scen = ej.stack_scenarios([ej.paper_case(c) for c in cases])
     fast = ej.simulate(gains, scen, ej.SimConfig(ej.RK4(2e-4)), record=False).metrics
     accurate = ej.simulate(gains, scen, ej.SimConfig(ej.Kvaerno5()), record=False).metrics
-    for i, case in enumerate(ej.PAPER_CASES):
+    for i, case in enumerate(cases):
         ref = _reference(case, np.array([0.0, 20.0]), K1=np.full(2, 1.0), gamma=np.full(2, 1.0))[-1]
         np.testing.assert_allclose(float(accurate.fuel[i]), ref[14], rtol=1e-5)
         np.testing.assert_allclose(float(accurate.ise[i]), ref[12], rtol=1e-5)

@@ -149,18 +149,20 @@ def test_no_usable_checkpoint_is_refused_naming_the_file(tmp_path):
 
 @pytest.mark.slow
 def test_tune_resumed_from_a_damaged_checkpoint_equals_an_undamaged_run(tmp_path, capsys):
-    """Two iterations uninterrupted, and the same run with its last checkpoint damaged and resumed: the
-    previous generation is taken, the last iteration computed again, and the results are identical."""
+    """Two iterations uninterrupted, then the run's last checkpoint damaged and resumed: the previous generation
+    is taken, the last iteration computed again, and the results are identical to the uninterrupted run's."""
     tiny = ["--iterations", "2", "--n-train-random", "0", "--n-heldout", "2", "--n-trust-probe", "2",
             "--horizon", "0.05"]
-    assert main(["tune", "--out", str(tmp_path / "a"), *tiny]) == 0
-    assert main(["tune", "--out", str(tmp_path / "b"), *tiny]) == 0
-    _cut(tmp_path / "b" / "checkpoint.npz")
-    capsys.readouterr()
-    assert main(["tune", "--resume", str(tmp_path / "b")]) == 0
-    assert "resuming from the previous checkpoint checkpoint.prev.npz" in capsys.readouterr().out
-    a, b = tmp_path / "a", tmp_path / "b"
-    assert (a / "gains.toml").read_bytes() == (b / "gains.toml").read_bytes()
+    run = tmp_path / "b"
+    assert main(["tune", "--out", str(run), *tiny]) == 0
     drop = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]  # noqa: E731
-    with open(a / "history.csv") as fa, open(b / "history.csv") as fb:
-        assert drop(csv.DictReader(fa)) == drop(csv.DictReader(fb))
+    gains = (run / "gains.toml").read_bytes()
+    with open(run / "history.csv") as fh:
+        history = drop(csv.DictReader(fh))
+    _cut(run / "checkpoint.npz")
+    capsys.readouterr()
+    assert main(["tune", "--resume", str(run)]) == 0
+    assert "resuming from the previous checkpoint checkpoint.prev.npz" in capsys.readouterr().out
+    assert (run / "gains.toml").read_bytes() == gains
+    with open(run / "history.csv") as fh:
+        assert drop(csv.DictReader(fh)) == history

@@ -100,6 +100,25 @@ def test_new_scenarios_do_not_recompile(gradient_setup):
     assert [p._cache_size() for p in programs] == before
 
 
+def test_constraint_scenarios_count_only_in_the_margin():
+    """evaluate(cost_count=n): the cost, the means and the fuel ratio are those of the first n scenarios alone;
+    the margins (soft and hard) are those of the whole batch, the constraint scenarios included."""
+    from tuning.objective import CostScale
+
+    run = ej.simulate(ej.paper_gains(), _scenarios(), ej.SimConfig(ej.RK4(1e-3), horizon=1.0))
+    tr, m, obj = run.trajectory, run.metrics, ObjectiveConfig()
+    scale = CostScale(1.1 * m.ise, 0.9 * m.fuel, m.tv_total)      # any positive per-scenario scale
+    first = lambda tree: jax.tree.map(lambda x: x[:2], tree)  # noqa: E731
+    joint = evaluate(tr, m, scale, obj, cost_count=2)
+    alone = evaluate(first(tr), first(m), first(scale), obj)
+    for field in ("cost", "ise", "fuel", "tv", "fuel_ratio"):
+        np.testing.assert_allclose(float(getattr(joint, field)), float(getattr(alone, field)), rtol=1e-12)
+    g = np.asarray(requirement_margins(tr, obj))
+    assert float(joint.hard_margin) == pytest.approx(float(g.min()), rel=1e-12)
+    assert float(joint.soft_margin) < float(alone.soft_margin)      # the third scenario's margins count
+    assert float(evaluate(tr, m, scale, obj).fuel) != pytest.approx(float(joint.fuel), rel=1e-6)
+
+
 def test_auto_gradient_mode():
     """"auto": forward mode for few tunable numbers on few scenarios (the default problem: 7 on 12), reverse
     otherwise (bench/gradient.py measures the crossover); an explicit mode is kept."""

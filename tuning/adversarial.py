@@ -1,12 +1,13 @@
 """Robust tuning (``elppc tune --adversarial K``, ``[tune.adversarial]``): tuning rounds alternated with a
-worst-case search against the current gains, each adding the K worst scenarios found to the training set.
+worst-case search against the current gains, each adding the K worst scenarios found as constraint scenarios.
 
 Round r: the falsifier (``tuning.falsify``; margin against the tuner's requirement envelope, the tuner's
 integrator and horizon) searches the training distribution against the gains of round r - 1 (round 0: the initial
-gains), the ``add`` worst points are appended to ``adversarial.npz``, and the tuner runs on the training set plus
-every point found so far, from the initial gains (costs and fuel budget relative to theirs). Not from round r -
-1's gains: on the larger set those may be over the fuel budget (on the default run, round 1's gains were, with
-round 2's points added: loss 85.7, the fuel penalty's), and the tuner starts only from a feasible point. After the
+gains), the ``add`` worst points are appended to ``adversarial.npz``, and the tuner runs from the initial gains on
+the training set with every point found so far as a constraint scenario (``tune(constraints=...)``): their
+requirement margin is constrained like the training set's, but they do not enter the cost or the fuel budget,
+which stay the training set's (as cost scenarios, the found points, near the envelope and torque-heavy, dominated
+the mean and its fuel). Not from round r - 1's gains, so that every round starts from the same feasible point. After the
 last round the falsifier searches once more against the tuned gains and its worst points are confirmed by
 Kvaerno5: the report gives the worst requirement margin found against the initial and the tuned gains. Every stage
 is checkpointed in the run folder (``round_<r>/``), so a resumed run continues with the points it had found.
@@ -19,7 +20,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
 
-import jax
 import numpy as np
 
 from elppc_jax import Gains, Scenario, paper_case
@@ -112,14 +112,12 @@ def robust_tune(adversarial: AdversarialConfig, tune_config: TuneConfig, train: 
                                margins=[float(x) for x in found.hard[picked]]))
             _save_points(points_path, points, rounds)
         progress(f"round {r + 1}/{adversarial.rounds}: worst requirement margin found {rounds[r]['worst']:.4f}; "
-                 f"tuning on {int(np.shape(train.p0)[0])} + {sum(x['added'] for x in rounds[:r + 1])} found "
-                 f"scenarios ...")
+                 f"tuning on {int(np.shape(train.p0)[0])} scenarios with the {sum(x['added'] for x in rounds[:r + 1])} "
+                 f"found as constraints ...")
         known = points[:sum(record["added"] for record in rounds[:r + 1])]    # found by rounds 0..r only
-        found_scenarios = scenarios_from_unit(dist, known, base)
-        train_r = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]), train, found_scenarios)
         offset = len(history)
-        result = tune(tune_config, train_r, base, lambda row: on_iteration(dict(row, iteration=row["iteration"] + offset)),
-                      folder / "checkpoint.npz", trust_probe)
+        result = tune(tune_config, train, base, lambda row: on_iteration(dict(row, iteration=row["iteration"] + offset)),
+                      folder / "checkpoint.npz", trust_probe, constraints=scenarios_from_unit(dist, known, base))
         history += [dict(row, iteration=row["iteration"] + offset) for row in result.history]
         rounds[r]["iterations"] = len(result.history)
         gains = result.gains

@@ -95,7 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--iterations", type=int, help="maximum iterations (default 30; per round with --adversarial)")
     tun.add_argument("--adversarial", type=int, metavar="K", help="robust tuning: rounds (default 2, "
                      "[tune.adversarial] rounds) alternated with a worst-case search against the current gains, each "
-                     "adding its K worst scenarios to the training set; the report gives the worst requirement "
+                     "adding its K worst scenarios as constraints (their requirement margin must stay positive; they do not "
+                     "count in the cost or fuel budget); the report gives the worst requirement "
                      "margin found against the initial and the tuned gains")
     _memory_flag(tun)
     for name in ("n-train-random", "n-heldout", "n-trust-probe", "horizon"):   # small settings for tests, quick looks

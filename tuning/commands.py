@@ -92,28 +92,14 @@ def _resume_folder(resume: Path, marker: str, what: str) -> None:
         raise ValueError(f"--resume = {resume}: not {what} (no {marker} there)")
 
 
-def _damage(path: Path, load: Callable[[Path], object]) -> Optional[str]:
-    """Why ``load(path)`` fails, in a few words ('missing', 'empty', 'unreadable: <kind of error>'); None if it
-    loads."""
-    if not path.exists():
-        return "missing"
-    if path.stat().st_size == 0:
-        return "empty"
-    try:
-        load(path)
-    except Exception as err:   # any failure to parse the file means it is damaged
-        return f"unreadable: {type(err).__name__}"
-    return None
-
-
 def _verified_checkpoint(folder: Path, progress: Progress) -> None:
     """Make ``folder/checkpoint.npz`` loadable for the resume: if it is damaged (or missing) and the previous
     generation (``checkpoint.prev.npz``, see ``tuning.outputs.PREVIOUS_GENERATION``) loads, that one is copied
-    over it and a line says so; if neither loads, a ValueError names the file and how to start afresh."""
+    over it and a line says so; if neither loads, a ValueError names the files and how to start afresh."""
     import os
     import shutil
 
-    from .outputs import previous_generation
+    from .outputs import previous_generation, usable_generation
     from .tune import load_checkpoint
 
     def load(path: Path) -> None:
@@ -122,22 +108,19 @@ def _verified_checkpoint(folder: Path, progress: Progress) -> None:
             raise ValueError("no iteration count or history in it")
 
     ckpt = folder / "checkpoint.npz"
-    previous = previous_generation(ckpt)
-    if not ckpt.exists() and not previous.exists():
+    if not ckpt.exists() and not previous_generation(ckpt).exists():
         progress(f"{folder}: no checkpoint yet (the run ended before its first iteration); starting afresh")
         return
-    damage = _damage(ckpt, load)
-    if damage is None:
-        return
-    if _damage(previous, load) is None:
+    try:
+        usable, damage = usable_generation(ckpt, load)
+    except ValueError as err:
+        raise ValueError(f"{err} (or delete {folder})") from None
+    if damage is not None:
         tmp = ckpt.with_name(ckpt.name + ".tmp")
-        shutil.copyfile(previous, tmp)
+        shutil.copyfile(usable, tmp)
         os.replace(tmp, ckpt)
-        progress(f"{ckpt}: damaged ({damage}); resuming from the previous checkpoint {previous.name} (the last "
+        progress(f"{ckpt}: damaged ({damage}); resuming from the previous checkpoint {usable.name} (the last "
                  f"iteration is computed again)")
-        return
-    raise ValueError(f"{ckpt} = damaged ({damage}), and {previous.name} is not usable either: cannot resume; start "
-                     f"afresh with another --out (or delete {folder})")
 
 
 def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[Path],
@@ -263,7 +246,9 @@ def _sweep_in(folder: Path, config: Optional[Path], resume: Optional[Path], gain
                        "gains.toml" for c in candidates}
     else:
         out_dir, table = folder, _command_table(config, "sweep")
-        if (out_dir / "sweep_table.json").exists():
+        # only the writing process decides (it alone writes): another process of the same run may look after
+        # process 0 has written its sweep_table.json
+        if is_writer() and (out_dir / "sweep_table.json").exists():
             raise ValueError(f"--out = {out_dir}: holds a sweep already; use --resume {out_dir} or another --out")
         candidates = sweep_candidates_of(gains, controllers, table)
         gains_files = {c["label"]: None if c["gains"] is None else Path(c["gains"]) for c in candidates}

@@ -42,7 +42,7 @@ from elppc_jax.sim_config import Execution
 from elppc_jax.simulate import cast_tree
 
 from .checks import is_count, require
-from .outputs import atomic_open, previous_generation
+from .outputs import atomic_open, previous_generation, usable_generation
 from .objective import ObjectiveConfig, requirement_margins
 from .sampling import ScenarioDistribution, draw_columns, n_draws, scenarios_from_unit, unit_draws
 from .step_check import finer
@@ -229,19 +229,12 @@ def load_state(path: Path, like: SearchState) -> SearchState:
 def resume_state(path: Path, fresh: SearchState) -> SearchState:
     """The state saved in ``path`` (``fresh`` if there is none yet); a damaged file falls back to the previous
     generation that ``atomic_open`` keeps beside it (the last iteration is then computed again). ValueError naming
-    the file if neither loads."""
+    the files if neither loads."""
     previous = previous_generation(path)
     if not path.exists() and not (previous and previous.exists()):
         return fresh
-    try:
-        return load_state(path, fresh)
-    except ValueError as err:
-        if previous is None or not previous.exists():
-            raise
-        try:
-            return load_state(previous, fresh)
-        except ValueError:
-            raise err from None
+    usable, _ = usable_generation(path, lambda p: load_state(p, fresh))
+    return load_state(usable, fresh)
 
 
 def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = FalsifyConfig(),

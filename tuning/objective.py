@@ -18,7 +18,7 @@ cap is infeasible and rejected, so every accepted iterate respects it. Why these
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -119,10 +119,14 @@ def aggregate(costs: Array, obj: ObjectiveConfig) -> Array:
     return jax.nn.logsumexp(tau * costs) / tau - jnp.log(costs.shape[0]) / tau
 
 
-def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: ObjectiveConfig) -> Evaluation:
-    """Loss and its parts from a batch simulation (trajectories recorded on the output grid)."""
-    costs = (obj.w_ise * metrics.ise / scale.ise + obj.w_fuel * metrics.fuel / scale.fuel
-             + obj.w_tv * metrics.tv_total / scale.tv)
+def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: ObjectiveConfig,
+             cost_count: Optional[int] = None) -> Evaluation:
+    """Loss and its parts from a batch simulation (trajectories recorded on the output grid). With ``cost_count``,
+    only the first ``cost_count`` scenarios enter the cost, the fuel budget and the reported means; the rest are
+    constraint scenarios: only their requirement margin counts (the barrier and feasibility)."""
+    n = cost_count
+    ise, fuel, tv = metrics.ise[:n], metrics.fuel[:n], metrics.tv_total[:n]
+    costs = obj.w_ise * ise / scale.ise[:n] + obj.w_fuel * fuel / scale.fuel[:n] + obj.w_tv * tv / scale.tv[:n]
     J = aggregate(costs, obj)
     g = requirement_margins(trajectory, obj)
     k = obj.softmin_sharpness
@@ -131,11 +135,11 @@ def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: Ob
     hard = jnp.where(crossed, -1.0, jnp.min(g))
     inside = soft > 0
     barrier = -obj.barrier_weight * jnp.log(jnp.where(inside, soft, 1.0))
-    fuel_ratio = jnp.mean(metrics.fuel) / jnp.mean(scale.fuel)
+    fuel_ratio = jnp.mean(fuel) / jnp.mean(scale.fuel[:n])
     excess = fuel_ratio - obj.fuel_cap
     penalty = obj.fuel_penalty * jnp.maximum(excess + obj.fuel_slack, 0.0) ** 2
     loss = jnp.where(inside & ~crossed, J + barrier + penalty, jnp.inf)
     within_budget = excess <= FUEL_TOLERANCE
-    return Evaluation(loss, J, jnp.mean(metrics.ise), jnp.mean(metrics.fuel), jnp.mean(metrics.tv_total), soft,
+    return Evaluation(loss, J, jnp.mean(ise), jnp.mean(fuel), jnp.mean(tv), soft,
                       hard, (hard > 0) & ~crossed & within_budget,
                       trust_metrics(metrics), fuel_ratio)

@@ -8,7 +8,7 @@ import os
 import shutil
 from pathlib import Path
 from contextlib import contextmanager
-from typing import IO, Any, Iterator, Mapping, Optional
+from typing import IO, Any, Callable, Iterator, Mapping, Optional
 
 import numpy as np
 
@@ -93,6 +93,34 @@ def previous_generation(path: Path) -> Optional[Path]:
     """Where ``atomic_open`` keeps the replaced version of ``path`` (None: it keeps none)."""
     name = PREVIOUS_GENERATION.get(path.name)
     return path.with_name(name) if name else None
+
+
+def why_unloadable(path: Path, load: Callable[[Path], object]) -> Optional[str]:
+    """Why ``load(path)`` fails, in a few words ('missing', 'empty', 'unreadable: <kind of error>'); None if it
+    loads."""
+    if not path.exists():
+        return "missing"
+    if path.stat().st_size == 0:
+        return "empty"
+    try:
+        load(path)
+    except Exception as err:   # any failure to parse the file means it is damaged
+        return f"unreadable: {type(err).__name__}"
+    return None
+
+
+def usable_generation(path: Path, load: Callable[[Path], object]) -> tuple[Path, Optional[str]]:
+    """The file a resume should read: (``path``, None) if ``load(path)`` succeeds, else (its previous generation,
+    why ``path`` did not load) if ``atomic_open`` kept one that loads. ValueError naming both files if neither
+    loads."""
+    damage = why_unloadable(path, load)
+    if damage is None:
+        return path, None
+    previous = previous_generation(path)
+    if previous is not None and why_unloadable(previous, load) is None:
+        return previous, damage
+    kept = f", and {previous.name} is not usable either" if previous is not None else ""
+    raise ValueError(f"{path} = damaged ({damage}){kept}: cannot resume; start afresh with another --out")
 
 
 def _keep_previous(path: Path) -> None:

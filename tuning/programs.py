@@ -25,15 +25,18 @@ if TYPE_CHECKING:
 
 
 class Problem(NamedTuple):
-    """The settings a program is specialised on (hashable: its static argument)."""
+    """The settings a program is specialised on (hashable: its static argument). ``cost_count``: only the first
+    that many scenarios count in the cost and the fuel budget, the rest are constraint scenarios (None: all
+    count; ``objective.evaluate``)."""
 
     sim: SimConfig
     objective: ObjectiveConfig
     free: tuple[str, ...]
+    cost_count: Optional[int] = None
 
     @classmethod
-    def of(cls, config: TuneConfig) -> Problem:
-        return cls(config.sim, config.objective, tuple(config.spec.free))
+    def of(cls, config: TuneConfig, cost_count: Optional[int] = None) -> Problem:
+        return cls(config.sim, config.objective, tuple(config.spec.free), cost_count)
 
     def gains(self, theta: jax.Array, base: Gains) -> Gains:
         """``ParameterSpec.unflatten`` (which needs only the tuned fields, not their bounds)."""
@@ -71,7 +74,7 @@ def value_and_grad_program(theta, base: Gains, scenarios: Scenario, scale: CostS
     def loss(th):
         tr, m = simulate_batch(problem.gains(th, base), scenarios, config=problem.sim, execution=execution,
                                record=True)
-        ev = evaluate(tr, m, scale, problem.objective)
+        ev = evaluate(tr, m, scale, problem.objective, problem.cost_count)
         return ev.loss, ev
 
     differentiate = jax.jacfwd if mode == "forward" else jax.grad
@@ -83,7 +86,7 @@ def candidate_losses_program(thetas, base: Gains, scenarios: Scenario, scale: Co
     """Evaluation with a leading axis K of K candidates thetas (K, n), in one vmapped forward simulation."""
     def one(theta):
         tr, m = simulate_batch(problem.gains(theta, base), scenarios, config=problem.sim, record=True)
-        return evaluate(tr, m, scale, problem.objective)
+        return evaluate(tr, m, scale, problem.objective, problem.cost_count)
 
     return jax.vmap(one)(thetas)
 
@@ -102,16 +105,19 @@ def _data(base: Gains, scenarios: Scenario) -> tuple:
     return cast_tree(base, jnp.float64), cast_tree(scenarios, jnp.float64)
 
 
-def make_value_and_grad(config: TuneConfig, base: Gains, scenarios: Scenario, scale: CostScale, mode: str) -> Bound:
+def make_value_and_grad(config: TuneConfig, base: Gains, scenarios: Scenario, scale: CostScale, mode: str,
+                        cost_count: Optional[int] = None) -> Bound:
     """theta -> (grad, Evaluation) (``value_and_grad_program``) for the chosen gradient mode."""
-    return Bound(value_and_grad_program, (*_data(base, scenarios), scale), dict(problem=Problem.of(config),
-                                                                                   mode=mode))
+    return Bound(value_and_grad_program, (*_data(base, scenarios), scale),
+                 dict(problem=Problem.of(config, cost_count), mode=mode))
 
 
-def make_candidate_losses(config: TuneConfig, base: Gains, scenarios: Scenario, scale: CostScale) -> Bound:
+def make_candidate_losses(config: TuneConfig, base: Gains, scenarios: Scenario, scale: CostScale,
+                          cost_count: Optional[int] = None) -> Bound:
     """thetas (K, n) -> Evaluation with a leading axis K (``candidate_losses_program``): the line search's
     candidates."""
-    return Bound(candidate_losses_program, (*_data(base, scenarios), scale), dict(problem=Problem.of(config)))
+    return Bound(candidate_losses_program, (*_data(base, scenarios), scale),
+                 dict(problem=Problem.of(config, cost_count)))
 
 
 def make_trust_probe(config: TuneConfig, base: Gains, probe: Optional[Scenario]) -> Optional[Bound]:

@@ -155,13 +155,27 @@ class TunerState(NamedTuple):
     status: str                         # "running", "converged" or "stalled"
 
 
-def make_tuner(config: TuneConfig, scenarios: Scenario, base: Gains, trust_probe: Optional[Scenario] = None) -> Tuner:
-    """Bind the programs to the scenario sets and evaluate the start (value-and-gradient, trust probe)."""
+def with_constraints(scenarios: Scenario, constraints: Optional[Scenario]) -> tuple[Scenario, Optional[int]]:
+    """(the batch the tuner simulates, its cost count): ``constraints`` appended after ``scenarios``, which alone
+    count in the cost and fuel budget (``objective.evaluate``); without constraints, (scenarios, None)."""
+    if constraints is None:
+        return scenarios, None
+    joined = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]), scenarios, constraints)
+    return joined, int(np.shape(scenarios.p0)[0])
+
+
+def make_tuner(config: TuneConfig, scenarios: Scenario, base: Gains, trust_probe: Optional[Scenario] = None,
+               constraints: Optional[Scenario] = None) -> Tuner:
+    """Bind the programs to the scenario sets and evaluate the start (value-and-gradient, trust probe).
+    ``constraints``: scenarios whose requirement margin is constrained like the training set's but which do not
+    count in the cost or the fuel budget."""
+    scenarios, cost_count = with_constraints(scenarios, constraints)
     scale = cost_scale(base, scenarios, config.sim)
     theta0 = config.spec.flatten(base)
     mode = resolve_mode(config, theta0.size, int(np.shape(scenarios.p0)[0]))
-    value_and_grad = make_value_and_grad(config, base, scenarios, scale, mode)
-    candidate_losses = make_candidate_losses(config, base, scenarios, scale) if config.line_search else None
+    value_and_grad = make_value_and_grad(config, base, scenarios, scale, mode, cost_count)
+    candidate_losses = (make_candidate_losses(config, base, scenarios, scale, cost_count) if config.line_search
+                        else None)
     probe = make_trust_probe(config, base, trust_probe)
     probe0 = None if probe is None else jax.device_get(probe(jnp.asarray(theta0)))
     # cosine decay to 10 %: the loss surface is rough at small scales, so late iterations must take small steps
@@ -257,18 +271,20 @@ def load_checkpoint(path: Path) -> dict:
 
 def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
          progress: Optional[Progress] = None, checkpoint: Optional[Path] = None,
-         trust_probe: Optional[Scenario] = None) -> TuneResult:
+         trust_probe: Optional[Scenario] = None, constraints: Optional[Scenario] = None) -> TuneResult:
     """Minimise the objective over ``scenarios`` (a batch) from ``base`` (default: the paper's gains).
 
     ``progress`` receives one dict per iteration (the history row plus ``eta``). With ``checkpoint``, the state
     is saved atomically after every iteration and, if the file exists, the run resumes from it. With
     ``trust_probe`` (a batch not in the objective), a candidate is also rejected if RK4 is less trusted on one of
-    those scenarios than at ``base``, or the requirement is lost on one (see ``probe_reason``). The result's gains
-    are the accepted iterate with the lowest loss.
+    those scenarios than at ``base``, or the requirement is lost on one (see ``probe_reason``). ``constraints``
+    (a batch): their requirement margin is part of the barrier and of feasibility, as the training set's, but
+    they do not count in the cost or the fuel budget. The result's gains are the accepted iterate with the
+    lowest loss.
     """
     base = base if base is not None else paper_gains()
     start = time.perf_counter()
-    tuner = make_tuner(config, scenarios, base, trust_probe)
+    tuner = make_tuner(config, scenarios, base, trust_probe, constraints)
     saved = load_checkpoint(checkpoint) if checkpoint is not None and checkpoint.exists() else None
     state = init(tuner, saved)
     history = list(saved["history"]) if saved is not None else []

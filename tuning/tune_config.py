@@ -101,7 +101,7 @@ _ADVERSARIAL_NOTES = {   # AdversarialConfig
     "rounds": declare(INTEGER, COUNT, help="tuning rounds, each after a worst-case search (0: plain tuning; "
                       "--adversarial K sets 2 when 0)"),
     "add": declare(INTEGER, Check(lambda x: x >= 1, "an integer >= 1"),
-                   help="worst scenarios each search adds to the training set (--adversarial K)"),
+                   help="worst scenarios each search adds as constraint scenarios (--adversarial K)"),
     "starts": declare(INTEGER, Check(lambda x: x >= 1, "an integer >= 1"), help="starts of each search"),
     "iterations": declare(INTEGER, COUNT, help="projected Adam steps of each search"),
     "learning_rate": declare(NUMBER, POSITIVE, help="the search's step, a fraction of each coordinate's range"),

@@ -229,8 +229,9 @@ def _adversarial_lines(run: TuneRunConfig, adversarial: dict) -> list[str]:
     a = run.adversarial
     lines = ["", "## Robust tuning", "",
              f"{a.rounds} rounds; before each, a worst-case search ({a.starts} starts x {a.iterations} steps, the "
-             f"requirement margin) against the current gains added its {a.add} worst scenarios to the training set "
-             f"({adversarial['points']} in all, kept in adversarial.npz).", "",
+             f"requirement margin) against the current gains added its {a.add} worst scenarios as constraint scenarios "
+             f"({adversarial['points']} in all, kept in adversarial.npz): their requirement margin is constrained, "
+             f"the cost and the fuel budget stay the training set's.", "",
              "| round | searched against | worst requirement margin found | tuning iterations |", "|---|---|---|---|"]
     for r in adversarial["rounds"]:
         against = "the initial gains" if r["round"] == 0 else f"round {r['round']}'s tuned gains"
