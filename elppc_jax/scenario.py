@@ -98,6 +98,11 @@ def stack_scenarios(scenarios: Sequence[Scenario]) -> Scenario:
     return jax.tree.map(lambda *leaves: np.stack([np.asarray(x) for x in leaves]), *scenarios)
 
 
+def concatenate_batches(*batches: Scenario) -> Scenario:
+    """One batch of the rows of ``batches``, in order (every leaf concatenated along its leading axis)."""
+    return jax.tree.map(lambda *leaves: np.concatenate([np.asarray(x) for x in leaves]), *batches)
+
+
 def scenario_at(batch: Scenario, index: int) -> Scenario:
     """Row ``index`` of a batch."""
     return jax.tree.map(lambda x: np.asarray(x)[index], batch)

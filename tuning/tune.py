@@ -31,6 +31,7 @@ import numpy as np
 import optax
 
 from elppc_jax import Gains, ImplicitKick, Scenario, SimConfig, paper_gains
+from elppc_jax.scenario import batch_size, concatenate_batches
 from elppc_jax.simulate import cast_tree
 
 from .acceptance import (ascent_reason, chaos_reason, line_search_order, line_search_reason,  # noqa: F401
@@ -160,8 +161,7 @@ def with_constraints(scenarios: Scenario, constraints: Optional[Scenario]) -> tu
     count in the cost and fuel budget (``objective.evaluate``); without constraints, (scenarios, None)."""
     if constraints is None:
         return scenarios, None
-    joined = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]), scenarios, constraints)
-    return joined, int(np.shape(scenarios.p0)[0])
+    return concatenate_batches(scenarios, constraints), batch_size(scenarios)
 
 
 def make_tuner(config: TuneConfig, scenarios: Scenario, base: Gains, trust_probe: Optional[Scenario] = None,

@@ -18,6 +18,7 @@ import numpy as np
 
 from elppc_jax import PAPER_CASES, Gains, Kvaerno5, Sampled, Scenario, paper_case, paper_gains, simulate, stack_scenarios
 from elppc_jax.plots import before_after_errors_figure, save_figure, tuning_history_figure
+from elppc_jax.scenario import concatenate_batches
 
 from .adversarial import AdversarialConfig, robust_tune
 from .checks import is_count, require
@@ -79,7 +80,7 @@ def scenario_sets(run: TuneRunConfig, gains: Gains) -> tuple[Scenario, Scenario]
     train = stack_scenarios(paper)
     if run.n_train_random:
         sampled = sample_scenarios(run.distribution, run.train_seed, range(run.n_train_random), gains)
-        train = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]), train, sampled)
+        train = concatenate_batches(train, sampled)
     heldout = sample_scenarios(run.distribution, run.heldout_seed, range(run.n_heldout), gains)
     _refuse_overlap(train, heldout, "training")
     return train, heldout
