@@ -1,10 +1,17 @@
 """How a batch of scenarios is spread over the hardware: padded, split over the devices (``shard_map``: each
 device runs its own scan, with no cross-device traffic inside it), run on each device in chunks (``lax.map`` of
-vmaps), and gathered over processes (``jax.distributed``). Nothing here changes results beyond rounding."""
+vmaps), and gathered over processes (``jax.distributed``). Nothing here changes results beyond rounding.
+
+``DeviceShares`` is the other way to use several devices: the single-device program dispatched on each device's
+share. Its per-scenario results are bitwise those of one device running the whole batch (a program partitioned
+over two host devices rounds differently in the last bits), which is what makes a tuning run's path independent
+of the device count."""
 
 from __future__ import annotations
 
-from typing import Callable
+from concurrent.futures import ThreadPoolExecutor
+from functools import partial
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -79,3 +86,67 @@ def gather(tree):
     from jax.experimental import multihost_utils
 
     return multihost_utils.process_allgather(tree, tiled=True)
+
+
+LANES = 8
+"""Scenarios per vector register: float64 lanes of a 512-bit vector (``tuning.host`` asks XLA for 512-bit
+vectors). A program vmapped over a multiple of this many scenarios gives every scenario the same bits at any
+such width; at other widths the derivatives differ in the last bits (measured: widths 8 and 16 agree, 4 does
+not)."""
+
+
+class DeviceShares(NamedTuple):
+    """A batch cut into equal contiguous shares, one committed to each local device (padded by repeating its last
+    row so that every share is a multiple of ``LANES`` rows; ``size``: the rows before padding)."""
+
+    shares: tuple
+    size: int
+
+    @classmethod
+    def of(cls, batch) -> DeviceShares:
+        devices = jax.local_devices()
+        n = batch_size(batch)
+        padded = pad_batch(batch, n, len(devices) * LANES)
+        k = batch_size(padded) // len(devices)
+        return cls(tuple(jax.device_put(jax.tree.map(lambda x: x[i * k:(i + 1) * k], padded), d)
+                         for i, d in enumerate(devices)), n)
+
+    def split(self, tree) -> tuple:
+        """Another batch of ``size`` rows (e.g. per-scenario cotangents), cut and placed like the shares."""
+        return DeviceShares.of(tree).shares
+
+    def devices(self) -> list:
+        return [jax.tree.leaves(share)[0].devices().pop() for share in self.shares]
+
+    def launch(self, fn: Callable, *shared, batched: tuple = ()) -> list:
+        """``[fn(*shared, share, *batched_share) for each device]``, dispatched on every device at once (the shared
+        arguments copied to each; the first call of a new program compiles for all devices in parallel threads).
+        ``fn`` must run where its inputs are: a jitted function whose simulation does not split over devices
+        itself (``Execution(spread=False)``). ``batched``: more batches of ``size`` rows, cut like the shares."""
+        devices = self.devices()
+        extra = [self.split(b) for b in batched]
+
+        return at_once([partial(fn, *jax.device_put(shared, d), share, *[e[i] for e in extra])
+                        for i, (d, share) in enumerate(zip(devices, self.shares))])
+
+    def map(self, fn: Callable, *shared, batched: tuple = (), axis: int = 0):
+        """``launch``'s outputs joined along ``axis`` on the first device and trimmed to ``size`` rows."""
+        return join_shares(self.launch(fn, *shared, batched=batched), self.size, axis)
+
+
+def at_once(calls: list[Callable]) -> list:
+    """The results of zero-argument calls, one per device, made from parallel threads when there are several: a
+    jitted program compiles in the calling thread before it is dispatched, so this way the devices' compilations
+    overlap (dispatch itself is asynchronous)."""
+    if len(calls) == 1:
+        return [calls[0]()]
+    with ThreadPoolExecutor(len(calls)) as pool:
+        return list(pool.map(lambda call: call(), calls))
+
+
+def join_shares(outs: list, size: int, axis: int = 0):
+    """Per-device outputs joined along ``axis`` on the first device, trimmed to ``size`` rows."""
+    first = jax.tree.leaves(outs[0])[0].devices().pop()
+    outs = [jax.device_put(out, first) for out in outs]
+    joined = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=axis), *outs) if len(outs) > 1 else outs[0]
+    return jax.tree.map(lambda x: _trim(x, size, axis), joined)

@@ -41,14 +41,15 @@ def simulate_batch(gains: Gains, scenarios: Scenario, *, config: SimConfig = Sim
                    gains_axis: bool = False) -> tuple[Optional[Trajectory], Metrics]:
     """(trajectories or None, metrics) of every scenario (leading axis) under ``gains``, traceable; inputs must
     already have the config's dtype. ``gains_axis``: every leaf of ``gains`` has a leading axis G and the
-    outputs are (G, B). The scenarios are split over the devices when the integrator is ``shardable``."""
+    outputs are (G, B). The scenarios are split over the devices when the integrator is ``shardable`` and
+    ``execution.spread``."""
     integrator = config.integrator
     one = partial(integrator.integrate, plant, controller_law(config.controller), config, execution,
                   record=record)
     per_device = partial(in_chunks, one, execution.device_chunk)
     if gains_axis:
         per_device = jax.vmap(per_device, in_axes=(0, None))
-    if not integrator.shardable:
+    if not (integrator.shardable and execution.spread):
         return per_device(gains, scenarios)
     return over_devices(per_device, gains, scenarios, scenario_axis=1 if gains_axis else 0)
 

@@ -73,8 +73,9 @@ def validate_config(config: SimConfig, execution: Execution = Execution()) -> No
     config.integrator.validate(config)
     if not isinstance(execution.device_chunk, int) or execution.device_chunk < 1:
         raise ValueError(f"device_chunk = {execution.device_chunk!r}: allowed range is an integer >= 1 (scenarios)")
-    if not isinstance(execution.monitor, bool):
-        raise ValueError(f"monitor = {execution.monitor!r}: allowed values are True, False")
+    for name in ("checkpoint", "monitor", "spread"):
+        if not isinstance(getattr(execution, name), bool):
+            raise ValueError(f"{name} = {getattr(execution, name)!r}: allowed values are True, False")
 
 
 def validate_gains(gains: Gains, n: int) -> None:

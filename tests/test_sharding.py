@@ -30,16 +30,20 @@ print(json.dumps({"ise": np.asarray(m.ise).tolist(), "fuel": np.asarray(m.fuel).
 GRADIENT_SCRIPT = """
 import json, sys, jax
 jax.config.update("jax_enable_x64", True)
+from dataclasses import replace
 import numpy as np, elppc_jax as ej
 from tuning.sampling import ScenarioDistribution, sample_scenarios
-from tuning.tune import TuneConfig, cost_scale, make_value_and_grad
+from tuning.tune import TuneConfig, cost_scale, make_value_and_grad, tune
 assert jax.device_count() == int(sys.argv[1]), jax.devices()
-config = TuneConfig(sim=ej.SimConfig(horizon=0.2))
+config = TuneConfig(sim=replace(TuneConfig().sim, horizon=0.2), iterations=2)
 batch = sample_scenarios(ScenarioDistribution(), 7, range(5), ej.paper_gains())
 scale = cost_scale(ej.paper_gains(), batch, config.sim)
 theta = config.spec.flatten(ej.paper_gains())
 grad, ev = make_value_and_grad(config, ej.paper_gains(), batch, scale, "reverse")(theta)
-out = {"reverse": np.asarray(grad).tolist(), "loss": float(ev.loss)}
+result = tune(config, batch)
+out = {"reverse": np.asarray(grad).tolist(), "loss": float(ev.loss),
+       "tuned": np.asarray(config.spec.flatten(result.gains)).tolist(),
+       "history": [row["loss"] for row in result.history]}
 print(json.dumps(out))
 """
 
@@ -61,15 +65,22 @@ def test_two_devices_equal_one():
 
 
 @pytest.mark.slow
-def test_tuning_gradients_on_two_devices_equal_one():
-    """The tuner's reverse-mode value-and-gradient program (simulate_batch split over the devices by shard_map,
-    the gains' cotangent summed over them) on 2 devices and on 1, 5 scenarios (padded to 6). (Forward mode
-    through shard_map was checked once by hand: equal to 4e-16.) Slow: two subprocesses that compile a
-    gradient, 35 s."""
+def test_tuning_on_two_devices_equals_one_bitwise():
+    """The tuner's programs dispatch the single-device program on each device's share and combine per-scenario
+    results in a fixed order (tuning.programs), so 2 devices give the 1-device bits: the reverse-mode gradient and
+    a 2-iteration tuning run in forward mode (its line search included), 5 scenarios (padded to 8 per device).
+    Slow: two subprocesses that compile both gradient modes."""
     sharded, single = _run(2, GRADIENT_SCRIPT), _run(1, GRADIENT_SCRIPT)
-    np.testing.assert_allclose(sharded["loss"], single["loss"], rtol=1e-12)
-    np.testing.assert_allclose(sharded["reverse"], single["reverse"], rtol=1e-10, atol=1e-14)
+    assert sharded == single
     assert np.any(np.abs(single["reverse"]) > 1e-3)
+    assert len(single["history"]) == 2 and single["tuned"] != ej_theta0()
+
+
+def ej_theta0() -> list:
+    import elppc_jax as ej
+    from tuning.tune import TuneConfig
+
+    return np.asarray(TuneConfig().spec.flatten(ej.paper_gains())).tolist()
 
 
 def _free_port() -> int:

@@ -119,20 +119,39 @@ def aggregate(costs: Array, obj: ObjectiveConfig) -> Array:
     return jax.nn.logsumexp(tau * costs) / tau - jnp.log(costs.shape[0]) / tau
 
 
-def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: ObjectiveConfig,
-             cost_count: Optional[int] = None) -> Evaluation:
-    """Loss and its parts from a batch simulation (trajectories recorded on the output grid). With ``cost_count``,
-    only the first ``cost_count`` scenarios enter the cost, the fuel budget and the reported means; the rest are
-    constraint scenarios: only their requirement margin counts (the barrier and feasibility)."""
+class Summary(NamedTuple):
+    """What ``combine`` needs of each scenario (leading axis B): a batch's evaluation is a function of these
+    alone, so that per-scenario results computed anywhere (one device or several) combine to the same bits."""
+
+    ise: Array
+    fuel: Array
+    tv: Array
+    softmin_terms: Array   # logsumexp over the output grid and joints of -k g_{b,t,i} (k: softmin_sharpness)
+    min_margin: Array      # min over the output grid and joints of g_{b,t,i}
+    crossed: Array         # bool: the controller's barrier crossed or the run not finite
+    trust: Array           # (B, 2): ``trust_metrics``
+
+
+def summarise(trajectory: Trajectory, metrics: Metrics, obj: ObjectiveConfig) -> Summary:
+    """The per-scenario ``Summary`` of a batch simulation (trajectories recorded on the output grid)."""
+    g = requirement_margins(trajectory, obj)
+    flat = g.reshape(g.shape[0], -1)
+    return Summary(metrics.ise, metrics.fuel, metrics.tv_total,
+                   jax.nn.logsumexp(-obj.softmin_sharpness * flat, axis=1), jnp.min(flat, axis=1),
+                   metrics.violated | ~metrics.finite, trust_metrics(metrics))
+
+
+def combine(summary: Summary, scale: CostScale, obj: ObjectiveConfig, cost_count: Optional[int] = None) -> Evaluation:
+    """Loss and its parts from the per-scenario summaries. With ``cost_count``, only the first ``cost_count``
+    scenarios enter the cost, the fuel budget and the reported means; the rest are constraint scenarios: only
+    their requirement margin counts (the barrier and feasibility)."""
     n = cost_count
-    ise, fuel, tv = metrics.ise[:n], metrics.fuel[:n], metrics.tv_total[:n]
+    ise, fuel, tv = summary.ise[:n], summary.fuel[:n], summary.tv[:n]
     costs = obj.w_ise * ise / scale.ise[:n] + obj.w_fuel * fuel / scale.fuel[:n] + obj.w_tv * tv / scale.tv[:n]
     J = aggregate(costs, obj)
-    g = requirement_margins(trajectory, obj)
-    k = obj.softmin_sharpness
-    soft = -jax.nn.logsumexp(-k * g.ravel()) / k
-    crossed = jnp.any(metrics.violated) | ~jnp.all(metrics.finite)
-    hard = jnp.where(crossed, -1.0, jnp.min(g))
+    soft = -jax.nn.logsumexp(summary.softmin_terms) / obj.softmin_sharpness
+    crossed = jnp.any(summary.crossed)
+    hard = jnp.where(crossed, -1.0, jnp.min(summary.min_margin))
     inside = soft > 0
     barrier = -obj.barrier_weight * jnp.log(jnp.where(inside, soft, 1.0))
     fuel_ratio = jnp.mean(fuel) / jnp.mean(scale.fuel[:n])
@@ -141,5 +160,10 @@ def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: Ob
     loss = jnp.where(inside & ~crossed, J + barrier + penalty, jnp.inf)
     within_budget = excess <= FUEL_TOLERANCE
     return Evaluation(loss, J, jnp.mean(ise), jnp.mean(fuel), jnp.mean(tv), soft,
-                      hard, (hard > 0) & ~crossed & within_budget,
-                      trust_metrics(metrics), fuel_ratio)
+                      hard, (hard > 0) & ~crossed & within_budget, summary.trust, fuel_ratio)
+
+
+def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: ObjectiveConfig,
+             cost_count: Optional[int] = None) -> Evaluation:
+    """Loss and its parts from a batch simulation: ``combine`` of its ``summarise``."""
+    return combine(summarise(trajectory, metrics, obj), scale, obj, cost_count)

@@ -1,9 +1,14 @@
-"""The tuner's jitted programs: loss, gradient and acceptance data of gains theta = log(x) on a scenario batch.
+"""The tuner's programs: loss, gradient and acceptance data of gains theta = log(x) on a scenario batch.
 
-Each program is one module-level jitted function of arrays (theta, base gains, scenarios, cost scale) whose only
-static argument is a hashable ``Problem`` (simulation, objective, tuned fields; plus the gradient mode), so that
-new scenario sets or base gains of the same shapes never recompile. ``make_*`` bind a program to a run's data
-(``Bound``: call it, or ``lower`` it, with theta alone).
+Every program runs in two parts: a jitted per-scenario part, dispatched on each device's share of the batch
+(``elppc_jax.batching.DeviceShares``: the single-device program on every device, so each scenario's numbers are
+bitwise those of a one-device run), and a jitted combine on the first device that forms the loss from the
+per-scenario ``Summary`` in a fixed order (``objective.combine``). The gradient is combined the same way: per-scenario
+Jacobians (forward mode) or per-scenario vector-Jacobian products (reverse mode) contracted with the loss's
+derivative with respect to the summaries. So a run's iterates do not depend on how many devices it ran on. The
+jitted parts are module-level functions of arrays whose only static argument is a hashable ``Problem``, so that
+new scenario sets or base gains of the same shapes never recompile; ``make_*`` bind them to a run's data
+(``Bound``: call it with theta alone).
 """
 
 from __future__ import annotations
@@ -15,19 +20,25 @@ import jax
 import jax.numpy as jnp
 
 from elppc_jax import Execution, Gains, Scenario, SimConfig, simulate_batch
+from elppc_jax.batching import DeviceShares, at_once, join_shares
 from elppc_jax.simulate import cast_tree
 
-from .objective import CostScale, ObjectiveConfig, evaluate, requirement_margins, trust_metrics
+from .objective import CostScale, Evaluation, ObjectiveConfig, Summary, combine, summarise
 from .parameters import ParameterSpec
 
 if TYPE_CHECKING:
     from .tune import TuneConfig
 
+ON_SHARE = Execution(spread=False)
+"""A share of the batch runs on the device it was placed on (``DeviceShares``)."""
+DIFFERENTIATED = ("ise", "fuel", "tv", "softmin_terms")
+"""The summary fields the loss depends on smoothly (the rest: hard margin, flags, trust)."""
+
 
 class Problem(NamedTuple):
     """The settings a program is specialised on (hashable: its static argument). ``cost_count``: only the first
     that many scenarios count in the cost and the fuel budget, the rest are constraint scenarios (None: all
-    count; ``objective.evaluate``)."""
+    count; ``objective.combine``)."""
 
     sim: SimConfig
     objective: ObjectiveConfig
@@ -44,7 +55,7 @@ class Problem(NamedTuple):
 
 
 class Bound(NamedTuple):
-    """A program with its data and static settings bound: ``bound(theta)``, ``bound.lower(theta)``."""
+    """A program with its data and static settings bound: ``bound(theta)``."""
 
     program: Callable
     data: tuple
@@ -53,57 +64,139 @@ class Bound(NamedTuple):
     def __call__(self, theta):
         return self.program(theta, *self.data, **self.static)
 
-    def lower(self, theta):
-        return self.program.lower(theta, *self.data, **self.static)
+
+def _summary(theta, base: Gains, scenarios: Scenario, problem: Problem,
+             execution: Execution = ON_SHARE) -> Summary:
+    """The per-scenario ``Summary`` of one share under the gains theta (log of the tuned fields) over ``base``."""
+    tr, m = simulate_batch(problem.gains(theta, base), scenarios, config=problem.sim, execution=execution,
+                           record=True)
+    return summarise(tr, m, problem.objective)
+
+
+def _differentiated(summary: Summary) -> tuple:
+    return tuple(getattr(summary, name) for name in DIFFERENTIATED)
 
 
 @partial(jax.jit, static_argnames=("sim",))
-def cost_scale(gains: Gains, scenarios: Scenario, sim: SimConfig) -> CostScale:
-    """ISE, fuel and TV per scenario at ``gains`` (the normalisation of the objective)."""
-    _, m = simulate_batch(cast_tree(gains, jnp.float64), cast_tree(scenarios, jnp.float64), config=sim)
+def _scale_share(gains: Gains, scenarios: Scenario, sim: SimConfig) -> CostScale:
+    _, m = simulate_batch(gains, scenarios, config=sim, execution=ON_SHARE)
     tiny = 1e-12
     return CostScale(jnp.maximum(m.ise, tiny), jnp.maximum(m.fuel, tiny), jnp.maximum(m.tv_total, tiny))
 
 
-@partial(jax.jit, static_argnames=("problem", "mode"))
-def value_and_grad_program(theta, base: Gains, scenarios: Scenario, scale: CostScale, problem: Problem, mode: str):
-    """(gradient of the loss, Evaluation) at theta; jacfwd in "forward" mode, else reverse mode over checkpointed
-    blocks."""
-    execution = Execution(checkpoint=(mode == "reverse"))
-
-    def loss(th):
-        tr, m = simulate_batch(problem.gains(th, base), scenarios, config=problem.sim, execution=execution,
-                               record=True)
-        ev = evaluate(tr, m, scale, problem.objective, problem.cost_count)
-        return ev.loss, ev
-
-    differentiate = jax.jacfwd if mode == "forward" else jax.grad
-    return differentiate(loss, has_aux=True)(theta)
+def cost_scale(gains: Gains, scenarios: Scenario, sim: SimConfig) -> CostScale:
+    """ISE, fuel and TV per scenario at ``gains`` (the normalisation of the objective)."""
+    shares = DeviceShares.of(cast_tree(scenarios, jnp.float64))
+    return shares.map(partial(_scale_share, sim=sim), cast_tree(gains, jnp.float64))
 
 
 @partial(jax.jit, static_argnames=("problem",))
-def candidate_losses_program(thetas, base: Gains, scenarios: Scenario, scale: CostScale, problem: Problem):
-    """Evaluation with a leading axis K of K candidates thetas (K, n), in one vmapped forward simulation."""
-    def one(theta):
-        tr, m = simulate_batch(problem.gains(theta, base), scenarios, config=problem.sim, record=True)
-        return evaluate(tr, m, scale, problem.objective, problem.cost_count)
+def _jacobian_share(theta, base: Gains, scenarios: Scenario, problem: Problem) -> tuple[Summary, tuple]:
+    """(Summary, the Jacobians (b, n) of its ``DIFFERENTIATED`` fields) on one share, forward mode."""
+    def fields(th):
+        summary = _summary(th, base, scenarios, problem)
+        return _differentiated(summary), summary
 
-    return jax.vmap(one)(thetas)
+    jacobians, summary = jax.jacfwd(fields, has_aux=True)(theta)
+    return summary, jacobians
+
+
+def _combined_loss(values: tuple, summary: Summary, scale: CostScale, problem: Problem):
+    ev = combine(summary._replace(**dict(zip(DIFFERENTIATED, values))), scale, problem.objective,
+                 problem.cost_count)
+    return ev.loss, ev
 
 
 @partial(jax.jit, static_argnames=("problem",))
-def trust_probe_program(theta, base: Gains, scenarios: Scenario, problem: Problem):
+def _combine_jacobians(summary: Summary, jacobians: tuple, scale: CostScale, problem: Problem):
+    """(gradient of the loss, Evaluation): the loss's derivative with respect to the per-scenario summaries
+    contracted with their Jacobians, field after field."""
+    cotangents, ev = jax.grad(_combined_loss, has_aux=True)(_differentiated(summary), summary, scale, problem)
+    grad = sum(jnp.einsum("b,bn->n", c, j) for c, j in zip(cotangents, jacobians))
+    return grad, ev
+
+
+@partial(jax.jit, static_argnames=("problem",))
+def _per_scenario_share(thetas, base: Gains, scenarios: Scenario, problem: Problem) -> Summary:
+    """The summary of each scenario b of a share under its own copy thetas[b] of theta (so that reverse mode gives
+    per-scenario gradients, summed later in a fixed order), over checkpointed blocks."""
+    def one(theta, scenario):
+        batch = jax.tree.map(lambda x: x[None], scenario)
+        summary = _summary(theta, base, batch, problem, Execution(checkpoint=True, spread=False))
+        return jax.tree.map(lambda x: x[0], summary)
+
+    return jax.vmap(one)(thetas, scenarios)
+
+
+@partial(jax.jit, static_argnames=("problem",))
+def _combine_cotangents(summary: Summary, scale: CostScale, problem: Problem):
+    """(the loss's derivative with respect to the ``DIFFERENTIATED`` fields, Evaluation)."""
+    return jax.grad(_combined_loss, has_aux=True)(_differentiated(summary), summary, scale, problem)
+
+
+@jax.jit
+def _sum_rows(per_scenario):
+    return jnp.sum(per_scenario, axis=0)
+
+
+def value_and_grad_program(theta, shares: DeviceShares, base: Gains, scale: CostScale, problem: Problem,
+                           mode: str) -> tuple[jax.Array, Evaluation]:
+    """(gradient of the loss, Evaluation) at theta: forward mode (per-scenario Jacobians by jacfwd) or reverse
+    mode (per-scenario vector-Jacobian products over checkpointed blocks), combined on the first device."""
+    if mode == "forward":
+        summary, jacobians = shares.map(partial(_jacobian_share, problem=problem), theta, base)
+        return _combine_jacobians(summary, jacobians, scale, problem)
+
+    def forward(theta, base, share):
+        thetas = jnp.broadcast_to(theta, (jax.tree.leaves(share)[0].shape[0],) + theta.shape)
+
+        def fields(ths):
+            summary = _per_scenario_share(ths, base, share, problem)
+            return _differentiated(summary), summary
+
+        _, pullback, summary = jax.vjp(fields, thetas, has_aux=True)
+        return summary, pullback
+
+    launched = shares.launch(forward, theta, base)
+    summary = join_shares([s for s, _ in launched], shares.size)
+    cotangents, ev = _combine_cotangents(summary, scale, problem)
+    grads = at_once([partial(pullback, ct) for (_, pullback), ct in zip(launched, shares.split(cotangents))])
+    return _sum_rows(join_shares([g for g, in grads], shares.size)), ev
+
+
+@partial(jax.jit, static_argnames=("problem",))
+def _candidates_share(thetas, base: Gains, scenarios: Scenario, problem: Problem) -> Summary:
+    return jax.vmap(lambda theta: _summary(theta, base, scenarios, problem))(thetas)
+
+
+@partial(jax.jit, static_argnames=("problem",))
+def _combine_candidates(summaries: Summary, scale: CostScale, problem: Problem) -> Evaluation:
+    return jax.vmap(lambda s: combine(s, scale, problem.objective, problem.cost_count))(summaries)
+
+
+def candidate_losses_program(thetas, shares: DeviceShares, base: Gains, scale: CostScale,
+                             problem: Problem) -> Evaluation:
+    """Evaluation with a leading axis K of K candidates thetas (K, n), in one vmapped forward simulation per
+    device."""
+    summaries = shares.map(partial(_candidates_share, problem=problem), thetas, base, axis=1)
+    return _combine_candidates(summaries, scale, problem)
+
+
+@partial(jax.jit, static_argnames=("problem",))
+def _probe_share(theta, base: Gains, scenarios: Scenario, problem: Problem):
+    summary = _summary(theta, base, scenarios, problem)
+    return summary.trust, (summary.min_margin > 0) & ~summary.crossed
+
+
+def trust_probe_program(theta, shares: DeviceShares, base: Gains, problem: Problem):
     """(RK4's trust metrics (B, 2), requirement met (B,)) per scenario. "Requirement met": the hard requirement
     margin on the output grid is > 0 and the controller's barrier was never crossed (the training set's
     feasibility test, per scenario)."""
-    tr, m = simulate_batch(problem.gains(theta, base), scenarios, config=problem.sim, record=True)
-    margin = jnp.min(requirement_margins(tr, problem.objective), axis=(1, 2))
-    return trust_metrics(m), (margin > 0) & ~m.violated & m.finite
+    return shares.map(partial(_probe_share, problem=problem), theta, base)
 
 
 def _data(base: Gains, scenarios: Scenario) -> tuple:
-    return cast_tree(base, jnp.float64), cast_tree(scenarios, jnp.float64)
-
+    return DeviceShares.of(cast_tree(scenarios, jnp.float64)), cast_tree(base, jnp.float64)
 
 def make_value_and_grad(config: TuneConfig, base: Gains, scenarios: Scenario, scale: CostScale, mode: str,
                         cost_count: Optional[int] = None) -> Bound:
