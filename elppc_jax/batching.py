@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -103,8 +103,9 @@ class DeviceShares(NamedTuple):
     size: int
 
     @classmethod
-    def of(cls, batch) -> DeviceShares:
-        devices = jax.local_devices()
+    def of(cls, batch, devices: Optional[list] = None) -> DeviceShares:
+        """``devices``: default every local device."""
+        devices = devices or jax.local_devices()
         n = batch_size(batch)
         padded = pad_batch(batch, n, len(devices) * LANES)
         k = batch_size(padded) // len(devices)
@@ -113,7 +114,7 @@ class DeviceShares(NamedTuple):
 
     def split(self, tree) -> tuple:
         """Another batch of ``size`` rows (e.g. per-scenario cotangents), cut and placed like the shares."""
-        return DeviceShares.of(tree).shares
+        return DeviceShares.of(tree, self.devices()).shares
 
     def devices(self) -> list:
         return [jax.tree.leaves(share)[0].devices().pop() for share in self.shares]

@@ -8,10 +8,13 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tuning.host import set_host_xla_flags
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = """
@@ -33,25 +36,22 @@ jax.config.update("jax_enable_x64", True)
 from dataclasses import replace
 import numpy as np, elppc_jax as ej
 from tuning.sampling import ScenarioDistribution, sample_scenarios
-from tuning.tune import TuneConfig, cost_scale, make_value_and_grad, tune
+from tuning.tune import TuneConfig, tune
 assert jax.device_count() == int(sys.argv[1]), jax.devices()
 config = TuneConfig(sim=replace(TuneConfig().sim, horizon=0.2), iterations=2)
 batch = sample_scenarios(ScenarioDistribution(), 7, range(5), ej.paper_gains())
-scale = cost_scale(ej.paper_gains(), batch, config.sim)
-theta = config.spec.flatten(ej.paper_gains())
-grad, ev = make_value_and_grad(config, ej.paper_gains(), batch, scale, "reverse")(theta)
 result = tune(config, batch)
-out = {"reverse": np.asarray(grad).tolist(), "loss": float(ev.loss),
-       "tuned": np.asarray(config.spec.flatten(result.gains)).tolist(),
+out = {"tuned": np.asarray(config.spec.flatten(result.gains)).tolist(),
        "history": [row["loss"] for row in result.history]}
 print(json.dumps(out))
 """
 
 
-def _run(devices: int, script: str = SCRIPT) -> dict:
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}", PYTHONPATH=str(ROOT))
+def _run(devices: int, script: str = SCRIPT, timeout: float = 300) -> dict:
+    env = dict(os.environ, XLA_FLAGS="", PYTHONPATH=str(ROOT))
+    set_host_xla_flags(env, devices)          # as the CLI and conftest run (the tuner compiles 3x slower without)
     out = subprocess.run([sys.executable, "-c", script, str(devices)], capture_output=True, text=True, env=env,
-                         cwd=ROOT, timeout=300)
+                         cwd=ROOT, timeout=timeout)
     assert out.returncode == 0, out.stderr[-2000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -67,12 +67,11 @@ def test_two_devices_equal_one():
 @pytest.mark.slow
 def test_tuning_on_two_devices_equals_one_bitwise():
     """The tuner's programs dispatch the single-device program on each device's share and combine per-scenario
-    results in a fixed order (tuning.programs), so 2 devices give the 1-device bits: the reverse-mode gradient and
-    a 2-iteration tuning run in forward mode (its line search included), 5 scenarios (padded to 8 per device).
-    Slow: two subprocesses that compile both gradient modes."""
-    sharded, single = _run(2, GRADIENT_SCRIPT), _run(1, GRADIENT_SCRIPT)
+    results in a fixed order (tuning.programs), so a 2-iteration tuning run in forward mode (line search
+    included) on 5 scenarios (padded to 8 per device) ends bit for bit the same on 2 devices and on 1. Slow: two
+    subprocesses that compile the tuner's programs."""
+    sharded, single = _run(2, GRADIENT_SCRIPT, timeout=900), _run(1, GRADIENT_SCRIPT, timeout=900)
     assert sharded == single
-    assert np.any(np.abs(single["reverse"]) > 1e-3)
     assert len(single["history"]) == 2 and single["tuned"] != ej_theta0()
 
 
@@ -81,6 +80,31 @@ def ej_theta0() -> list:
     from tuning.tune import TuneConfig
 
     return np.asarray(TuneConfig().spec.flatten(ej.paper_gains())).tolist()
+
+
+@pytest.mark.slow
+def test_reverse_mode_gradient_on_two_devices_equals_one_bitwise():
+    """The reverse-mode value-and-gradient (per-scenario vector-Jacobian products summed on the first device) with
+    the batch on both devices and on the first alone, in this process: the same bits."""
+    import jax
+
+    import elppc_jax as ej
+    from elppc_jax.batching import DeviceShares
+    from elppc_jax.simulate import cast_tree
+    from tuning.programs import Problem, value_and_grad_program
+    from tuning.sampling import ScenarioDistribution, sample_scenarios
+    from tuning.tune import TuneConfig, cost_scale
+
+    config = TuneConfig(sim=replace(TuneConfig().sim, horizon=0.2))
+    batch = cast_tree(sample_scenarios(ScenarioDistribution(), 7, range(5), ej.paper_gains()), np.float64)
+    base = cast_tree(ej.paper_gains(), np.float64)
+    scale = cost_scale(base, batch, config.sim)
+    theta = np.asarray(config.spec.flatten(ej.paper_gains()))
+    results = [value_and_grad_program(theta, DeviceShares.of(batch, devices), base, scale, Problem.of(config),
+                                      "reverse") for devices in (jax.devices()[:1], jax.devices()[:2])]
+    (one_grad, one_ev), (two_grad, two_ev) = jax.device_get(results)
+    assert np.array_equal(one_grad, two_grad) and float(one_ev.loss) == float(two_ev.loss)
+    assert np.any(np.abs(one_grad) > 1e-3)
 
 
 def _free_port() -> int:
