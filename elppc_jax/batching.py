@@ -119,20 +119,17 @@ class DeviceShares(NamedTuple):
     def devices(self) -> list:
         return [jax.tree.leaves(share)[0].devices().pop() for share in self.shares]
 
-    def launch(self, fn: Callable, *shared, batched: tuple = ()) -> list:
-        """``[fn(*shared, share, *batched_share) for each device]``, dispatched on every device at once (the shared
+    def launch(self, fn: Callable, *shared) -> list:
+        """``[fn(*shared, share) for each device's share]``, dispatched on every device at once (the shared
         arguments copied to each; the first call of a new program compiles for all devices in parallel threads).
         ``fn`` must run where its inputs are: a jitted function whose simulation does not split over devices
-        itself (``Execution(spread=False)``). ``batched``: more batches of ``size`` rows, cut like the shares."""
-        devices = self.devices()
-        extra = [self.split(b) for b in batched]
+        itself (``Execution(spread=False)``)."""
+        return at_once([partial(fn, *jax.device_put(shared, d), share)
+                        for d, share in zip(self.devices(), self.shares)])
 
-        return at_once([partial(fn, *jax.device_put(shared, d), share, *[e[i] for e in extra])
-                        for i, (d, share) in enumerate(zip(devices, self.shares))])
-
-    def map(self, fn: Callable, *shared, batched: tuple = (), axis: int = 0):
+    def map(self, fn: Callable, *shared, axis: int = 0):
         """``launch``'s outputs joined along ``axis`` on the first device and trimmed to ``size`` rows."""
-        return join_shares(self.launch(fn, *shared, batched=batched), self.size, axis)
+        return join_shares(self.launch(fn, *shared), self.size, axis)
 
 
 def at_once(calls: list[Callable]) -> list:
