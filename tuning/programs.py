@@ -31,6 +31,8 @@ if TYPE_CHECKING:
 
 ON_SHARE = Execution(spread=False)
 """A share of the batch runs on the device it was placed on (``DeviceShares``)."""
+CHECKPOINTED_ON_SHARE = Execution(checkpoint=True, spread=False)
+"""The same, over checkpointed blocks (reverse mode)."""
 DIFFERENTIATED = ("ise", "fuel", "tv", "softmin_terms")
 """The summary fields the loss depends on smoothly (the rest: hard margin, flags, trust)."""
 
@@ -101,17 +103,21 @@ def _jacobian_share(theta, base: Gains, scenarios: Scenario, problem: Problem) -
     return summary, jacobians
 
 
-def _combined_loss(values: tuple, summary: Summary, scale: CostScale, problem: Problem):
-    ev = combine(summary._replace(**dict(zip(DIFFERENTIATED, values))), scale, problem.objective,
-                 problem.cost_count)
-    return ev.loss, ev
+def _loss_cotangents(summary: Summary, scale: CostScale, problem: Problem) -> tuple[tuple, Evaluation]:
+    """(the loss's derivative with respect to the ``DIFFERENTIATED`` fields of each scenario, Evaluation)."""
+    def loss(values):
+        ev = combine(summary._replace(**dict(zip(DIFFERENTIATED, values))), scale, problem.objective,
+                     problem.cost_count)
+        return ev.loss, ev
+
+    return jax.grad(loss, has_aux=True)(_differentiated(summary))
 
 
 @partial(jax.jit, static_argnames=("problem",))
 def _combine_jacobians(summary: Summary, jacobians: tuple, scale: CostScale, problem: Problem):
     """(gradient of the loss, Evaluation): the loss's derivative with respect to the per-scenario summaries
     contracted with their Jacobians, field after field."""
-    cotangents, ev = jax.grad(_combined_loss, has_aux=True)(_differentiated(summary), summary, scale, problem)
+    cotangents, ev = _loss_cotangents(summary, scale, problem)
     grad = sum(jnp.einsum("b,bn->n", c, j) for c, j in zip(cotangents, jacobians))
     return grad, ev
 
@@ -122,16 +128,13 @@ def _per_scenario_share(thetas, base: Gains, scenarios: Scenario, problem: Probl
     per-scenario gradients, summed later in a fixed order), over checkpointed blocks."""
     def one(theta, scenario):
         batch = jax.tree.map(lambda x: x[None], scenario)
-        summary = _summary(theta, base, batch, problem, Execution(checkpoint=True, spread=False))
+        summary = _summary(theta, base, batch, problem, CHECKPOINTED_ON_SHARE)
         return jax.tree.map(lambda x: x[0], summary)
 
     return jax.vmap(one)(thetas, scenarios)
 
 
-@partial(jax.jit, static_argnames=("problem",))
-def _combine_cotangents(summary: Summary, scale: CostScale, problem: Problem):
-    """(the loss's derivative with respect to the ``DIFFERENTIATED`` fields, Evaluation)."""
-    return jax.grad(_combined_loss, has_aux=True)(_differentiated(summary), summary, scale, problem)
+_combine_cotangents = jax.jit(_loss_cotangents, static_argnames=("problem",))
 
 
 @jax.jit
