@@ -9,7 +9,6 @@ of the device count."""
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import Callable, NamedTuple, Optional
 
@@ -121,7 +120,7 @@ class DeviceShares(NamedTuple):
 
     def launch(self, fn: Callable, *shared) -> list:
         """``[fn(*shared, share) for each device's share]``, dispatched on every device at once (the shared
-        arguments copied to each; the first call of a new program compiles for all devices in parallel threads).
+        arguments copied to each; the first call of a new program compiles once per device, in turn).
         ``fn`` must run where its inputs are: a jitted function whose simulation does not split over devices
         itself (``Execution(spread=False)``)."""
         return at_once([partial(fn, *jax.device_put(shared, d), share)
@@ -133,13 +132,12 @@ class DeviceShares(NamedTuple):
 
 
 def at_once(calls: list[Callable]) -> list:
-    """The results of zero-argument calls, one per device, made from parallel threads when there are several: a
-    jitted program compiles in the calling thread before it is dispatched, so this way the devices' compilations
-    overlap (dispatch itself is asynchronous)."""
-    if len(calls) == 1:
-        return [calls[0]()]
-    with ThreadPoolExecutor(len(calls)) as pool:
-        return list(pool.map(lambda call: call(), calls))
+    """The results of zero-argument calls, one per device, made one after the other from this thread. Dispatch is
+    asynchronous, so device k computes while device k+1's program compiles (a new program compiles once per
+    device) and all devices run together. Not from parallel threads: XLA compilations started concurrently from
+    several Python threads crashed the CPU backend (a segmentation fault in ``backend_compile_and_load``, seen
+    once in CI)."""
+    return [call() for call in calls]
 
 
 def join_shares(outs: list, size: int, axis: int = 0):

@@ -80,9 +80,12 @@ def test_differentiator_and_initial_estimates_gradients_match_finite_differences
 @pytest.mark.slow
 def test_new_scenarios_do_not_recompile(gradient_setup):
     """The tuner's programs take the scenarios and base gains as arguments (only the settings are static): a new
-    scenario set of the same shape, and new base gains, reuse the compiled programs."""
+    scenario set of the same shape, and new base gains, reuse the compiled programs (every jitted program of
+    ``tuning.programs``: the per-device shares' and the combines)."""
+    from tuning import programs as prog
     from tuning.tune import make_candidate_losses, make_trust_probe
     config, base, scen, _, theta = gradient_setup
+    jitted = {name: f for name, f in vars(prog).items() if hasattr(f, "_cache_size")}
 
     def run(gains, scenarios):
         scale = cost_scale(gains, scenarios, SHORT)
@@ -90,14 +93,14 @@ def test_new_scenarios_do_not_recompile(gradient_setup):
                  make_candidate_losses(config, gains, scenarios, scale), make_trust_probe(config, gains, scenarios))
         for f, x in zip(bound, (theta, jnp.stack([theta, theta]), theta)):
             jax.block_until_ready(f(x))
-        return (cost_scale, *(f.program for f in bound))
+        return {name: f._cache_size() for name, f in jitted.items()}
 
-    programs = run(base, scen)
-    before = [p._cache_size() for p in programs]
+    before = run(base, scen)
+    assert {"_scale_share", "_jacobian_share", "_candidates_share", "_probe_share"} <= {
+        name for name, size in before.items() if size > 0}
     scen2 = scen._replace(p0=scen.p0 * 0.5, faults=scen.faults._replace(onset=np.full_like(scen.faults.onset, 0.25)))
     base2 = base._replace(c0=np.float64(40.0), mu_hat0=np.full(2, 0.9))
-    assert run(base2, scen2) == programs
-    assert [p._cache_size() for p in programs] == before
+    assert run(base2, scen2) == before
 
 
 def test_constraint_scenarios_count_only_in_the_margin():
