@@ -47,13 +47,29 @@ print(json.dumps(out))
 """
 
 
-def _run(devices: int, script: str = SCRIPT, timeout: float = 300) -> dict:
+def _start(devices: int, script: str) -> subprocess.Popen:
     env = dict(os.environ, XLA_FLAGS="", PYTHONPATH=str(ROOT))
     set_host_xla_flags(env, devices)          # as the CLI and conftest run (the tuner compiles 3x slower without)
-    out = subprocess.run([sys.executable, "-c", script, str(devices)], capture_output=True, text=True, env=env,
-                         cwd=ROOT, timeout=timeout)
-    assert out.returncode == 0, out.stderr[-2000:]
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return subprocess.Popen([sys.executable, "-c", script, str(devices)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+
+
+def _results(procs: list[subprocess.Popen], timeout: float) -> list[dict]:
+    """Each process's last stdout line as JSON (processes started together, so their compilations overlap)."""
+    outs = []
+    try:
+        for proc in procs:
+            stdout, stderr = proc.communicate(timeout=timeout)
+            assert proc.returncode == 0, stderr[-2000:]
+            outs.append(json.loads(stdout.strip().splitlines()[-1]))
+    finally:
+        for proc in procs:
+            proc.kill()
+    return outs
+
+
+def _run(devices: int, script: str = SCRIPT, timeout: float = 300) -> dict:
+    return _results([_start(devices, script)], timeout)[0]
 
 
 @pytest.mark.slow
@@ -69,8 +85,8 @@ def test_tuning_on_two_devices_equals_one_bitwise():
     """The tuner's programs dispatch the single-device program on each device's share and combine per-scenario
     results in a fixed order (tuning.programs), so a 2-iteration tuning run in forward mode (line search
     included) on 5 scenarios (padded to 8 per device) ends bit for bit the same on 2 devices and on 1. Slow: two
-    subprocesses that compile the tuner's programs."""
-    sharded, single = _run(2, GRADIENT_SCRIPT, timeout=900), _run(1, GRADIENT_SCRIPT, timeout=900)
+    subprocesses, run at the same time, that compile the tuner's programs."""
+    sharded, single = _results([_start(2, GRADIENT_SCRIPT), _start(1, GRADIENT_SCRIPT)], timeout=900)
     assert sharded == single
     assert len(single["history"]) == 2 and single["tuned"] != ej_theta0()
 
