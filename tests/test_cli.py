@@ -256,3 +256,14 @@ def test_sweep_cli_compares_gains_and_controllers(tmp_path, capsys):
                  "--out", str(both)]) == 0
     summary = json.loads((both / "log-ppc" / "summary.json").read_text())
     assert summary["controller"] == "log-ppc" and summary["n"] == 2
+
+
+def test_gains_summary_keeps_the_joint_order():
+    """Reports name per-joint gains in joint order, every joint shown (a sorted, de-duplicated list swapped the
+    joints of K1 = [0.76, 0.074] and dropped the repeated joint of [1, 2, 1])."""
+    import elppc_jax as ej
+    from tuning.report import gains_summary
+
+    gains = ej.paper_gains()._replace(K1=np.array([0.76, 0.074]), K2=np.array([100.0, 100.0]))
+    assert gains_summary(gains, ("K1", "K2")) == "K1 = [0.76, 0.074], K2 = 100"
+    assert gains_summary(gains._replace(K1=np.array([1.0, 2.0, 1.0])), ("K1",)) == "K1 = [1, 2, 1]"

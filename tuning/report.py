@@ -103,11 +103,13 @@ def metrics_table(rows: Mapping[str, Mapping[str, Any]]) -> list[str]:
 
 
 def gains_summary(gains: Gains, names: Sequence[str] = ("K1", "K2", "gamma", "sigma0", "alpha0", "alpha_inf")) -> str:
-    """``K1 = 0.1, K2 = 100, ...`` (one number where every joint has the same value)."""
+    """``K1 = 0.1, K2 = [100, 50], ...``: per joint, in joint order (one number where every joint has the same
+    value)."""
     parts = []
     for name in names:
-        values = np.unique(np.asarray(getattr(gains, name), dtype=np.float64))
-        shown = f"{values[0]:g}" if values.size == 1 else "[" + ", ".join(f"{v:g}" for v in values) + "]"
+        values = np.ravel(np.asarray(getattr(gains, name), dtype=np.float64))
+        same = bool(np.all(values == values[0]))
+        shown = f"{values[0]:g}" if same else "[" + ", ".join(f"{v:g}" for v in values) + "]"
         parts.append(f"{name} = {shown}")
     return ", ".join(parts)
 
