@@ -9,7 +9,6 @@ of the device count."""
 
 from __future__ import annotations
 
-from functools import partial
 from typing import Callable, NamedTuple, Optional
 
 import jax
@@ -119,25 +118,16 @@ class DeviceShares(NamedTuple):
         return [jax.tree.leaves(share)[0].devices().pop() for share in self.shares]
 
     def launch(self, fn: Callable, *shared) -> list:
-        """``[fn(*shared, share) for each device's share]``, dispatched on every device at once (the shared
-        arguments copied to each; the first call of a new program compiles once per device, in turn).
+        """``[fn(*shared, share) for each device's share]`` (the shared arguments copied to each), called in turn
+        from this thread: dispatch is asynchronous, so device k computes while device k+1's copy of a new program
+        compiles, and all devices run together (docs/tuning.md, *Devices*: why not from parallel threads).
         ``fn`` must run where its inputs are: a jitted function whose simulation does not split over devices
         itself (``Execution(spread=False)``)."""
-        return at_once([partial(fn, *jax.device_put(shared, d), share)
-                        for d, share in zip(self.devices(), self.shares)])
+        return [fn(*jax.device_put(shared, d), share) for d, share in zip(self.devices(), self.shares)]
 
     def map(self, fn: Callable, *shared, axis: int = 0):
         """``launch``'s outputs joined along ``axis`` on the first device and trimmed to ``size`` rows."""
         return join_shares(self.launch(fn, *shared), self.size, axis)
-
-
-def at_once(calls: list[Callable]) -> list:
-    """The results of zero-argument calls, one per device, made one after the other from this thread. Dispatch is
-    asynchronous, so device k computes while device k+1's program compiles (a new program compiles once per
-    device) and all devices run together. Not from parallel threads: XLA compilations started concurrently from
-    several Python threads crashed the CPU backend (a segmentation fault in ``backend_compile_and_load``, seen
-    once in CI)."""
-    return [call() for call in calls]
 
 
 def join_shares(outs: list, size: int, axis: int = 0):

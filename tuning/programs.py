@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from elppc_jax import Execution, Gains, Scenario, SimConfig, simulate_batch
-from elppc_jax.batching import DeviceShares, at_once, join_shares
+from elppc_jax.batching import DeviceShares, join_shares
 from elppc_jax.simulate import cast_tree
 
 from .objective import CostScale, Evaluation, ObjectiveConfig, Summary, combine, summarise
@@ -163,7 +163,7 @@ def value_and_grad_program(theta, shares: DeviceShares, base: Gains, scale: Cost
     launched = shares.launch(forward, theta, base)
     summary = join_shares([s for s, _ in launched], shares.size)
     cotangents, ev = _combine_cotangents(summary, scale, problem)
-    grads = at_once([partial(pullback, ct) for (_, pullback), ct in zip(launched, shares.split(cotangents))])
+    grads = [pullback(ct) for (_, pullback), ct in zip(launched, shares.split(cotangents))]
     return _sum_rows(join_shares([g for g, in grads], shares.size)), ev
 
 
