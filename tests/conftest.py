@@ -3,8 +3,14 @@ paths are exercised on any machine; the CLI's vector width, collective timeout, 
 multi-output fusion), float64 on. The CPU backend is started here, while those flags are in the environment (it
 reads them once, when first used; test_cli's tests remove XLA_FLAGS from the environment). The CLI's persistent
 compilation cache is off (every test compiles what it runs, and nothing is written to the user's cache);
-test_cli checks the cache in a subprocess of its own."""
+test_cli checks the cache in a subprocess of its own.
 
+Every compiled XLA program keeps ~18 memory mappings of its own until it is freed, and Linux ends a process with
+more than vm.max_map_count (65530) of them: one pytest process that compiles the whole slow suite's programs
+crossed it, and XLA's compiler then crashed (a segmentation fault or an abort inside ``backend_compile_and_load``).
+So the compiled programs are freed after each test module (``free_compiled_programs``)."""
+
+import gc
 import os
 
 os.environ["ELPPC_CACHE_DIR"] = "off"
@@ -17,3 +23,14 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.devices()   # starts the CPU backend with the flags above
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def free_compiled_programs():
+    """After each test module, drop JAX's caches of compiled programs (and their memory mappings)."""
+    yield
+    jax.clear_caches()
+    gc.collect()
