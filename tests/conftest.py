@@ -5,13 +5,15 @@ reads them once, when first used; test_cli's tests remove XLA_FLAGS from the env
 compilation cache is off (every test compiles what it runs, and nothing is written to the user's cache);
 test_cli checks the cache in a subprocess of its own.
 
-Every compiled XLA program keeps ~18 memory mappings of its own until it is freed, and Linux ends a process with
-more than vm.max_map_count (65530) of them: one pytest process that compiles the whole slow suite's programs
-crossed it, and XLA's compiler then crashed (a segmentation fault or an abort inside ``backend_compile_and_load``).
-So the compiled programs are freed after each test module (``free_compiled_programs``)."""
+Every compiled XLA program keeps memory mappings of its own until it is freed, and Linux refuses a process more
+than vm.max_map_count (65530) of them: one pytest process running the whole slow suite crashed inside XLA's
+``backend_compile_and_load`` at its 45th test, most likely for that reason. So the compiled programs are freed
+after each test module (``free_compiled_programs``); docs/numerics.md, "XLA host flags", has the measurements."""
 
 import gc
 import os
+
+import pytest
 
 os.environ["ELPPC_CACHE_DIR"] = "off"
 
@@ -23,9 +25,6 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.devices()   # starts the CPU backend with the flags above
-
-
-import pytest  # noqa: E402
 
 
 @pytest.fixture(autouse=True, scope="module")
