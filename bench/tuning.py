@@ -1,7 +1,8 @@
 """Gradient tuning against a gradient-free optimiser (CMA-ES, package `cma`, bench-only) at equal budgets.
 
     pip install cma; python bench/tuning.py [--problem paper|large] [--iterations 30] [--horizon 10]
-                                            [--n-random 3] [--n-heldout 50] [--cma-factor F] [--markdown]
+                                            [--n-random 3] [--n-heldout 50] [--cma-factor F] [--tv-weight W]
+                                            [--markdown]
 
 Both minimise the same loss (tuning.objective: relative ISE/fuel/TV cost + requirement barrier + fuel budget)
 over the same training set from the paper's gains, in the same log-parameters and bounds, simulated by the
@@ -9,7 +10,8 @@ tuner's own integrator (implicit-kick at the tuner's dt), under the same accepta
 fuel budget, the integrator no less trusted than at the start; CMA-ES sees a penalty of 1e3 otherwise).
 Problems: ``paper`` tunes the 7 numbers of the default (K1, K2, gamma per joint, sigma0); ``large`` tunes every
 field of ``TUNABLE_FIELDS`` (12 numbers: also the differentiator's c0, c1, c2 and the adaptive estimates'
-initial values mu_hat0).
+initial values mu_hat0). ``--tv-weight`` sets the objective's weight of the torque's total variation (default
+0.2), the loss's rough term (bench/loss_parts.py); its table gets a section of its own.
 Two budgets:
 - simulated scenario-steps: one loss evaluation simulates B scenarios x N steps; one gradient evaluation is
   charged at its measured cost in forward simulations (value-and-gradient time / forward time, measured here in
@@ -54,6 +56,7 @@ def main() -> None:
     ap.add_argument("--horizon", type=float, default=10.0)
     ap.add_argument("--n-random", type=int, default=3)
     ap.add_argument("--n-heldout", type=int, default=50)
+    ap.add_argument("--tv-weight", type=float, default=None, help="the objective's w_tv (default: its default)")
     ap.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default: cma's, 4 + 3 ln n)")
     ap.add_argument("--cma-factor", type=float, default=None,
                     help="CMA-ES's budgets as multiples of the gradient run's (default 1 paper, 3 large)")
@@ -75,8 +78,9 @@ def main() -> None:
 
     free = DEFAULT_FREE if args.problem == "paper" else ej.TUNABLE_FIELDS
     default = TuneConfig()
+    objective = default.objective if args.tv_weight is None else replace(default.objective, w_tv=args.tv_weight)
     config = TuneConfig(sim=replace(default.sim, horizon=args.horizon), spec=ParameterSpec(free=free),
-                        iterations=args.iterations)
+                        objective=objective, iterations=args.iterations)
     sim = config.sim
     run = TuneRunConfig(tune=config, n_train_random=args.n_random, n_heldout=args.n_heldout, n_accurate=16,
                         n_accurate_sample=8)
@@ -195,6 +199,10 @@ def main() -> None:
                      f"({d_ise:+.1f} %) | {r['fuel']:.4g} ({d_fuel:+.1f} %) | {r['violations']} | "
                      f"{validated(name)} |")
     steps_to_cma = budget_to_reach(grad_curve, cma_final)
+
+    def gains_text(gains) -> str:
+        return ", ".join(f"{name} {np.array2string(np.asarray(getattr(gains, name)), precision=4)}" for name in free)
+
     lines += ["",
               f"- At equal scenario-steps the gradient tuner's loss is {grad_best:.4f} against CMA-ES's "
               f"{cma_steps_best:.4f} ({'lower' if grad_best < cma_steps_best else 'NOT lower'}); at equal wall-clock "
@@ -203,13 +211,17 @@ def main() -> None:
               f"{budget_to_reach(cma_clock, grad_best):.0f} s to reach the gradient tuner's loss (inf: not within "
               f"its {factor:g}x budget).",
               f"- The gradient tuner reaches CMA-ES's final loss {cma_final:.4f} after {steps_to_cma:.3g} "
-              f"scenario-steps: {steps_to_cma / spent_cma:.3g} of CMA-ES's {spent_cma:.3g}."]
+              f"scenario-steps: {steps_to_cma / spent_cma:.3g} of CMA-ES's {spent_cma:.3g}.",
+              f"- Tuned gains: gradient {gains_text(result.gains)}; CMA-ES {gains_text(cma_gains)}."]
     print("\n" + "\n".join(lines))
     if args.markdown:
         from markdown import write_section
         title = {"paper": "Gradient tuner against CMA-ES, the 7-number problem (bench/tuning.py)",
                  "large": "Gradient tuner against CMA-ES, the 12-number problem (bench/tuning.py --problem large)"}
-        write_section(f"tuning-{args.problem}", title[args.problem], lines)
+        name, heading = f"tuning-{args.problem}", title[args.problem]
+        if args.tv_weight is not None:
+            name, heading = f"{name}-tv{args.tv_weight:g}", f"{heading}, TV weight {args.tv_weight:g}"
+        write_section(name, heading, lines)
 
 
 if __name__ == "__main__":
