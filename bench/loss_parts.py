@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import replace
 
 from setup_devices import parse_and_configure  # bench/ is sys.path[0] when run as a script
 
@@ -37,22 +36,20 @@ def main() -> None:
     jax.config.update("jax_enable_x64", True)
     import elppc_jax as ej
     from elppc_jax.simulate import cast_tree
-    from tuning.tune import TuneConfig, cost_scale, tune
-    from tuning.tune_run import TuneRunConfig, scenario_sets
+    from tuning.parameters import DEFAULT_FREE
+    from tuning.tune import cost_scale, tune
+    from tuning_problem import bench_problem
 
-    default = TuneConfig()
-    config = TuneConfig(sim=replace(default.sim, horizon=10.0))
-    run = TuneRunConfig(tune=config, n_train_random=3, n_heldout=50, n_accurate=16, n_accurate_sample=8)
+    run, train, _ = bench_problem(DEFAULT_FREE)
+    config = run.tune
     base = ej.paper_gains()
-    train, _ = scenario_sets(run, base)
-    scale = cost_scale(base, train, config.sim)
+    scale = jax.device_get(cost_scale(base, train, config.sim))   # host arrays: no device of their own
     base64 = cast_tree(base, jnp.float64)
     scenarios = cast_tree(train, jnp.float64)
 
-    def terms(metrics, xp=jnp):
-        ref = jax.device_get(scale) if xp is np else scale
-        return xp.stack([xp.mean(metrics.ise / ref.ise), xp.mean(metrics.fuel / ref.fuel),
-                         xp.mean(metrics.tv_total / ref.tv), xp.mean(metrics.fuel) / xp.mean(ref.fuel)])
+    def terms(metrics) -> jax.Array:
+        return jnp.stack([jnp.mean(metrics.ise / scale.ise), jnp.mean(metrics.fuel / scale.fuel),
+                          jnp.mean(metrics.tv_total / scale.tv), jnp.mean(metrics.fuel) / jnp.mean(scale.fuel)])
 
     def fixed_step(theta):
         _, m = ej.simulate_batch(config.spec.unflatten(theta, base64), scenarios, config=config.sim)
@@ -63,11 +60,10 @@ def main() -> None:
 
     def accurate(theta) -> np.ndarray:
         gains = jax.tree.map(np.asarray, config.spec.unflatten(jnp.asarray(theta), base64))
-        metrics = jax.device_get(ej.simulate(gains, train, config=accurate_sim, record=False).metrics)
-        return terms(metrics, np)
+        return np.asarray(terms(ej.simulate(gains, train, config=accurate_sim, record=False).metrics))
 
     t0 = time.perf_counter()
-    result = tune(replace(config, iterations=30), train, base)
+    result = tune(config, train, base)
     points = {"paper's gains": config.spec.flatten(base),
               f"the tuner's end ({result.status}, {len(result.history)} iterations)": config.spec.flatten(result.gains)}
     for text in args.point:
@@ -75,7 +71,7 @@ def main() -> None:
         points["gains " + text] = np.log(np.array(numbers))
     print(f"# tuner run {time.perf_counter() - t0:.0f} s", flush=True)
 
-    direction = np.random.default_rng(0).standard_normal(7)
+    direction = np.random.default_rng(0).standard_normal(len(points["paper's gains"]))
     direction /= np.linalg.norm(direction)
     lines = ["Directional derivative of each cost term along a random unit direction in log-gains: exact (forward "
              "mode, implicit-kick at dt 2e-3) and central differences (implicit-kick / Kvaerno5) at step h.", "",

@@ -72,20 +72,17 @@ def main() -> None:
     import elppc_jax as ej
     from elppc_jax.simulate import cast_tree
     from tuning.objective import evaluate
-    from tuning.parameters import DEFAULT_FREE, ParameterSpec
-    from tuning.tune import TuneConfig, cost_scale, make_value_and_grad, resolve_mode, tune
-    from tuning.tune_run import TuneRunConfig, accurate_check, scenario_sets, set_summary
+    from tuning.parameters import DEFAULT_FREE
+    from tuning.tune import cost_scale, make_value_and_grad, resolve_mode, tune
+    from tuning.tune_run import accurate_check, set_summary
+    from tuning_problem import bench_problem
 
     free = DEFAULT_FREE if args.problem == "paper" else ej.TUNABLE_FIELDS
-    default = TuneConfig()
-    objective = default.objective if args.tv_weight is None else replace(default.objective, w_tv=args.tv_weight)
-    config = TuneConfig(sim=replace(default.sim, horizon=args.horizon), spec=ParameterSpec(free=free),
-                        objective=objective, iterations=args.iterations)
+    run, train, heldout = bench_problem(free, args.horizon, args.iterations, args.n_random, args.n_heldout,
+                                        args.tv_weight)
+    config = run.tune
     sim = config.sim
-    run = TuneRunConfig(tune=config, n_train_random=args.n_random, n_heldout=args.n_heldout, n_accurate=16,
-                        n_accurate_sample=8)
     base = ej.paper_gains()
-    train, heldout = scenario_sets(run, base)
     batch = int(np.shape(train.p0)[0])
     steps_per_eval = batch * sim.n_steps
     scale = cost_scale(base, train, sim)
