@@ -97,7 +97,7 @@ def _save(path: Path, iteration: int) -> None:
 
     state = SimpleNamespace(opt_state=(np.full(3, float(iteration)),), iteration=iteration, step_scale=1.0,
                             status="running", stable=0, grad_norms=[1.0], best_theta=np.zeros(3), best_loss=1.0,
-                            theta=np.full(3, float(iteration)))
+                            theta=np.full(3, float(iteration)), phase="adam", pairs=())
     save_checkpoint(path, state, [{"iteration": k} for k in range(1, iteration + 1)])
 
 

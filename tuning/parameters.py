@@ -63,11 +63,15 @@ class ParameterSpec:
             start += size
         return base._replace(**out)
 
-    def project(self, theta: np.ndarray, base: Gains) -> np.ndarray:
-        """theta clipped to the log-bounds."""
+    def log_bounds(self, base: Gains) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) bounds of theta, one entry per tuned number."""
         lo = np.concatenate([np.full(s, np.log(self.bounds[n][0])) for n, s in zip(self.free, self.sizes(base))])
         hi = np.concatenate([np.full(s, np.log(self.bounds[n][1])) for n, s in zip(self.free, self.sizes(base))])
-        return np.clip(theta, lo, hi)
+        return lo, hi
+
+    def project(self, theta: np.ndarray, base: Gains) -> np.ndarray:
+        """theta clipped to the log-bounds."""
+        return np.clip(theta, *self.log_bounds(base))
 
     def labels(self, base: Gains) -> list[str]:
         return [f"{n}[{i}]" if s > 1 else n for n, s in zip(self.free, self.sizes(base)) for i in range(s)]

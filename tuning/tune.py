@@ -42,9 +42,10 @@ from .outputs import atomic_open
 from .parameters import ParameterSpec
 from .programs import Bound, cost_scale, make_candidate_losses, make_trust_probe, make_value_and_grad  # noqa: F401
 from .line_search import halving_search, line_search
+from .quasi_newton import direction, held_coordinates, inverse_hessian, keep_pair
 
 GRADIENT_MODES = ("auto", "forward", "reverse")
-HISTORY_FIELDS = ("iteration", "loss", "cost", "ise", "fuel", "tv", "hard_margin", "soft_margin", "feasible",
+HISTORY_FIELDS = ("iteration", "phase", "loss", "cost", "ise", "fuel", "tv", "hard_margin", "soft_margin", "feasible",
                   "trust", "gap", "grad_norm", "grad_trusted", "step_scale", "rejected", "reasons", "gradients", "losses", "seconds")
 GRAD_NORM_WINDOW = 20     # trusted gradient norms kept for the running median
 TUNE_DT = 2e-3            # s, the implicit-kick step of the search (validated by Kvaerno5; docs/tuning.md)
@@ -73,6 +74,7 @@ class TuneConfig:
     ascent_tolerance: float = 0.01
     chaos_factor: float = 100.0
     line_search: tuple = (2.0, 1.0, 0.5, 0.25, 0.125, 0.0625)
+    quasi_newton: bool = True
 
     def __post_init__(self):
         if self.gap_tolerance is None:
@@ -83,6 +85,8 @@ class TuneConfig:
         require(self, "tune", ("learning_rate", "clip_norm", "explode_factor", "chaos_factor"), lambda v: v > 0,
                 "> 0")
         require(self, "tune", ("trust_tolerance", "gap_tolerance", "ascent_tolerance"), lambda v: v >= 0, ">= 0")
+        if not isinstance(self.quasi_newton, bool):
+            raise ValueError(f"tune.quasi_newton = {self.quasi_newton!r}: allowed values are true and false")
         object.__setattr__(self, "line_search", tuple(float(f) for f in self.line_search))
         if any(not (0 < f <= 4) for f in self.line_search) or len(set(self.line_search)) != len(self.line_search):
             raise ValueError(f"tune.line_search = {list(self.line_search)}: distinct step factors in (0, 4] "
@@ -154,6 +158,8 @@ class TunerState(NamedTuple):
     stable: int                         # consecutive iterations that improved the loss by < ``tolerance``
     grad_norms: tuple[float, ...]       # the last ``GRAD_NORM_WINDOW`` trusted gradient norms
     status: str                         # "running", "converged" or "stalled"
+    phase: str = "adam"                 # "adam", then (``quasi_newton``) "bfgs" once Adam has converged
+    pairs: tuple = ()                   # the recent curvature pairs (s, y) of accepted steps (``quasi_newton``)
 
 
 def with_constraints(scenarios: Scenario, constraints: Optional[Scenario]) -> tuple[Scenario, Optional[int]]:
@@ -201,7 +207,7 @@ def init(tuner: Tuner, saved: Optional[dict] = None) -> TunerState:
         best_loss = float(ev.loss) if saved["best_loss"] is None else saved["best_loss"]
         state = TunerState(theta, opt_state, grad, ev, np.asarray(saved["best_theta"], dtype=np.float64), best_loss,
                            saved["iteration"], saved["step_scale"], saved["stable"], tuple(saved["grad_norms"]),
-                           saved["status"])
+                           saved["status"], saved.get("phase", "adam"), saved.get("pairs", ()))
     ev = state.evaluation
     if rejection_reason(ev, tuner.trust0, np.inf):
         raise ValueError(f"tune: the initial gains are not a valid start (loss {float(ev.loss):.4g}, hard margin "
@@ -212,7 +218,7 @@ def init(tuner: Tuner, saved: Optional[dict] = None) -> TunerState:
 def _row(iteration: int, ev: Evaluation, grad_norm: float, trusted: bool, scale: float, rejected: int,
          seconds: float) -> dict:
     f = lambda x: float(np.asarray(x))  # noqa: E731
-    return dict(iteration=iteration, loss=f(ev.loss), cost=f(ev.cost), ise=f(ev.ise), fuel=f(ev.fuel), tv=f(ev.tv),
+    return dict(iteration=iteration, phase="", loss=f(ev.loss), cost=f(ev.cost), ise=f(ev.ise), fuel=f(ev.fuel), tv=f(ev.tv),
                 hard_margin=f(ev.hard_margin), soft_margin=f(ev.soft_margin), feasible=bool(ev.feasible),
                 trust=float(np.max(np.asarray(ev.trust)[:, 0])), gap=float(np.max(np.asarray(ev.trust)[:, 1])),
                 grad_norm=grad_norm, grad_trusted=trusted,
@@ -220,9 +226,11 @@ def _row(iteration: int, ev: Evaluation, grad_norm: float, trusted: bool, scale:
 
 
 def step(tuner: Tuner, state: TunerState) -> tuple[TunerState, dict]:
-    """One iteration: the optimiser's step from the current gradient (zero if not finite, its direction only if
+    """One iteration: the search direction from the current gradient (zero if not finite, its direction only if
     its norm jumps over ``explode_factor`` x the running median), searched along (``line_search`` or
-    ``halving_search``). Returns the next state and its history row (``seconds`` = 0: the caller times it)."""
+    ``halving_search``). The direction is Adam's step in the "adam" phase and the projected BFGS direction
+    (``tuning.quasi_newton``) in the "bfgs" phase, which follows when Adam has converged (``quasi_newton``).
+    Returns the next state and its history row (``seconds`` = 0: the caller times it)."""
     config = tuner.config
     g = np.asarray(state.grad, dtype=np.float64)
     norm = float(np.linalg.norm(g))
@@ -232,7 +240,14 @@ def step(tuner: Tuner, state: TunerState) -> tuple[TunerState, dict]:
         g = np.zeros_like(g)
     elif not trusted:
         g = g / norm            # direction only; clip_by_global_norm bounds the step anyway
-    updates, opt_state = tuner.optimiser.update(jnp.asarray(g), state.opt_state, jnp.asarray(state.theta))
+    quasi_newton = state.phase == "bfgs"
+    if quasi_newton:
+        lo, hi = config.spec.log_bounds(tuner.base)
+        updates, opt_state = direction(inverse_hessian(state.pairs), g, held_coordinates(state.theta, g, lo, hi)), \
+            state.opt_state
+        state = state._replace(step_scale=1.0)      # BFGS's own step length is 1
+    else:
+        updates, opt_state = tuner.optimiser.update(jnp.asarray(g), state.opt_state, jnp.asarray(state.theta))
     found = (line_search if config.line_search else halving_search)(tuner, state, np.asarray(updates), median)
     new = state._replace(iteration=state.iteration + 1, step_scale=found.step_scale,
                          grad_norms=(state.grad_norms + (norm,))[-GRAD_NORM_WINDOW:] if trusted else state.grad_norms)
@@ -244,10 +259,16 @@ def step(tuner: Tuner, state: TunerState) -> tuple[TunerState, dict]:
         stable = state.stable + 1 if improvement < config.tolerance else 0
         new = new._replace(theta=found.candidate, opt_state=opt_state, grad=found.grad, evaluation=found.evaluation,
                            stable=stable, status="converged" if stable >= config.patience else "running")
+        if trusted:             # curvature pairs from both phases: the "bfgs" phase starts with Adam's
+            s, y = found.candidate - state.theta, np.asarray(found.grad, dtype=np.float64) - g
+            new = new._replace(pairs=keep_pair(state.pairs, s, y))
+        if not quasi_newton and config.quasi_newton and new.status == "converged":
+            new = new._replace(phase="bfgs", status="running", stable=0, step_scale=1.0)
     if float(new.evaluation.loss) < new.best_loss:
         new = new._replace(best_theta=np.asarray(new.theta), best_loss=float(new.evaluation.loss))
     row = _row(new.iteration, new.evaluation, norm, trusted, new.step_scale, found.rejected, 0.0)
-    row.update(reasons="; ".join(dict.fromkeys(found.reasons)), gradients=found.gradients, losses=found.losses)
+    row.update(phase=state.phase, reasons="; ".join(dict.fromkeys(found.reasons)), gradients=found.gradients,
+               losses=found.losses)
     return new, row
 
 
@@ -256,7 +277,10 @@ def save_checkpoint(path: Path, state: TunerState, history: list[dict]) -> None:
     arrays = {f"opt_{i}": np.asarray(leaf) for i, leaf in enumerate(jax.tree.leaves(state.opt_state))}
     meta = dict(iteration=state.iteration, step_scale=state.step_scale, history=history, status=state.status,
                 stable=state.stable, grad_norms=list(state.grad_norms), best_theta=np.asarray(state.best_theta).tolist(),
-                best_loss=state.best_loss)
+                best_loss=state.best_loss, phase=state.phase)
+    if state.pairs:
+        arrays["pairs_s"] = np.stack([s for s, _ in state.pairs])
+        arrays["pairs_y"] = np.stack([y for _, y in state.pairs])
     with atomic_open(path, "wb") as fh:
         np.savez(fh, theta=np.asarray(state.theta), meta=json.dumps(meta), **arrays)
 
@@ -266,7 +290,8 @@ def load_checkpoint(path: Path) -> dict:
     with np.load(path, allow_pickle=False) as data:
         meta = json.loads(str(data["meta"]))
         leaves = [data[f"opt_{i}"] for i in range(len([k for k in data.files if k.startswith("opt_")]))]
-        return dict(theta=data["theta"], opt_leaves=leaves, **meta)
+        pairs = tuple(zip(data["pairs_s"], data["pairs_y"])) if "pairs_s" in data.files else ()
+        return dict(theta=data["theta"], opt_leaves=leaves, pairs=pairs, **meta)
 
 
 def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,

@@ -9,6 +9,7 @@ unit, allowed range and help; in short:
     n_accurate = 64   n_accurate_sample = 8   validation_tolerance = 0.01   accurate_rtol = 1e-6   accurate_atol = 1e-8
     n_trust_probe = 64         trust_tolerance = 1e-4   gap_tolerance = 0.05   ascent_tolerance = 0.01   chaos_factor = 100
     line_search = [2.0, 1.0, 0.5, 0.25, 0.125, 0.0625]       # step factors tried at once; [] = halving
+    quasi_newton = true        # after Adam converges: projected L-BFGS until it converges too
     horizon = 20.0             integrator = "implicit-kick"   dt = 2e-3     # or "rk4" (dt 5e-4, gap_tolerance 1e-3)
     time_model = "sampled"     controller_period = 1e-3  # tune for a controller running every Ts (ZOH)
     [tune.bounds]              K2 = [1.0, 1000.0]   gamma = [0.3, 3.0]   ...
@@ -33,7 +34,7 @@ from .config import simulation_config, simulation_settings
 from .objective import AGGREGATES, ObjectiveConfig
 from .parameters import ParameterSpec
 from .sampling import DISTRIBUTION_TABLE, distribution_from_values
-from .schema import COUNT, INTEGER, NAMES, NON_NEGATIVE, NUMBER, NUMBERS, OPEN_UNIT, POSITIVE, RANGE, \
+from .schema import BOOLEAN, COUNT, INTEGER, NAMES, NON_NEGATIVE, NUMBER, NUMBERS, OPEN_UNIT, POSITIVE, RANGE, \
     STRING, TABLE, Check, Field, Table, declare, defaults, from_dataclass, read
 from .tables import SIMULATION
 from .tune import GAP_TOLERANCES, GRADIENT_MODES, TUNE_DT, TuneConfig
@@ -60,6 +61,8 @@ _TUNE_NOTES = {   # TuneConfig: the optimiser
                             "median is rejected"),
     "line_search": declare(NUMBERS, Check(lambda x: 0 < x <= 4, "(0, 4], distinct"),
                            help="step factors tried at once; [] = one candidate, halved on rejection"),
+    "quasi_newton": declare(BOOLEAN, help="once Adam has converged, go on along projected L-BFGS directions "
+                            "until that converges too"),
 }
 
 _RUN_NOTES = {   # TuneRunConfig: the scenario sets and the validation

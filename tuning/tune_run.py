@@ -136,14 +136,14 @@ def _write_history(path: Path, history: list[dict]) -> None:
     with atomic_open(path) as fh:
         writer = csv.DictWriter(fh, fieldnames=HISTORY_FIELDS)
         writer.writeheader()
-        writer.writerows([{k: row[k] for k in HISTORY_FIELDS} for row in history])
+        writer.writerows([{k: row.get(k, "") for k in HISTORY_FIELDS} for row in history])   # "" where an older run lacks it
 
 
 def progress_line(row: dict) -> str:
     status = "feasible" if row["feasible"] else "INFEASIBLE"
     grad = "" if row["grad_trusted"] else " (gradient not trusted: direction only)"
     rej = f", {row['rejected']} trial step(s) rejected: {row['reasons']}" if row["rejected"] else ""
-    return (f"it {row['iteration']:3d}  loss {row['loss']:.5g}  cost {row['cost']:.4g}  ISE {row['ise']:.4g}  "
+    return (f"it {row['iteration']:3d} {row.get('phase') or 'adam':4s}  loss {row['loss']:.5g}  cost {row['cost']:.4g}  ISE {row['ise']:.4g}  "
             f"fuel {row['fuel']:.4g}  margin {row['hard_margin']:.4f} {status}  |grad| {row['grad_norm']:.3g}"
             f"{grad}{rej}  {row['seconds']:.1f} s/it  ETA {row['eta']:.0f} s")
 
@@ -211,6 +211,12 @@ def _figures(run: TuneRunConfig, hist: list[dict], rows: dict, out_dir: Path) ->
                 out_dir / "worst_heldout.png")
 
 
+def phases(history: list[dict]) -> str:
+    """'N Adam + M L-BFGS' (the optimiser's phases, ``tuning.tune.step``) from the history rows."""
+    lbfgs = sum(row.get("phase") == "bfgs" for row in history)
+    return f"{len(history) - lbfgs} Adam + {lbfgs} L-BFGS"
+
+
 def refused_steps(history: list[dict]) -> str:
     """One sentence: how many iterations had refused trial steps, and why (the reasons by count)."""
     refused = [row for row in history if row.get("rejected")]
@@ -251,7 +257,8 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
     names = ("K1", "K2", "gamma", "sigma0")
     fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
     lines = ["# Gain tuning report", "",
-             f"Status: **{result.status}** after {len(result.history)} iterations ({elapsed:.0f} s). Training set: "
+             f"Status: **{result.status}** after {len(result.history)} iterations ({phases(result.history)}, "
+             f"{elapsed:.0f} s). Training set: "
              f"the paper's 3 cases + {run.n_train_random} random scenarios (seed {run.train_seed}); held-out: "
              f"{run.n_heldout} scenarios (seed {run.heldout_seed}), never seen by the optimiser; the integrator's trust "
              f"checked at every step on {run.n_trust_probe} more training-seed scenarios. "
