@@ -188,7 +188,7 @@ def main() -> None:
              f"| paper's gains | {start_loss:.4f} | {start_loss:.4f} | - | {paper['ise']:.4g} | {paper['fuel']:.4g} | "
              f"{paper['violations']} | - |"]
     for name, label, steps_best, clock_best, final in (
-            ("gradient", "gradient (Adam + line search, the tuner)", grad_best, grad_best, grad_best),
+            ("gradient", "gradient (Adam then L-BFGS, line search: the tuner)", grad_best, grad_best, grad_best),
             ("cma-es", "CMA-ES", cma_steps_best, cma_clock_best, cma_final)):
         r = rows[name]
         d_ise, d_fuel = 100 * (r["ise"] / paper["ise"] - 1), 100 * (r["fuel"] / paper["fuel"] - 1)
