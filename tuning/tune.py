@@ -45,8 +45,9 @@ from .line_search import halving_search, line_search
 from .quasi_newton import direction, held_coordinates, inverse_hessian, keep_pair
 
 GRADIENT_MODES = ("auto", "forward", "reverse")
-HISTORY_FIELDS = ("iteration", "phase", "loss", "cost", "ise", "fuel", "tv", "hard_margin", "soft_margin", "feasible",
-                  "trust", "gap", "grad_norm", "grad_trusted", "step_scale", "rejected", "reasons", "gradients", "losses", "seconds")
+HISTORY_FIELDS = ("iteration", "phase", "loss", "cost", "ise", "fuel", "tv", "hard_margin", "soft_margin",
+                  "feasible", "trust", "gap", "grad_norm", "grad_trusted", "step_scale", "rejected", "reasons",
+                  "gradients", "losses", "seconds")
 GRAD_NORM_WINDOW = 20     # trusted gradient norms kept for the running median
 TUNE_DT = 2e-3            # s, the implicit-kick step of the search (validated by Kvaerno5; docs/tuning.md)
 GAP_TOLERANCES = {"rk4": 1e-3, "implicit-kick": 0.05}
@@ -215,11 +216,11 @@ def init(tuner: Tuner, saved: Optional[dict] = None) -> TunerState:
     return state
 
 
-def _row(iteration: int, ev: Evaluation, grad_norm: float, trusted: bool, scale: float, rejected: int,
+def _row(iteration: int, phase: str, ev: Evaluation, grad_norm: float, trusted: bool, scale: float, rejected: int,
          seconds: float) -> dict:
     f = lambda x: float(np.asarray(x))  # noqa: E731
-    return dict(iteration=iteration, phase="", loss=f(ev.loss), cost=f(ev.cost), ise=f(ev.ise), fuel=f(ev.fuel), tv=f(ev.tv),
-                hard_margin=f(ev.hard_margin), soft_margin=f(ev.soft_margin), feasible=bool(ev.feasible),
+    return dict(iteration=iteration, phase=phase, loss=f(ev.loss), cost=f(ev.cost), ise=f(ev.ise), fuel=f(ev.fuel),
+                tv=f(ev.tv), hard_margin=f(ev.hard_margin), soft_margin=f(ev.soft_margin), feasible=bool(ev.feasible),
                 trust=float(np.max(np.asarray(ev.trust)[:, 0])), gap=float(np.max(np.asarray(ev.trust)[:, 1])),
                 grad_norm=grad_norm, grad_trusted=trusted,
                 step_scale=scale, rejected=rejected, reasons="", gradients=0, losses=0, seconds=seconds)
@@ -263,12 +264,11 @@ def step(tuner: Tuner, state: TunerState) -> tuple[TunerState, dict]:
             s, y = found.candidate - state.theta, np.asarray(found.grad, dtype=np.float64) - g
             new = new._replace(pairs=keep_pair(state.pairs, s, y))
         if not quasi_newton and config.quasi_newton and new.status == "converged":
-            new = new._replace(phase="bfgs", status="running", stable=0, step_scale=1.0)
+            new = new._replace(phase="bfgs", status="running", stable=0)
     if float(new.evaluation.loss) < new.best_loss:
         new = new._replace(best_theta=np.asarray(new.theta), best_loss=float(new.evaluation.loss))
-    row = _row(new.iteration, new.evaluation, norm, trusted, new.step_scale, found.rejected, 0.0)
-    row.update(phase=state.phase, reasons="; ".join(dict.fromkeys(found.reasons)), gradients=found.gradients,
-               losses=found.losses)
+    row = _row(new.iteration, state.phase, new.evaluation, norm, trusted, new.step_scale, found.rejected, 0.0)
+    row.update(reasons="; ".join(dict.fromkeys(found.reasons)), gradients=found.gradients, losses=found.losses)
     return new, row
 
 
@@ -329,7 +329,7 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
         status = "interrupted"
         if checkpoint is not None:
             save_checkpoint(checkpoint, state, history)
-    final = _row(state.iteration, state.evaluation, math.nan, True, state.step_scale, 0, 0.0)
+    final = _row(state.iteration, state.phase, state.evaluation, math.nan, True, state.step_scale, 0, 0.0)
     best = jnp.asarray(state.best_theta)
     gains = jax.tree.map(np.asarray, config.spec.unflatten(best, cast_tree(base, jnp.float64)))
     return TuneResult(gains, base, history, status, final)

@@ -136,16 +136,17 @@ def _write_history(path: Path, history: list[dict]) -> None:
     with atomic_open(path) as fh:
         writer = csv.DictWriter(fh, fieldnames=HISTORY_FIELDS)
         writer.writeheader()
-        writer.writerows([{k: row.get(k, "") for k in HISTORY_FIELDS} for row in history])   # "" where an older run lacks it
+        # "" where a run checkpointed before a field existed lacks it
+        writer.writerows([{k: row.get(k, "") for k in HISTORY_FIELDS} for row in history])
 
 
 def progress_line(row: dict) -> str:
     status = "feasible" if row["feasible"] else "INFEASIBLE"
     grad = "" if row["grad_trusted"] else " (gradient not trusted: direction only)"
     rej = f", {row['rejected']} trial step(s) rejected: {row['reasons']}" if row["rejected"] else ""
-    return (f"it {row['iteration']:3d} {row.get('phase') or 'adam':4s}  loss {row['loss']:.5g}  cost {row['cost']:.4g}  ISE {row['ise']:.4g}  "
-            f"fuel {row['fuel']:.4g}  margin {row['hard_margin']:.4f} {status}  |grad| {row['grad_norm']:.3g}"
-            f"{grad}{rej}  {row['seconds']:.1f} s/it  ETA {row['eta']:.0f} s")
+    return (f"it {row['iteration']:3d} {row['phase']:4s}  loss {row['loss']:.5g}  cost {row['cost']:.4g}  "
+            f"ISE {row['ise']:.4g}  fuel {row['fuel']:.4g}  margin {row['hard_margin']:.4f} {status}  "
+            f"|grad| {row['grad_norm']:.3g}{grad}{rej}  {row['seconds']:.1f} s/it  ETA {row['eta']:.0f} s")
 
 
 def _relative(a: float, b: float) -> float:
