@@ -88,8 +88,10 @@ def _scenarios():
     return ej.stack_scenarios([ej.paper_case(c) for c in ej.PAPER_CASES])
 
 
-# tolerance 1: every iteration counts as stable, so Adam converges after one iteration and the L-BFGS phase follows
-SWITCH = TuneConfig(sim=ej.SimConfig(horizon=0.5), iterations=3, tolerance=1.0, patience=1)
+# tolerances 1: every iteration counts as stable, so Adam converges after one iteration, the L-BFGS phase follows
+# and converges after one more
+SWITCH = TuneConfig(sim=ej.SimConfig(horizon=0.5), iterations=3, tolerance=1.0, quasi_newton_tolerance=1.0,
+                    patience=1)
 
 
 def test_the_quasi_newton_phase_follows_adams_convergence():
@@ -99,6 +101,16 @@ def test_the_quasi_newton_phase_follows_adams_convergence():
     assert result.history[1]["loss"] < result.history[0]["loss"] and result.history[1]["feasible"]
     adam_only = tune(replace(SWITCH, quasi_newton=False), _scenarios())
     assert [row["phase"] for row in adam_only.history] == ["adam"] and adam_only.status == "converged"
+
+
+def test_the_quasi_newton_phase_has_its_own_tolerance():
+    """Adam converges at its tolerance; the L-BFGS phase, at tolerance 0, goes on to the iteration limit."""
+    result = tune(replace(SWITCH, quasi_newton_tolerance=0.0), _scenarios())
+    assert [row["phase"] for row in result.history] == ["adam", "bfgs", "bfgs"]
+    assert result.status == "max_iterations"
+    assert all(row["feasible"] for row in result.history)
+    with pytest.raises(ValueError, match="tune.quasi_newton_tolerance = -1"):
+        replace(SWITCH, quasi_newton_tolerance=-1.0)
 
 
 @pytest.mark.slow   # 3 short tuning runs

@@ -76,6 +76,7 @@ class TuneConfig:
     chaos_factor: float = 100.0
     line_search: tuple = (2.0, 1.0, 0.5, 0.25, 0.125, 0.0625)
     quasi_newton: bool = True
+    quasi_newton_tolerance: float = 1e-6
 
     def __post_init__(self):
         if self.gap_tolerance is None:
@@ -85,7 +86,8 @@ class TuneConfig:
         require(self, "tune", ("iterations", "max_rejections", "patience"), is_count, "an integer >= 0")
         require(self, "tune", ("learning_rate", "clip_norm", "explode_factor", "chaos_factor"), lambda v: v > 0,
                 "> 0")
-        require(self, "tune", ("trust_tolerance", "gap_tolerance", "ascent_tolerance"), lambda v: v >= 0, ">= 0")
+        require(self, "tune", ("trust_tolerance", "gap_tolerance", "ascent_tolerance", "tolerance",
+                               "quasi_newton_tolerance"), lambda v: v >= 0, ">= 0")
         if not isinstance(self.quasi_newton, bool):
             raise ValueError(f"tune.quasi_newton = {self.quasi_newton!r}: allowed values are true and false")
         object.__setattr__(self, "line_search", tuple(float(f) for f in self.line_search))
@@ -257,7 +259,8 @@ def step(tuner: Tuner, state: TunerState) -> tuple[TunerState, dict]:
     else:
         loss = float(state.evaluation.loss)
         improvement = abs(loss - float(found.evaluation.loss)) / max(abs(loss), 1e-12)
-        stable = state.stable + 1 if improvement < config.tolerance else 0
+        tolerance = config.quasi_newton_tolerance if quasi_newton else config.tolerance
+        stable = state.stable + 1 if improvement < tolerance else 0
         new = new._replace(theta=found.candidate, opt_state=opt_state, grad=found.grad, evaluation=found.evaluation,
                            stable=stable, status="converged" if stable >= config.patience else "running")
         if trusted:             # curvature pairs from both phases: the "bfgs" phase starts with Adam's

@@ -10,6 +10,7 @@ unit, allowed range and help; in short:
     n_trust_probe = 64         trust_tolerance = 1e-4   gap_tolerance = 0.05   ascent_tolerance = 0.01   chaos_factor = 100
     line_search = [2.0, 1.0, 0.5, 0.25, 0.125, 0.0625]       # step factors tried at once; [] = halving
     quasi_newton = true        # after Adam converges: projected L-BFGS until it converges too
+    tolerance = 1e-4   quasi_newton_tolerance = 1e-6   patience = 3   # the phases' convergence rules
     horizon = 20.0             integrator = "implicit-kick"   dt = 2e-3     # or "rk4" (dt 5e-4, gap_tolerance 1e-3)
     time_model = "sampled"     controller_period = 1e-3  # tune for a controller running every Ts (ZOH)
     [tune.bounds]              K2 = [1.0, 1000.0]   gamma = [0.3, 3.0]   ...
@@ -44,7 +45,9 @@ _TUNE_NOTES = {   # TuneConfig: the optimiser
     "iterations": declare(INTEGER, COUNT, help="maximum optimiser iterations"),
     "learning_rate": declare(NUMBER, POSITIVE, help="Adam's initial step on log(gains), cosine-decayed to 0.1x"),
     "clip_norm": declare(NUMBER, POSITIVE, help="global norm the gradient is clipped to"),
-    "tolerance": declare(NUMBER, NON_NEGATIVE, help="relative loss change below which an iteration is stable"),
+    "tolerance": declare(NUMBER, NON_NEGATIVE, help="relative loss change below which an Adam iteration is stable"),
+    "quasi_newton_tolerance": declare(NUMBER, NON_NEGATIVE, help="the same for an L-BFGS iteration (finer: its "
+                                      "steps are not Adam's normalised ones)"),
     "patience": declare(INTEGER, COUNT, help="stable iterations in a row that end the run (converged)"),
     "max_rejections": declare(INTEGER, COUNT, help="rejected steps in a row before the run stalls"),
     "gradient_mode": declare(STRING, choices=GRADIENT_MODES,
