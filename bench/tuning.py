@@ -1,6 +1,6 @@
 """Gradient tuning against a gradient-free optimiser (CMA-ES, package `cma`, bench-only) at equal budgets.
 
-    pip install cma; python bench/tuning.py [--problem paper|large] [--iterations 30] [--horizon 10]
+    pip install cma; python bench/tuning.py [--problem paper|large] [--iterations N] [--horizon 10]
                                             [--n-random 3] [--n-heldout 50] [--cma-factor F] [--tv-weight W]
                                             [--markdown]
 
@@ -21,8 +21,11 @@ Two budgets:
   per generation (the whole population x the training set in one vmapped simulation).
 CMA-ES runs until it has spent ``--cma-factor`` times both of the gradient run's budgets (default 1 on the
 paper problem, 3 on the large one, where the question is whether the gradient tuner reaches CMA-ES's final loss
-with a third of its scenario-steps). Both results are then simulated on the held-out set and validated by
-Kvaerno5 on it (``tuning.tune_run.accurate_check``). The batch is split over the host devices as the CLI does.
+with a third of its scenario-steps; the tuner gets 90 iterations there, 30 on the paper problem). "Reached" is
+also reported to ``REACH_RTOL``, with both final losses re-simulated at dt / 2 and dt / 4 to show how that
+compares with the loss's own discretisation error. Both results are then simulated on the held-out set and
+validated by Kvaerno5 on it (``tuning.tune_run.accurate_check``). The batch is split over the host devices as the
+CLI does.
 """
 
 from __future__ import annotations
@@ -32,6 +35,9 @@ import time
 from dataclasses import replace
 
 from setup_devices import parse_and_configure  # bench/ is sys.path[0] when run as a script
+
+
+REACH_RTOL = 1e-4     # "reached" to this relative loss: far below the loss's discretisation error (printed)
 
 
 def budget_to_reach(curve: list[tuple[float, float]], target: float) -> float:
@@ -52,7 +58,7 @@ def best_within(curve: list[tuple[float, float]], limit: float) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--problem", choices=("paper", "large"), default="paper")
-    ap.add_argument("--iterations", type=int, default=30)
+    ap.add_argument("--iterations", type=int, default=None, help="the tuner's (default 30 paper, 90 large)")
     ap.add_argument("--horizon", type=float, default=10.0)
     ap.add_argument("--n-random", type=int, default=3)
     ap.add_argument("--n-heldout", type=int, default=50)
@@ -62,6 +68,7 @@ def main() -> None:
                     help="CMA-ES's budgets as multiples of the gradient run's (default 1 paper, 3 large)")
     args = parse_and_configure(ap)
     factor = args.cma_factor if args.cma_factor is not None else (1.0 if args.problem == "paper" else 3.0)
+    iterations = args.iterations if args.iterations is not None else (30 if args.problem == "paper" else 90)
 
     import cma
     import jax
@@ -78,7 +85,7 @@ def main() -> None:
     from tuning_problem import bench_problem
 
     free = DEFAULT_FREE if args.problem == "paper" else ej.TUNABLE_FIELDS
-    run, train, heldout = bench_problem(free, args.horizon, args.iterations, args.n_random, args.n_heldout,
+    run, train, heldout = bench_problem(free, args.horizon, iterations, args.n_random, args.n_heldout,
                                         args.tv_weight)
     config = run.tune
     sim = config.sim
@@ -197,6 +204,22 @@ def main() -> None:
                      f"{validated(name)} |")
     steps_to_cma = budget_to_reach(grad_curve, cma_final)
 
+    def loss_at(dt: float, gains) -> float:
+        """The training loss with the tuner's integrator at step dt (and the cost scale at that step)."""
+        refined = replace(sim, integrator=replace(sim.integrator, dt=dt))
+        refined_scale = cost_scale(base, train, refined)    # closed over, as in loss_and_trust: one program
+
+        def loss(g):
+            tr, m = ej.simulate_batch(g, scen64, config=refined, record=True)
+            return evaluate(tr, m, refined_scale, config.objective).loss
+
+        return float(jax.jit(loss)(cast_tree(gains, jnp.float64)))
+
+    refinement = {name: [loss_at(sim.dt / k, gains) for k in (1, 2, 4)]
+                  for name, gains in (("gradient", result.gains), ("cma-es", cma_gains))}
+    (g1, g2, g4), (c1, c2, c4) = refinement["gradient"], refinement["cma-es"]
+    steps_within = budget_to_reach(grad_curve, cma_final * (1 + REACH_RTOL))
+
     def gains_text(gains) -> str:
         return ", ".join(f"{name} {np.array2string(np.asarray(getattr(gains, name)), precision=4)}" for name in free)
 
@@ -208,7 +231,12 @@ def main() -> None:
               f"{budget_to_reach(cma_clock, grad_best):.0f} s to reach the gradient tuner's loss (inf: not within "
               f"its {factor:g}x budget).",
               f"- The gradient tuner reaches CMA-ES's final loss {cma_final:.4f} after {steps_to_cma:.3g} "
-              f"scenario-steps: {steps_to_cma / spent_cma:.3g} of CMA-ES's {spent_cma:.3g}.",
+              f"scenario-steps: {steps_to_cma / spent_cma:.3g} of CMA-ES's {spent_cma:.3g}; to within "
+              f"{REACH_RTOL:g} (relative) after {steps_within:.3g}: {steps_within / spent_cma:.3g} of them.",
+              f"- Both finals re-simulated at dt / 2 and dt / 4 (the cost scale at the same step): gradient {g1:.6f} "
+              f"-> {g2:.6f} -> {g4:.6f}, CMA-ES {c1:.6f} -> {c2:.6f} -> {c4:.6f}; their difference {g1 - c1:+.2e} at "
+              f"dt, {g2 - c2:+.2e} and {g4 - c4:+.2e} refined, against the loss's own discretisation error "
+              f"{abs(g1 - g2):.2e} (dt -> dt / 2).",
               f"- Tuned gains: gradient {gains_text(result.gains)}; CMA-ES {gains_text(cma_gains)}."]
     print("\n" + "\n".join(lines))
     if args.markdown:
