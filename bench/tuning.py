@@ -97,11 +97,19 @@ def main() -> None:
     n_params = theta0.size
     scen64, base64 = cast_tree(train, jnp.float64), cast_tree(base, jnp.float64)
 
+    def training_evaluation(step_config, step_scale):
+        """gains -> the objective's Evaluation on the training set, simulated with ``step_config`` (the cost scale
+        ``step_scale`` is closed over: a constant of the program, whatever devices it lives on)."""
+        def evaluation(gains):
+            tr, m = ej.simulate_batch(gains, scen64, config=step_config, record=True)
+            return evaluate(tr, m, step_scale, config.objective)
+        return evaluation
+
+    tuner_evaluation = training_evaluation(sim, scale)
+
     def loss_and_trust(theta):
-        tr, m = ej.simulate_batch(config.spec.unflatten(theta, base64), scen64, config=sim, record=True)
-        ev = evaluate(tr, m, scale, config.objective)
-        feasible = ev.feasible
-        return jnp.where(feasible, ev.loss, jnp.inf), ev.trust
+        ev = tuner_evaluation(config.spec.unflatten(theta, base64))
+        return jnp.where(ev.feasible, ev.loss, jnp.inf), ev.trust
 
     loss_fn = jax.jit(loss_and_trust)
     population_fn = jax.jit(jax.vmap(loss_and_trust))     # a CMA-ES generation in one program
@@ -138,9 +146,7 @@ def main() -> None:
     print(f"gradient tuner: {result.status} after {len(result.history)} iterations, loss {grad_best:.4f}, "
           f"{budget:.3g} scenario-steps, {wall_budget:.0f} s", flush=True)
 
-    sizes = config.spec.sizes(base)
-    lo = np.log([config.spec.bounds[n][0] for n, s in zip(config.spec.free, sizes) for _ in range(s)])
-    hi = np.log([config.spec.bounds[n][1] for n, s in zip(config.spec.free, sizes) for _ in range(s)])
+    lo, hi = config.spec.log_bounds(base)
     options = {"bounds": [lo.tolist(), hi.tolist()], "seed": 1, "verbose": -9}
     if args.popsize:
         options["popsize"] = args.popsize
@@ -207,13 +213,8 @@ def main() -> None:
     def loss_at(dt: float, gains) -> float:
         """The training loss with the tuner's integrator at step dt (and the cost scale at that step)."""
         refined = replace(sim, integrator=replace(sim.integrator, dt=dt))
-        refined_scale = cost_scale(base, train, refined)    # closed over, as in loss_and_trust: one program
-
-        def loss(g):
-            tr, m = ej.simulate_batch(g, scen64, config=refined, record=True)
-            return evaluate(tr, m, refined_scale, config.objective).loss
-
-        return float(jax.jit(loss)(cast_tree(gains, jnp.float64)))
+        evaluation = training_evaluation(refined, cost_scale(base, train, refined))
+        return float(jax.jit(evaluation)(cast_tree(gains, jnp.float64)).loss)
 
     refinement = {name: [loss_at(sim.dt / k, gains) for k in (1, 2, 4)]
                   for name, gains in (("gradient", result.gains), ("cma-es", cma_gains))}

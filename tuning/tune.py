@@ -158,7 +158,7 @@ class TunerState(NamedTuple):
     best_loss: float
     iteration: int                      # iterations done
     step_scale: float                   # the next search's step length relative to the optimiser's step
-    stable: int                         # consecutive iterations that improved the loss by < ``tolerance``
+    stable: int                         # consecutive iterations that improved the loss by < the phase's tolerance
     grad_norms: tuple[float, ...]       # the last ``GRAD_NORM_WINDOW`` trusted gradient norms
     status: str                         # "running", "converged" or "stalled"
     phase: str = "adam"                 # "adam", then (``quasi_newton``) "bfgs" once Adam has converged
