@@ -1,5 +1,6 @@
 """How much tracking error can the gains buy at no more fuel, where the fast path is trusted? A grid over
-(K1, K2, gamma) on the tuner's default training set, each grid one compiled program (elppc_jax.simulate with gains_axis=True),
+(K1, K2, gamma) on the tuner's default training set, each grid one compiled program (elppc_jax.simulate with
+gains_axis=True),
 then the best trusted, feasible setting re-evaluated on the held-out set like `elppc tune` evaluates its result.
 
     python bench/frontier.py [--points 7] [--devices N]
@@ -33,7 +34,8 @@ import numpy as np  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import elppc_jax as ej  # noqa: E402
-from tuning.tune_run import TuneRunConfig, scenario_sets, set_summary  # noqa: E402
+from tuning.tune_run import scenario_sets, set_summary  # noqa: E402
+from tuning.tune_settings import TuneRunConfig  # noqa: E402
 
 
 def main() -> None:
@@ -46,8 +48,10 @@ def main() -> None:
                                   np.geomspace(0.3, 1.2, k)))
     settings = [paper._replace(K1=np.full(2, k1), K2=np.full(2, k2), gamma=np.full(2, g)) for k1, k2, g in grid]
     start = time.perf_counter()
-    m = jax.tree.map(np.asarray, ej.simulate(ej.stack_gains(settings), train, sim, gains_axis=True, record=False).metrics)
-    print(f"{len(settings)} settings x {ej.batch_size(train)} training scenarios in {time.perf_counter() - start:.0f} s")
+    m = jax.tree.map(np.asarray, ej.simulate(ej.stack_gains(settings), train, sim, gains_axis=True,
+                                             record=False).metrics)
+    print(f"{len(settings)} settings x {ej.batch_size(train)} training scenarios in "
+          f"{time.perf_counter() - start:.0f} s")
     base = set_summary(paper, train, run)
     trusted = np.all(m.x2_sign_change_fraction == 0, axis=1)
     cheap = np.mean(m.fuel, axis=1) <= base["fuel"]
@@ -74,7 +78,8 @@ def main() -> None:
         tr = set_summary(settings[i], train, run)
         ho = set_summary(settings[i], heldout, run)
         print(f"| {grid[i][0]:.3g} | {grid[i][1]:.3g} | {grid[i][2]:.3g} | {tr['ise'] / base['ise'] - 1:+.1%} | "
-              f"{tr['fuel'] / base['fuel'] - 1:+.1%} | {tr['hard_margin']:.3f} | {ho['ise'] / held_base['ise'] - 1:+.1%} | "
+              f"{tr['fuel'] / base['fuel'] - 1:+.1%} | {tr['hard_margin']:.3f} | "
+              f"{ho['ise'] / held_base['ise'] - 1:+.1%} | "
               f"{ho['fuel'] / held_base['fuel'] - 1:+.1%} | {ho['violations']} | {ho['chattering']} |")
     print(f"\n(held-out baseline: paper's gains ISE {held_base['ise']:.4g}, fuel {held_base['fuel']:.4g}, "
           f"chattering {held_base['chattering']})")

@@ -33,7 +33,9 @@ import jax.numpy as jnp  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import elppc_jax as ej  # noqa: E402
-from tuning.tune import TuneConfig, cost_scale, resolve_mode  # noqa: E402
+from tuning.programs import cost_scale  # noqa: E402
+from tuning.tune import resolve_mode  # noqa: E402
+from tuning.tune_settings import TuneConfig  # noqa: E402
 from tuning.objective import evaluate  # noqa: E402
 from elppc_jax.simulate import cast_tree  # noqa: E402
 from markdown import write_section  # noqa: E402

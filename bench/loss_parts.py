@@ -37,7 +37,8 @@ def main() -> None:
     import elppc_jax as ej
     from elppc_jax.simulate import cast_tree
     from tuning.parameters import DEFAULT_FREE
-    from tuning.tune import cost_scale, tune
+    from tuning.programs import cost_scale
+    from tuning.tune import tune
     from tuning_problem import bench_problem
 
     run, train, _ = bench_problem(DEFAULT_FREE)

@@ -5,7 +5,8 @@
 Prints (markdown) scenario-steps per second of elppc_jax.simulate (20 s horizon, dt = 5e-4, metrics only) for
 batch 1, 64, 512, 4096 in float64 and float32, compile time for growing horizons, and the same 20 s scenarios
 run by scipy's solve_ivp (LSODA, one at a time) and by a plain NumPy RK4 loop (tests/reference_model.py); in
-the same process, a device's share of the batch in chunks against one vmap (batch 4096, 5 s). The batch axis is sharded over N host devices (default: every
+the same process, a device's share of the batch in chunks against one vmap (batch 4096, 5 s). The batch axis is
+sharded over N host devices (default: every
 core), set before jax is imported, as are XLA's preferred CPU vector width (default the CLI's 512;
 ``--vector-width 256`` measures XLA's own default) and its fusion (default the CLI's multi-output fusion;
 ``--fusion xla-default`` measures XLA's single-output kernels: a separate process, the flags are read once).
@@ -175,7 +176,8 @@ def main() -> None:
     ]
     print("\ntargets: " + "; ".join(f"{name}: {'met' if ok else 'NOT met'}" for name, ok in targets))
     if ARGS.markdown:
-        write_section("throughput", f"Throughput (`elppc_jax.simulate`, dt {DT:g}, {horizon:g} s horizon, metrics only)",
+        write_section("throughput",
+                      f"Throughput (`elppc_jax.simulate`, dt {DT:g}, {horizon:g} s horizon, metrics only)",
                       lines)
 
 

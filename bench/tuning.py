@@ -80,7 +80,8 @@ def main() -> None:
     from elppc_jax.simulate import cast_tree
     from tuning.objective import evaluate
     from tuning.parameters import DEFAULT_FREE
-    from tuning.tune import cost_scale, make_value_and_grad, resolve_mode, tune
+    from tuning.programs import cost_scale, make_value_and_grad
+    from tuning.tune import resolve_mode, tune
     from tuning.tune_run import accurate_check, set_summary
     from tuning_problem import bench_problem
 
@@ -227,7 +228,8 @@ def main() -> None:
     lines += ["",
               f"- At equal scenario-steps the gradient tuner's loss is {grad_best:.4f} against CMA-ES's "
               f"{cma_steps_best:.4f} ({'lower' if grad_best < cma_steps_best else 'NOT lower'}); at equal wall-clock "
-              f"{grad_best:.4f} against {cma_clock_best:.4f} ({'lower' if grad_best < cma_clock_best else 'NOT lower'}).",
+              f"{grad_best:.4f} against {cma_clock_best:.4f} "
+              f"({'lower' if grad_best < cma_clock_best else 'NOT lower'}).",
               f"- CMA-ES needs {budget_to_reach(cma_curve, grad_best):.3g} scenario-steps and "
               f"{budget_to_reach(cma_clock, grad_best):.0f} s to reach the gradient tuner's loss (inf: not within "
               f"its {factor:g}x budget).",

@@ -15,8 +15,8 @@ def bench_problem(free: tuple[str, ...], horizon: float = 10.0, iterations: int 
     scenarios besides the paper's cases, ``n_heldout`` held-out ones; Kvaerno5 checks 16 flagged + 8 sampled."""
     import elppc_jax as ej
     from tuning.parameters import ParameterSpec
-    from tuning.tune import TuneConfig
-    from tuning.tune_run import TuneRunConfig, scenario_sets
+    from tuning.tune_run import scenario_sets
+    from tuning.tune_settings import TuneConfig, TuneRunConfig
 
     default = TuneConfig()
     objective = default.objective if w_tv is None else replace(default.objective, w_tv=w_tv)

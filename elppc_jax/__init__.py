@@ -11,20 +11,23 @@ from .envelope import envelope, normalised_error
 from .faults import AdditiveFault, FaultSchedule, actual_torque, additive_fault, fault_regime
 from .friction import LuGreParams, lugre, steady_state_friction, stribeck
 from .gains import TUNABLE_FIELDS, Gains, paper_gains
-from .integrators import INTEGRATORS, RK4, ImplicitKick, Integrator, Kvaerno5, Sampled, rk4_step, rk4_step_inputs
+from .execution import Execution
+from .integrators import INTEGRATORS, RK4, AbstractIntegrator, FixedStep, ImplicitKick, Integrator, Kvaerno5, Sampled, \
+    rk4_step, rk4_step_inputs
 from .lagrangian import lagrangian_plant, planar_arm
 from .metrics import METRIC_NAMES, Metrics
 from .plant import TWO_LINK, Plant, PlantParams, acceleration
 from .reference import Reference, reference
 from .scenario import PAPER_CASES, Scenario, batch_size, paper_case, scenario_at, stack_scenarios
-from .sim_config import DEFAULT_DT, Execution, SimConfig
+from .sim_config import SimConfig
 from .simulate import SimResult, simulate, simulate_batch, stack_gains
 from .trajectory import Trajectory
 from .validation import validate_inputs
 
 __all__ = [
-    "AdditiveFault", "CONTROLLERS", "CONTROLLER_NAMES", "ControllerLaw", "ControllerOutput", "ControllerState",
-    "DEFAULT_DT", "Execution", "Exogenous", "FaultSchedule", "Gains", "INTEGRATORS", "ImplicitKick", "Integrator", "Kvaerno5",
+    "AbstractIntegrator", "AdditiveFault", "CONTROLLERS", "CONTROLLER_NAMES", "ControllerLaw", "ControllerOutput",
+    "ControllerState", "Execution", "Exogenous", "FaultSchedule", "FixedStep", "Gains", "INTEGRATORS", "ImplicitKick",
+    "Integrator", "Kvaerno5",
     "LoopState", "LuGreParams", "METRIC_NAMES", "Metrics", "PAPER_CASES", "Plant", "PlantParams", "PlantState",
     "RK4", "Reference", "Sampled", "Scenario", "Signals", "SimConfig", "SimResult", "TUNABLE_FIELDS", "TWO_LINK",
     "Trajectory", "acceleration", "actual_torque", "additive_fault", "batch_size", "closed_loop_rates",

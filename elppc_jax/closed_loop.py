@@ -4,8 +4,8 @@
 The state and every signal are in per-joint form (``joints.split``: each per-joint vector a tuple of n values), so
 that under vmap each joint's value is one (B,)-long row and nothing is stacked inside the integration steps: XLA
 on CPU evaluates every ``jnp.stack`` inside a fused loop element by element, choosing an operand each time
-(docs/numerics.md, "Throughput and gradients"). Integrators whose state must be an array (the adaptive path) convert at their
-boundary with ``joints.split`` / ``joints.join``.
+(docs/numerics.md, "Throughput and gradients"). Integrators whose state must be an array (the adaptive path)
+convert at their boundary with ``joints.split`` / ``joints.join``.
 
 The signals that depend on time only (reference, envelope, fault regime) are an explicit input, ``Exogenous``:
 the fixed-step integrators compute them for many steps at once, where their transcendentals run vectorised.
@@ -89,7 +89,8 @@ def initial_state(gains: Gains, scenario: Scenario, cost_dtype, law: ControllerL
     zeros = jnp.zeros_like(p)
     out, _ = law(p, pdot, ex.pd, ex.pd_dot, ex.alpha, ex.alpha_dot, scenario.faults.b_low_before, lambda: zeros,
                  ControllerState(zeros, zeros, gains.mu_hat0), gains)
-    return LoopState(PlantState(p, pdot, zeros), ControllerState(jnp.stack(out.v), zeros, gains.mu_hat0.astype(p.dtype)),
+    return LoopState(PlantState(p, pdot, zeros),
+                     ControllerState(jnp.stack(out.v), zeros, gains.mu_hat0.astype(p.dtype)),
                      jnp.zeros(3, dtype=cost_dtype))
 
 

@@ -157,7 +157,8 @@ def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, t_
     pre_fault = jnp.where(m.alive | (m.violation_time > onset), m.last_exceed[2], inf)
     return Metrics(
         ise=costs[0], iae=costs[1], fuel=costs[2],
-        tv_fault_window=m.tv[0], tv_after_window=m.tv[1], tv_total=m.tv[2], peak_u=m.peak_u, margin=jnp.maximum(m.margin, -1.0),
+        tv_fault_window=m.tv[0], tv_after_window=m.tv[1], tv_total=m.tv[2], peak_u=m.peak_u,
+        margin=jnp.maximum(m.margin, -1.0),
         violation_time=m.violation_time,
         settling_time_005=settling_005,
         settling_time_002=jnp.where(settled[1], m.last_exceed[1], inf),

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .integrators import RK4, Integrator
-from .integrators.rk4 import DEFAULT_DT
+from .execution import Execution
+from .integrators import RK4, AbstractIntegrator
 
 DTYPES = ("float64", "float32")
 
-__all__ = ["DEFAULT_DT", "DTYPES", "Execution", "SimConfig"]
+__all__ = ["DTYPES", "Execution", "SimConfig"]
 
 
 @dataclass(frozen=True)
@@ -27,7 +27,7 @@ class SimConfig:
     dtype: "float64" or "float32". controller: the control law by name (``elppc_jax.CONTROLLERS``): "paper"
     (default), "log-ppc" (Bechlioulis-Rovithakis log-transformation PPC) or "pd" (PD + gravity compensation)."""
 
-    integrator: Integrator = field(default_factory=RK4)
+    integrator: AbstractIntegrator = field(default_factory=RK4)
     horizon: float = 20.0
     sample_interval: float = 0.01
     dtype: str = "float64"
@@ -50,20 +50,3 @@ class SimConfig:
     @property
     def time_model(self) -> str:
         return self.integrator.time_model
-
-
-@dataclass(frozen=True)
-class Execution:
-    """device_chunk: most scenarios one device advances together; a larger share of the batch runs as a
-    sequence of chunks of at most this many (``lax.map``; docs/numerics.md says why 256). checkpoint: wrap each
-    block of steps, and each RK4 stage, in ``jax.checkpoint``, so that reverse-mode gradients store one carry per
-    block instead of every step (the tuner sets it for reverse mode). monitor: adaptive solves (``Kvaerno5``) call
-    the host's ``integrators.monitor.MONITOR`` on every step, which reports their progress and may stop them at
-    its time limit (results are unchanged unless it stops them; then they cover [0, t reached]; no derivative).
-    spread: split the batch over every device (``batching.over_devices``); False: run it where its inputs are, for
-    callers that dispatch the program on each device's share themselves (``batching.DeviceShares``)."""
-
-    device_chunk: int = 256
-    checkpoint: bool = False
-    monitor: bool = False
-    spread: bool = True

@@ -11,8 +11,9 @@ from .gains import Gains
 from .plant import Plant
 from .scenario import Scenario
 from .controllers import CONTROLLER_NAMES
-from .integrators import INTEGRATORS
-from .sim_config import DTYPES, Execution, SimConfig
+from .execution import Execution
+from .integrators import INTEGRATORS, AbstractIntegrator
+from .sim_config import DTYPES, SimConfig
 
 
 def _where(index: tuple[int, ...], batched: bool) -> str:
@@ -49,7 +50,7 @@ def _check_counts(config: SimConfig) -> None:
     """horizon / dt steps and horizon / sample_interval samples must be countable (<= MAX_COUNT)."""
     dt = getattr(config.integrator, "dt", None)
     counts = [("sample_interval", config.sample_interval, "samples")]
-    if isinstance(dt, (int, float)) and 0 < dt < np.inf and config.integrator.name != "kvaerno5":
+    if isinstance(dt, (int, float)) and 0 < dt < np.inf and not config.integrator.adaptive:
         counts.insert(0, ("dt", dt, "steps"))
     for name, step, what in counts:
         if config.horizon / step > MAX_COUNT:
@@ -60,9 +61,9 @@ def _check_counts(config: SimConfig) -> None:
 
 def validate_config(config: SimConfig, execution: Execution = Execution()) -> None:
     """The settings of ``config`` (its integrator's included) and ``execution``."""
-    if not isinstance(config.integrator, tuple(INTEGRATORS.values())):
-        raise ValueError(f"integrator = {config.integrator!r}: allowed are {', '.join(INTEGRATORS)} "
-                         f"(elppc_jax.RK4, Sampled, Kvaerno5)")
+    if not isinstance(config.integrator, AbstractIntegrator):
+        raise ValueError(f"integrator = {config.integrator!r}: allowed are the integrators of elppc_jax.INTEGRATORS "
+                         f"({', '.join(INTEGRATORS)}) or another subclass of elppc_jax.AbstractIntegrator")
     check_range("horizon", config.horizon, lambda x: (x > 0) & np.isfinite(x), "horizon > 0 seconds (finite)")
     check_range("sample_interval", config.sample_interval, lambda x: (x > 0) & np.isfinite(x),
                 "sample_interval > 0 seconds (finite)")

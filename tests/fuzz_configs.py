@@ -97,7 +97,7 @@ def _mutate(doc: dict, key: tuple, rng: np.random.Generator, plausible: bool) ->
 
 def make_case(seed: int, index: int) -> dict:
     """Case ``index`` of the fuzz run ``seed``: the command, the config text (or bytes) and the flags."""
-    from tuning.tables import show
+    from tuning.documents import show
 
     rng = np.random.default_rng([seed, index])
     command = COMMANDS[int(rng.integers(len(COMMANDS)))]
@@ -133,7 +133,7 @@ def run_case(case: dict, folder: Path) -> dict:
             rc = main(argv)
         except SystemExit as exit_:
             rc = exit_.code
-        except BaseException as exc:      # any escape is a finding: a traceback
+        except BaseException:      # any escape is a finding: a traceback
             import traceback
 
             rc, err = "exception", io.StringIO(traceback.format_exc())

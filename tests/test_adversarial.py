@@ -48,7 +48,8 @@ def test_robust_tuning_rounds_add_the_found_scenarios_and_resume(tmp_path: Path)
     lines: list[str] = []
     tune_command(None, run, None, {}, lines.append)
     assert not any(line.startswith("searching the worst requirement margin against the initial") for line in lines)
-    assert any(line.startswith("round 1/2") and "tuning on 3 scenarios with the 2 found" in line for line in lines)  # its own points
+    assert any(line.startswith("round 1/2") and "tuning on 3 scenarios with the 2 found" in line
+               for line in lines)  # its own points
     assert any(line.startswith("round 2/2") and "tuning on 3 scenarios with the 4 found" in line for line in lines)
     summary = json.loads((run / "adversarial.json").read_text())
     with np.load(run / "adversarial.npz") as data:

@@ -12,7 +12,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from elppc_jax import paper_gains
@@ -98,7 +97,8 @@ PK = b"PK\x03\x04" + b"\x00" * 30        # the start of a zip file, cut off
 
 CASES = [
     # ---- the inputs of issue 17
-    ("horizon-inf-flag", ["simulate", "--case", "paper-c", "--horizon", "inf", "--out", "{d}/out"], {}, "horizon = inf"),
+    ("horizon-inf-flag", ["simulate", "--case", "paper-c", "--horizon", "inf", "--out", "{d}/out"], {},
+     "horizon = inf"),
     ("horizon-1e308", SIM, S("[simulation]\nhorizon = 1e308\n"), "horizon = 1e+308"),
     ("sample-every-inf-flag", CASE + ["--sample-every", "inf"], {}, "sample_interval = inf"),
     ("sample-interval-inf", SIM, S("[simulation]\nsample_interval = inf\n"), "sample_interval = inf"),
@@ -243,11 +243,14 @@ CASES = [
      "--resume"),
     ("sweep-resume-other-n", ["sweep", "--resume", "{d}/r", "--n", "9"], {"@sweep": "r"}, "--n differs"),
     ("sweep-out-holds-sweep", ["sweep", "--n", "4", "--out", "{d}/r"], {"@sweep": "r"}, "holds a sweep already"),
-    ("sweep-table-empty", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/sweep_table.json": ""}, "sweep_table.json"),
+    ("sweep-table-empty", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/sweep_table.json": ""},
+     "sweep_table.json"),
     ("sweep-table-binary", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/sweep_table.json": b"\xff\x00"},
      "sweep_table.json"),
-    ("sweep-table-list", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/sweep_table.json": "[]"}, "sweep_table.json"),
-    ("sweep-table-no-candidates", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/sweep_table.json": '{"table": {}}'},
+    ("sweep-table-list", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/sweep_table.json": "[]"},
+     "sweep_table.json"),
+    ("sweep-table-no-candidates", ["sweep", "--resume", "{d}/r"],
+     {"@sweep": "r", "r/sweep_table.json": '{"table": {}}'},
      "sweep_table.json"),
     ("sweep-table-bad-candidates", ["sweep", "--resume", "{d}/r"],
      {"@sweep": "r", "r/sweep_table.json": '{"table": {}, "candidates": [3]}'}, "sweep_table.json"),
@@ -282,7 +285,8 @@ CASES = [
     ("tune-resume-missing", ["tune", "--resume", "{d}/none"], {}, "--resume = "),
     ("tune-table-binary", ["tune", "--resume", "{d}/r"], {"@tune": "r", "r/tune_table.json": b"\xff\x00"},
      "tune_table.json"),
-    ("tune-table-list", ["tune", "--resume", "{d}/r"], {"@tune": "r", "r/tune_table.json": "[1, 2]"}, "tune_table.json"),
+    ("tune-table-list", ["tune", "--resume", "{d}/r"], {"@tune": "r", "r/tune_table.json": "[1, 2]"},
+     "tune_table.json"),
     ("tune-table-bad-setting", ["tune", "--resume", "{d}/r"],
      {"@tune": "r", "r/tune_table.json": '{"iterations": "many"}'}, "tune.iterations = 'many'"),
     ("checkpoints-both-damaged", ["tune", "--resume", "{d}/r"],

@@ -238,7 +238,8 @@ def test_controller_output_at_t0_by_hand(case):
     np.testing.assert_allclose(np.asarray(rates.mu_hat), np.array(ref["drive"]) - 1, rtol=1e-13)
 
     # the recorded trajectory of the full simulation starts with the same commanded torque
-    res = ej.simulate(ej.paper_gains(2), ej.paper_case(case), ej.SimConfig(ej.RK4(5e-4), horizon=0.01, sample_interval=0.01))
+    res = ej.simulate(ej.paper_gains(2), ej.paper_case(case),
+                      ej.SimConfig(ej.RK4(5e-4), horizon=0.01, sample_interval=0.01))
     tr = res.trajectory
     assert float(tr.t[0]) == 0.0
     np.testing.assert_allclose(np.asarray(tr.u[0]), ref["u"], rtol=1e-13)

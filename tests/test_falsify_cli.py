@@ -62,7 +62,8 @@ def test_no_point_leaves_the_box(run_dir):
         pd0 = np.asarray(s.reference.offset) + np.asarray(s.reference.amplitude) * np.sin(s.reference.phase)
         assert np.all(np.abs(np.asarray(s.p0) - pd0) <= dist.p0_fraction * np.asarray(gains.alpha0) + 1e-12)
         assert dist.onset[0] <= float(s.faults.onset) <= dist.onset[1]
-        assert np.all((np.asarray(s.faults.B_after) >= dist.B_after[0]) & (np.asarray(s.faults.B_after) <= dist.B_after[1]))
+        assert np.all((np.asarray(s.faults.B_after) >= dist.B_after[0])
+                      & (np.asarray(s.faults.B_after) <= dist.B_after[1]))
         nominal = ej.paper_case(dist.base_case).plant.masses
         assert np.all(np.abs(np.asarray(s.plant.masses) / nominal - 1) <= dist.mass_spread + 1e-12)
 
@@ -82,7 +83,8 @@ def test_report_and_results_agree_with_the_stage_files(run_dir):
     assert float(history[-1].split(",")[1]) == pytest.approx(results["search_worst"])
     u = np.asarray([results["points"][0]["u"]])
     scenario = scenarios_from_unit(falsify_run_from_table(SMALL).distribution, u, ej.paper_gains())
-    assert float(scenario.faults.onset[0]) == pytest.approx(float(load_config(run_dir / "worst_1.toml").scenario.faults.onset))
+    assert float(scenario.faults.onset[0]) == pytest.approx(
+        float(load_config(run_dir / "worst_1.toml").scenario.faults.onset))
 
 
 

@@ -10,7 +10,8 @@ import pytest
 
 import elppc_jax as ej
 from tuning.quasi_newton import FIRST_STEP, direction, held_coordinates, inverse_hessian, keep_pair
-from tuning.tune import TuneConfig, tune
+from tuning.tune import tune
+from tuning.tune_settings import TuneConfig
 
 
 def _quadratic(n: int, seed: int = 0):

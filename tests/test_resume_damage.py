@@ -166,3 +166,16 @@ def test_tune_resumed_from_a_damaged_checkpoint_equals_an_undamaged_run(tmp_path
     assert (run / "gains.toml").read_bytes() == gains
     with open(run / "history.csv") as fh:
         assert drop(csv.DictReader(fh)) == history
+
+
+@pytest.mark.parametrize("command, marker", [("sweep", "sweep_table.json"), ("tune", "tune_table.json"),
+                                             ("falsify", "falsify_table.json")])
+def test_resume_into_another_folder_is_refused(command, marker, tmp_path, capsys):
+    """``--resume DIR --out OTHER``: refused before anything runs or is written, naming both folders."""
+    run, other = tmp_path / "run", tmp_path / "other"
+    run.mkdir()
+    (run / marker).write_text("{}")
+    assert main([command, "--resume", str(run), "--out", str(other)]) == 2
+    err = capsys.readouterr().err
+    assert "name different folders" in err and str(run) in err and str(other) in err
+    assert not other.exists()

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from elppc_jax import SimConfig, paper_case, paper_gains
-from tuning import schema, tables
+from tuning import documents, schema, tables
 from tuning.config import read_toml
 from tuning.objective import ObjectiveConfig
 from tuning.sampling import DISTRIBUTION_TABLE, AdditiveFaultDistribution, ReferenceDistribution, \
@@ -22,9 +22,8 @@ from tuning.sampling import DISTRIBUTION_TABLE, AdditiveFaultDistribution, Refer
 from tuning.falsify import FalsifyConfig
 from tuning.falsify_config import FALSIFY_TABLE, FalsifyRunConfig
 from tuning.sweep import SWEEP_TABLE, SweepConfig
-from tuning.tune import TuneConfig
 from tuning.tune_config import TUNE_TABLE, tune_run_from_table
-from tuning.tune_run import TuneRunConfig
+from tuning.tune_settings import TuneConfig, TuneRunConfig
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -50,8 +49,8 @@ def _is_default(command: str, loaded) -> bool:
 
 @pytest.mark.parametrize("command", schema.COMMANDS)
 def test_show_is_toml_that_reads_back_to_the_defaults(command):
-    text = tables.show(command)
-    assert _is_default(command, tables.load(command, tomllib.loads(text)))
+    text = documents.show(command)
+    assert _is_default(command, documents.load(command, tomllib.loads(text)))
     keys = [line for line in text.splitlines() if re.match(r"^\w+ = ", line)]
     assert keys and all(re.search(r"  # \S", line) for line in keys), [k for k in keys if "  # " not in k]
     assert re.search(r"^dt = 0\.00(05|2) +# s; > 0 and finite; ", text, re.M)   # RK4's; tune: implicit-kick's
@@ -62,7 +61,7 @@ def test_config_show_command(command, capsys):
     from tuning.cli import main
 
     assert main(["config", "--show", command]) == 0
-    assert capsys.readouterr().out == tables.show(command)
+    assert capsys.readouterr().out == documents.show(command)
 
 
 def test_config_show_needs_a_command(capsys):
@@ -77,8 +76,8 @@ def test_annotated_toml_round_trips_other_values():
     values = schema.defaults(SWEEP_TABLE)
     values.update(n=17, onset=(float("inf"), float("inf")), controller="pd", dt=2.5e-4)
     values["reference"] = {**values["reference"], "phase": (0.5, 0.5)}
-    text = schema.annotated_toml(tables.document("sweep"), {"sweep": values})
-    config = tables.load("sweep", tomllib.loads(text))
+    text = schema.annotated_toml(documents.document("sweep"), {"sweep": values})
+    config = documents.load("sweep", tomllib.loads(text))
     assert (config.n, config.distribution.onset, config.sim.controller, config.sim.dt) == \
         (17, (float("inf"),) * 2, "pd", 2.5e-4)
     assert config.distribution.reference.phase == (0.5, 0.5)
@@ -126,9 +125,9 @@ def test_configs_hold_a_loadable_example_per_command():
     for path in sorted(CONFIGS.glob("*.toml")):
         data = read_toml(path)
         commands.setdefault(_command_of(data), []).append(path.name)
-        tables.load(_command_of(data), data, str(path))
+        documents.load(_command_of(data), data, str(path))
     assert set(commands) == set(schema.COMMANDS), commands
-    assert tables.load("tune", read_toml(CONFIGS / "tune.toml")) == TuneRunConfig()   # as its header says
+    assert documents.load("tune", read_toml(CONFIGS / "tune.toml")) == TuneRunConfig()   # as its header says
 
 
 def test_read_converts_given_keys_only():
@@ -158,12 +157,14 @@ BAD = [
     ("tune", {"train": {"B_after": [0.0, 1.0]}}, ["tune.train.B_after = [0, 1]: allowed range is (0, 1]"]),
     ("tune", {"train": {"reference": {"frequency": [0.1, NAN]}}},
      ["tune.train.reference.frequency = [0.1, nan]: allowed range is >= 0 and finite"]),
-    ("tune", {"gradient_mode": "backward"}, ["tune.gradient_mode = 'backward': unknown gradient_mode; allowed values are auto"]),
+    ("tune", {"gradient_mode": "backward"},
+     ["tune.gradient_mode = 'backward': unknown gradient_mode; allowed values are auto"]),
     ("sweep", {"n": 0}, ["sweep.n = 0: allowed range is an integer >= 1"]),
     ("sweep", {"chunk": NAN}, ["sweep.chunk = nan: expected an integer"]),
     ("sweep", {"horizon": INF}, ["sweep.horizon = inf: allowed range is > 0 and finite"]),
     ("sweep", {"confidence": 1.0}, ["sweep.confidence = 1: allowed range is (0, 1)"]),
-    ("sweep", {"controller": "lqr"}, ["sweep.controller = 'lqr': unknown controller; allowed values are paper, log-ppc, pd"]),
+    ("sweep", {"controller": "lqr"},
+     ["sweep.controller = 'lqr': unknown controller; allowed values are paper, log-ppc, pd"]),
     ("sweep", {"onset": [NAN, NAN]}, ["sweep.onset = [nan, nan]: allowed range is a time in seconds, or [inf, inf]"]),
     ("sweep", {"onset": [INF, 5.0]}, ["sweep.onset = [inf, 5]: low must be <= high"]),
     ("simulate", {"simulation": {"sample_interval": INF}},
@@ -185,7 +186,7 @@ BAD = [
 def test_bad_values_name_the_field_value_and_range(command, table, needles):
     data = table if command == "simulate" else {command: table}
     with pytest.raises(ValueError) as info:
-        tables.load(command, data, "bad.toml")
+        documents.load(command, data, "bad.toml")
     message = str(info.value)
     assert message.startswith("bad.toml: ")
     for needle in needles:
@@ -202,6 +203,6 @@ def test_infinity_where_it_means_something():
 
 def test_unknown_table_of_a_command_file():
     with pytest.raises(ValueError, match=r"unknown key 'tuen' in the top level; did you mean 'tune'\?"):
-        tables.load("tune", {"tuen": {}})
+        documents.load("tune", {"tuen": {}})
     with pytest.raises(ValueError, match=r"sweep = 3: expected a table \[sweep\]"):
-        tables.load("sweep", {"sweep": 3})
+        documents.load("sweep", {"sweep": 3})

@@ -36,7 +36,8 @@ jax.config.update("jax_enable_x64", True)
 from dataclasses import replace
 import numpy as np, elppc_jax as ej
 from tuning.sampling import ScenarioDistribution, sample_scenarios
-from tuning.tune import TuneConfig, tune
+from tuning.tune import tune
+from tuning.tune_settings import TuneConfig
 assert jax.device_count() == int(sys.argv[1]), jax.devices()
 config = TuneConfig(sim=replace(TuneConfig().sim, horizon=0.2), iterations=2)
 batch = sample_scenarios(ScenarioDistribution(), 7, range(5), ej.paper_gains())
@@ -93,7 +94,7 @@ def test_tuning_on_two_devices_equals_one_bitwise():
 
 def ej_theta0() -> list:
     import elppc_jax as ej
-    from tuning.tune import TuneConfig
+    from tuning.tune_settings import TuneConfig
 
     return np.asarray(TuneConfig().spec.flatten(ej.paper_gains())).tolist()
 
@@ -109,7 +110,8 @@ def test_reverse_mode_gradient_on_two_devices_equals_one_bitwise():
     from elppc_jax.simulate import cast_tree
     from tuning.programs import Problem, value_and_grad_program
     from tuning.sampling import ScenarioDistribution, sample_scenarios
-    from tuning.tune import TuneConfig, cost_scale
+    from tuning.programs import cost_scale
+    from tuning.tune_settings import TuneConfig
 
     config = TuneConfig(sim=replace(TuneConfig().sim, horizon=0.2))
     batch = cast_tree(sample_scenarios(ScenarioDistribution(), 7, range(5), ej.paper_gains()), np.float64)
@@ -150,4 +152,5 @@ def test_sweep_over_two_processes_equals_one(tmp_path):
                             capture_output=True, text=True, timeout=300)
     assert single.returncode == 0, single.stderr[-2000:]
     assert (tmp_path / "multi" / "results.csv").read_text() == (tmp_path / "single" / "results.csv").read_text()
-    assert sorted(p.name for p in (tmp_path / "multi").iterdir()) == sorted(p.name for p in (tmp_path / "single").iterdir())
+    assert (sorted(p.name for p in (tmp_path / "multi").iterdir())
+            == sorted(p.name for p in (tmp_path / "single").iterdir()))

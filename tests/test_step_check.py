@@ -19,7 +19,7 @@ from elppc_jax.integrators.monitor import MONITOR, stop_requested
 from tuning.cli import main
 from tuning.diagnostics import scenario_warnings
 from tuning.runs import describe
-from tuning.step_check import TOLERANCES, compare, finer
+from tuning.step_check import TOLERANCES, compare
 
 SHORT = ["--horizon", "0.5"]
 KVAERNO5_FUEL_PAPER_C = 705.636
@@ -123,9 +123,8 @@ def test_verdicts_of_the_comparison():
 
 
 def test_halved_integrators_and_their_names():
-    halved = finer                            # factor 2 by default
-    assert halved(RK4(1e-3)) == RK4(5e-4) and halved(ImplicitKick(2e-3)) == ImplicitKick(1e-3)
-    assert halved(Sampled(1e-3, 2)) == Sampled(1e-3, 4) and halved(Kvaerno5()) is None
+    assert RK4(1e-3).finer() == RK4(5e-4) and ImplicitKick(2e-3).finer() == ImplicitKick(1e-3)   # factor 2
+    assert Sampled(1e-3, 2).finer() == Sampled(1e-3, 4) and Kvaerno5().finer() is None
     assert describe(SimConfig(ImplicitKick(1e-3))).startswith("implicit-kick, dt = 0.001 s")
     assert describe(SimConfig(Kvaerno5())).startswith("kvaerno5, rtol = 1e-08")
 

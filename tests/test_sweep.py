@@ -9,7 +9,8 @@ import pytest
 from scipy.stats import beta
 
 import elppc_jax as ej
-from tuning.sweep import SweepConfig, clopper_pearson_upper, summarise, sweep, sweep_config_from_table
+from tuning.statistics import clopper_pearson_upper
+from tuning.sweep import SweepConfig, summarise, sweep, sweep_config_from_table
 
 SIM = ej.SimConfig(horizon=0.5)
 

@@ -84,8 +84,8 @@ def test_accurate_check_estimates_the_set_change():
     RK4 is accurate, the change is far below the tolerance and the result is validated."""
     import elppc_jax as ej
     from tuning.sampling import sample_scenarios
-    from tuning.tune import TuneConfig
-    from tuning.tune_run import TuneRunConfig, accurate_check, set_summary
+    from tuning.tune_run import accurate_check, set_summary
+    from tuning.tune_settings import TuneConfig, TuneRunConfig
 
     run = TuneRunConfig(tune=TuneConfig(sim=ej.SimConfig(horizon=0.5)), n_accurate_sample=10, n_heldout=3)
     gains = ej.paper_gains()

@@ -15,8 +15,10 @@ import pytest
 import elppc_jax as ej
 from tuning.objective import ObjectiveConfig, evaluate, requirement_margins
 from tuning.parameters import ParameterSpec
-from tuning.tune import (TuneConfig, ascent_reason, chaos_reason, cost_scale, make_value_and_grad, probe_reason,
-                         resolve_mode, tune)
+from tuning.acceptance import ascent_reason, chaos_reason, probe_reason
+from tuning.programs import cost_scale, make_value_and_grad
+from tuning.tune import resolve_mode, tune
+from tuning.tune_settings import TuneConfig
 
 SHORT = ej.SimConfig(horizon=1.5)
 
@@ -83,7 +85,7 @@ def test_new_scenarios_do_not_recompile(gradient_setup):
     scenario set of the same shape, and new base gains, reuse the compiled programs (every jitted program of
     ``tuning.programs``: the per-device shares' and the combines)."""
     from tuning import programs as prog
-    from tuning.tune import make_candidate_losses, make_trust_probe
+    from tuning.programs import make_candidate_losses, make_trust_probe
     config, base, scen, _, theta = gradient_setup
     jitted = {name: f for name, f in vars(prog).items() if hasattr(f, "_cache_size")}
 
@@ -179,7 +181,7 @@ def test_line_search_takes_the_lowest_acceptable_loss():
     """Of the candidates of one line search, the acceptable ones (finite, feasible, trusted, not above the best
     loss by more than the tolerance) are tried lowest loss first."""
     from tuning.objective import Evaluation
-    from tuning.tune import line_search_order, line_search_reason
+    from tuning.acceptance import line_search_order, line_search_reason
 
     loss = np.array([0.5, 0.9, 1.2, 0.8, 0.95])
     feasible = np.array([False, True, True, True, True])

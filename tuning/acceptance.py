@@ -6,15 +6,14 @@ trust (B, 2) per scenario at the initial gains; ``config`` is the run's ``TuneCo
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Optional
+from typing import Optional
 
 import jax
 import numpy as np
 
 from .objective import Evaluation
+from .tune_settings import TuneConfig
 
-if TYPE_CHECKING:
-    from .tune import TuneConfig
 
 
 def worse_trust(trust: np.ndarray, trust0: np.ndarray, tolerance) -> np.ndarray:

@@ -16,7 +16,6 @@ is checkpointed in the run folder (``round_<r>/``), so a resumed run continues w
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -24,32 +23,13 @@ import numpy as np
 
 from elppc_jax import Gains, Scenario, paper_case
 
-from .checks import is_count, require
 from .falsify import FalsifyConfig, FalsifyResult, confirm, falsify
 from .outputs import atomic_open
 from .sampling import ScenarioDistribution, n_draws, scenarios_from_unit
-from .tune import TuneConfig, TuneResult, tune
+from .tune import TuneResult, tune
+from .tune_settings import AdversarialConfig, TuneConfig
 
 Progress = Callable[[str], None]
-
-
-@dataclass(frozen=True)
-class AdversarialConfig:
-    """``rounds`` tuning rounds (0: plain tuning), each after a search of ``starts`` starts x ``iterations`` steps
-    (learning rate ``learning_rate``, starts from the stream ``seed``) that adds its ``add`` worst points."""
-
-    rounds: int = 0
-    add: int = 4
-    starts: int = 32
-    iterations: int = 10
-    learning_rate: float = 0.05
-    seed: int = 2
-
-    def __post_init__(self):
-        require(self, "tune.adversarial", ("rounds", "seed"), is_count, "an integer >= 0")
-        require(self, "tune.adversarial", ("add", "starts"), lambda v: is_count(v) and v >= 1, "an integer >= 1")
-        require(self, "tune.adversarial", ("iterations",), is_count, "an integer >= 0")
-        require(self, "tune.adversarial", ("learning_rate",), lambda v: 0 < v < float("inf"), "> 0 and finite")
 
 
 def search_config(adversarial: AdversarialConfig, tune_config: TuneConfig) -> FalsifyConfig:
@@ -116,7 +96,8 @@ def robust_tune(adversarial: AdversarialConfig, tune_config: TuneConfig, train: 
                  f"found as constraints ...")
         known = points[:sum(record["added"] for record in rounds[:r + 1])]    # found by rounds 0..r only
         offset = len(history)
-        result = tune(tune_config, train, base, lambda row: on_iteration(dict(row, iteration=row["iteration"] + offset)),
+        result = tune(tune_config, train, base,
+                      lambda row: on_iteration(dict(row, iteration=row["iteration"] + offset)),
                       folder / "checkpoint.npz", trust_probe, constraints=scenarios_from_unit(dist, known, base))
         history += [dict(row, iteration=row["iteration"] + offset) for row in result.history]
         rounds[r]["iterations"] = len(result.history)

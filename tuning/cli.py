@@ -1,9 +1,10 @@
-"""The ``elppc`` command line: ``elppc simulate``, ``reproduce``, ``tune``, ``sweep``, ``falsify`` and ``config``: parse the
-flags, call the command's function (``tuning.commands``, ``tuning.runs``), print.
+"""The ``elppc`` command line: ``elppc simulate``, ``reproduce``, ``tune``, ``sweep``, ``falsify`` and ``config``:
+parse the flags, call the command's function (``tuning.commands``, ``tuning.runs``), print.
 
-Only ``main`` reads flags. Before jax is imported it sets the host's XLA flags (``tuning.host``), which is why
-jax, elppc_jax and the modules of this package that import them are imported inside the functions below, never
-at the top of this module; then it turns on JAX's persistent compilation cache.
+Only ``main`` reads flags. Before jax is imported it sets the host's XLA flags (``tuning.host``, from the
+environment only), which is why jax, elppc_jax and the modules of this package that import them are imported
+inside the functions below, never at the top of this module; then it builds the parser (the integrator choices
+come from ``elppc_jax.INTEGRATORS``) and turns on JAX's persistent compilation cache.
 """
 
 from __future__ import annotations
@@ -37,6 +38,10 @@ def _memory_flag(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of every command (imports jax: call it after ``set_host_xla_flags``)."""
+    from elppc_jax import INTEGRATORS, SimConfig
+    from elppc_jax.integrators import options, time_models
+
     parser = _Parser(prog="elppc", description="Simulate the adaptive fault-tolerant "
                                      "prescribed-performance controller of a 2-link arm (JAX).",
                      epilog=f"Compiled programs are kept between runs in ${CACHE_DIR_ENV} (default "
@@ -57,10 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="output interval in seconds, a multiple of dt (default 0.01)")
     sim.add_argument("--float32", action="store_const", const="float32", dest="dtype",
                      help="simulate in float32 (default float64)")
-    sim.add_argument("--integrator", choices=("rk4", "implicit-kick", "kvaerno5"), help="fixed-step RK4 "
-                     "(default), implicit-kick (fixed step, implicit in the torque: no chatter at stiff gains) or "
-                     "diffrax Kvaerno5 (implicit, adaptive, accurate)")
-    sim.add_argument("--time-model", choices=("continuous", "sampled"), dest="time_model",
+    sim.add_argument("--integrator", choices=options(), help="; ".join(
+        f"{cls.option}: {cls.summary}" for cls in INTEGRATORS.values() if cls.option == cls.name)
+        + f" (default {SimConfig().integrator.option})")
+    sim.add_argument("--time-model", choices=time_models(), dest="time_model",
                      help="the paper's continuous loop (default) or a sampled-data controller with ZOH")
     sim.add_argument("--out", type=Path, metavar="DIR", help="output folder (default runs/simulate-<name>)")
     sim.add_argument("--no-step-check", action="store_false", dest="step_check",
@@ -95,8 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--iterations", type=int, help="maximum iterations (default 30; per round with --adversarial)")
     tun.add_argument("--adversarial", type=int, metavar="K", help="robust tuning: rounds (default 2, "
                      "[tune.adversarial] rounds) alternated with a worst-case search against the current gains, each "
-                     "adding its K worst scenarios as constraints (their requirement margin must stay positive; they do not "
-                     "count in the cost or fuel budget); the report gives the worst requirement "
+                     "adding its K worst scenarios as constraints (their requirement margin must stay positive; they "
+                     "do not count in the cost or fuel budget); the report gives the worst requirement "
                      "margin found against the initial and the tuned gains")
     _memory_flag(tun)
     for name in ("n-train-random", "n-heldout", "n-trust-probe", "horizon"):   # small settings for tests, quick looks
@@ -204,8 +209,8 @@ def _falsify(args: argparse.Namespace):
 
 
 def _config(args: argparse.Namespace) -> int:
-    """``elppc config --show COMMAND``: the annotated defaults (tuning.tables.show) on stdout."""
-    from .tables import show
+    """``elppc config --show COMMAND``: the annotated defaults (tuning.documents.show) on stdout."""
+    from .documents import show
 
     sys.stdout.write(show(args.show))
     return 0
@@ -213,8 +218,8 @@ def _config(args: argparse.Namespace) -> int:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of the ``elppc`` console script. Exit status 0 on success, 2 on bad input."""
-    args = build_parser().parse_args(argv)
     set_host_xla_flags()
+    args = build_parser().parse_args(argv)
     import jax
 
     jax.config.update("jax_enable_x64", True)

@@ -86,8 +86,12 @@ def _saved_table(path: Path, keys: Sequence[str] = ()) -> dict:
     return saved
 
 
-def _resume_folder(resume: Path, marker: str, what: str) -> None:
-    """ValueError unless ``resume`` is a folder holding ``marker``."""
+def _resume_folder(resume: Path, out: Optional[Path], marker: str, what: str) -> None:
+    """ValueError unless ``resume`` is a folder holding ``marker`` and ``out`` (given) names the same folder: a
+    run is resumed where it is, never copied into another one."""
+    if out is not None and out.resolve() != resume.resolve():
+        raise ValueError(f"--resume = {resume} and --out = {out} name different folders; a run resumes in its own "
+                         f"folder: give --resume alone")
     if not resume.is_dir() or not (resume / marker).exists():
         raise ValueError(f"--resume = {resume}: not {what} (no {marker} there)")
 
@@ -135,9 +139,7 @@ def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[P
     from .tune_run import run_tune
 
     if resume is not None:
-        if out is not None and out != resume:
-            raise ValueError("--resume and --out name different folders; give one of them")
-        _resume_folder(resume, "tune_table.json", "a tuning run folder")
+        _resume_folder(resume, out, "tune_table.json", "a tuning run folder")
         out_dir, flag = resume, "--resume"
     else:
         table, out_dir, flag = _command_table(config, "tune"), out or Path("runs/tune"), "--out"
@@ -209,7 +211,7 @@ def sweep_command(config: Optional[Path], resume: Optional[Path], out: Optional[
     from .rundir import run_folder
 
     if resume is not None:
-        _resume_folder(resume, "sweep_table.json", "a sweep folder")
+        _resume_folder(resume, out, "sweep_table.json", "a sweep folder")
     folder = resume if resume is not None else out or Path("runs/sweep")
     flag = "--resume" if resume is not None else "--out"
     with run_folder(folder, flag, "elppc sweep") if is_writer() else nullcontext():
@@ -301,11 +303,9 @@ def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optiona
 
     flags = {k: v for k, v in flags.items() if v is not None}
     if resume is not None:
-        if out is not None and out != resume:
-            raise ValueError("--resume and --out name different folders; give one of them")
         if gains is not None:
             raise ValueError("--resume: the gains are those of the run; do not give --gains")
-        _resume_folder(resume, "falsify_table.json", "a falsify run folder")
+        _resume_folder(resume, out, "falsify_table.json", "a falsify run folder")
         folder, flag = resume, "--resume"
     else:
         folder, flag = out or Path("runs/falsify"), "--out"

@@ -19,7 +19,7 @@ from typing import Callable, NamedTuple, Sequence
 import numpy as np
 
 from elppc_jax import Gains
-from elppc_jax.plots import paired_metrics_figure, save_figure
+from .plots import paired_metrics_figure, save_figure
 
 from .hosts import is_writer
 from .outputs import failure_warning, write_atomic

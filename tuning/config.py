@@ -27,8 +27,9 @@ from typing import Any, Mapping, NamedTuple, Optional
 
 import numpy as np
 
-from elppc_jax import RK4, TWO_LINK, Gains, ImplicitKick, Kvaerno5, Sampled, Scenario, SimConfig, paper_case, paper_gains, \
+from elppc_jax import TWO_LINK, Gains, Scenario, SimConfig, paper_case, paper_gains, \
     stack_scenarios, validate_inputs
+from elppc_jax.integrators import integrator_for
 from elppc_jax.validation import validate_gains
 
 from .schema import DEFAULT_CASE, check_keys, defaults, read
@@ -72,60 +73,50 @@ def sample_steps(interval: float, dt: float, where: str = "simulation") -> int:
 
 SIMULATION_DEFAULTS: Mapping[str, Any] = defaults(SIMULATION)
 """The flat [simulation] keys of config files and flags, and their defaults (``tables.SIMULATION``, read from
-SimConfig and its integrators, which hold them as an integrator value: RK4(dt), Sampled(controller_period,
-substeps), Kvaerno5(rtol, atol, dt0, max_adaptive_steps))."""
+SimConfig and the integrators' declared ``SETTINGS``, which each integrator turns into its value)."""
 
 
 def simulation_config(settings: Mapping[str, Any], where: str = "simulation",
                       controller: Optional[str] = None) -> SimConfig:
     """SimConfig from flat settings (keys of ``SIMULATION_DEFAULTS``; missing ones take the defaults), checked by
-    ``schema.read`` with errors named ``<where>.<key>``: the integrator value from integrator, time_model, dt (for
-    implicit-kick its own default 1e-3 s where dt is not given),
-    controller_period, rtol, atol and max_adaptive_steps. ValueError if kvaerno5 is asked for with the sampled
-    time model, or controller_period or sample_interval is not a whole multiple of dt (naming sample_interval if
-    it is in ``settings``, else dt). ``controller`` (given) wins over the settings' controller."""
+    ``schema.read`` with errors named ``<where>.<key>``: the integrator that integrator and time_model select
+    (``elppc_jax.integrators.integrator_for``), built from its own keys (``from_settings``: a key left out takes
+    that integrator's default). ValueError if that integrator does not run the time model, or its step does not
+    divide sample_interval (naming sample_interval if it is in ``settings``, else dt). ``controller`` (given)
+    wins over the settings' controller."""
     s = {**SIMULATION_DEFAULTS, **read(SIMULATION, settings, where)}
-    dt = s["dt"]
-    if s["integrator"] == "kvaerno5":
-        if s["time_model"] == "sampled":
-            raise ValueError(f"{where}.integrator: the sampled time model integrates the plant with RK4 substeps; "
-                             "use integrator = 'rk4'")
-        integrator = Kvaerno5(s["rtol"], s["atol"], dt, s["max_adaptive_steps"])
-    elif s["integrator"] == "implicit-kick":
-        if s["time_model"] == "sampled":
-            raise ValueError(f"{where}.integrator: implicit-kick integrates the continuous-time loop; the sampled "
-                             "time model uses integrator = 'rk4'")
-        integrator = ImplicitKick(dt if "dt" in settings else ImplicitKick().dt)
-    elif s["time_model"] == "sampled":
-        period = s["controller_period"]
-        substeps = round(period / dt)
-        if substeps < 1 or abs(period / dt - substeps) > 1e-6:
-            raise ValueError(f"{where}.controller_period = {period:g}: must be a whole multiple of dt = {dt:g}")
-        integrator = Sampled(period, substeps)
-    else:
-        integrator = RK4(dt)
+    integrator = integrator_for(s["integrator"], s["time_model"], where).from_settings(s, settings.keys(), where)
     interval = s["sample_interval"]
-    if s["integrator"] != "kvaerno5":
+    if not integrator.adaptive:
         try:
             sample_steps(interval, integrator.dt, where)
         except ValueError:
             if "sample_interval" in settings:
                 raise
-            raise ValueError(f"{where}.dt = {dt:g}: must divide the output interval sample_interval = "
+            raise ValueError(f"{where}.dt = {integrator.dt:g}: must divide the output interval sample_interval = "
                              f"{interval:g} s") from None
     return SimConfig(integrator, s["horizon"], interval, s["dtype"], controller or s["controller"])
 
 
 def simulation_settings(sim: SimConfig) -> dict[str, Any]:
-    """The flat [simulation] keys of ``sim`` (the inverse of ``simulation_config``)."""
+    """The flat [simulation] keys of ``sim`` (the inverse of ``simulation_config``): the integrator's own keys
+    (``settings()``), the defaults for the keys of other integrators."""
     i = sim.integrator
-    return {"dt": sim.dt, "horizon": sim.horizon, "sample_interval": sim.sample_interval, "dtype": sim.dtype,
-            "integrator": i.name if isinstance(i, (Kvaerno5, ImplicitKick)) else "rk4", "time_model": sim.time_model,
-            "controller_period": i.period if isinstance(i, Sampled) else SIMULATION_DEFAULTS["controller_period"],
-            "rtol": i.rtol if isinstance(i, Kvaerno5) else SIMULATION_DEFAULTS["rtol"],
-            "atol": i.atol if isinstance(i, Kvaerno5) else SIMULATION_DEFAULTS["atol"],
-            "max_adaptive_steps": i.max_steps if isinstance(i, Kvaerno5) else SIMULATION_DEFAULTS["max_adaptive_steps"],
+    return {**SIMULATION_DEFAULTS, "horizon": sim.horizon, "sample_interval": sim.sample_interval,
+            "dtype": sim.dtype, "integrator": i.option, "time_model": i.time_model, **i.settings(),
             "controller": sim.controller}
+
+
+def simulation_over(default: SimConfig, given: Mapping[str, Any], where: str) -> SimConfig:
+    """SimConfig from the [simulation] keys ``given`` over a command's own default simulation ``default`` (the
+    tuner's and the search's implicit-kick at 2e-3 s): its horizon and controller where not given, and its
+    integrator's settings unless another integrator or time model is asked for, which then takes its own
+    defaults (``rk4`` alone means RK4 at its own default step, not at the default integrator's)."""
+    i = default.integrator
+    same = (given.get("integrator", i.option), given.get("time_model", i.time_model)) == (i.option, i.time_model)
+    base = {"horizon": default.horizon, "controller": default.controller,
+            **({"integrator": i.option, "time_model": i.time_model, **i.settings()} if same else {})}
+    return simulation_config({**base, **given}, where)
 
 
 def sim_config(table: Mapping[str, Any], overrides: Optional[Mapping[str, Any]] = None) -> SimConfig:

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Optional
 
-from elppc_jax import RK4, ImplicitKick, Kvaerno5, Sampled, SimConfig
+from elppc_jax import SimConfig
+from elppc_jax.integrators import CHATTER_THRESHOLD, integrator_for
 
 from .progress import KVAERNO5_TIME_LIMIT_S
 from .step_check import describe, outcome, tolerance_text
 
-TRUST_THRESHOLD = 0.0    # chatter fraction above which a fixed-step run is suspect: exactly 0 at the paper's gains
 SMALLER_DT = 2e-4        # the step that held every start near the envelope (docs/numerics.md)
 TRUST_FLAGS = ("finite", "violated", "x2_sign_change_fraction", "fuel_quadrature_gap")
 
@@ -20,17 +20,9 @@ TRUST_FLAGS = ("finite", "violated", "x2_sign_change_fraction", "fuel_quadrature
 def trust_flags(row: Mapping[str, Any], sim: SimConfig) -> list[str]:
     """The reasons, among ``TRUST_FLAGS``, that scenario metrics ``row`` (``metrics_row``) give to doubt its
     result under ``sim``: "finite" (a state turned non-finite) or else "violated" (it left the envelope), and
-    for RK4 and implicit-kick "x2_sign_change_fraction" (above ``TRUST_THRESHOLD``) and "fuel_quadrature_gap"
-    (above the integrator's ``gap_threshold``)."""
+    the trust metrics of its integrator that flag it (``AbstractIntegrator.trust_flags``)."""
     flags = ["finite"] if not row["finite"] else ["violated"] if row["violated"] else []
-    integrator = sim.integrator
-    if isinstance(integrator, (RK4, ImplicitKick)):
-        fraction, gap = row["x2_sign_change_fraction"], row.get("fuel_quadrature_gap")
-        if fraction is not None and fraction > TRUST_THRESHOLD:
-            flags.append("x2_sign_change_fraction")
-        if gap is not None and gap > integrator.gap_threshold:
-            flags.append("fuel_quadrature_gap")
-    return flags
+    return flags + sim.integrator.trust_flags(row)
 
 
 def _flag_text(flag: str, row: Mapping[str, Any], sim: SimConfig) -> str:
@@ -38,13 +30,24 @@ def _flag_text(flag: str, row: Mapping[str, Any], sim: SimConfig) -> str:
     if flag in ("finite", "violated"):
         return outcome(row)
     if flag == "x2_sign_change_fraction":
-        return f"x2_sign_change_fraction = {row[flag]:.3g} > {TRUST_THRESHOLD:g}"
+        return f"x2_sign_change_fraction = {row[flag]:.3g} > {CHATTER_THRESHOLD:g}"
     return f"fuel_quadrature_gap = {row[flag]:.2g} > {sim.integrator.gap_threshold:g}"
 
 
-def _kvaerno5_note() -> str:
-    return (f"--integrator kvaerno5 is accurate but slow where the gains are stiff (it prints its progress with an "
-            f"ETA and stops at --time-limit, default {KVAERNO5_TIME_LIMIT_S:g} s)")
+def _alternative(sim: SimConfig) -> str:
+    """The integrator to try where this one's trust metrics flag a run, as a flag with its summary."""
+    option = sim.integrator.alternative
+    return f"--integrator {option} ({integrator_for(option, sim.time_model).summary})"
+
+
+def _reference_note(sim: SimConfig, form: str = "; {}") -> str:
+    """What the accurate counterpart costs, where it is an option of the command line ('' where it is not:
+    the sampled-data loop's reference is more substeps, not another integrator)."""
+    reference = sim.integrator.reference(1e-8, 1e-10)
+    if not reference.adaptive:
+        return ""
+    return form.format(f"--integrator {reference.option} is accurate but slow where the gains are stiff (it prints "
+                       f"its progress with an ETA and stops at --time-limit, default {KVAERNO5_TIME_LIMIT_S:g} s)")
 
 
 def step_check_warning(name: str, row: Mapping[str, Any], sim: SimConfig, check: Mapping[str, Any]) -> str:
@@ -60,9 +63,9 @@ def step_check_warning(name: str, row: Mapping[str, Any], sim: SimConfig, check:
         return f"note: {head}converged: the result at dt = {sim.dt:g} s stands ({outcome})"
     flags = check["flags_at_half"]
     tries = [f"--dt {half / 2:g} and compare again"]
-    if isinstance(sim.integrator, RK4):
-        tries.insert(0, "--integrator implicit-kick (implicit in the torque: it does not chatter)")
-    tries = " or ".join(tries) + ("" if isinstance(sim.integrator, Sampled) else f"; {_kvaerno5_note()}")
+    if sim.integrator.alternative:
+        tries.insert(0, _alternative(sim))
+    tries = " or ".join(tries) + _reference_note(sim)
     still = ", ".join(_flag_text(f, check, sim) for f in flags)     # the thresholds do not depend on dt
     if check["verdict"] == "inconclusive":
         return (f"warning: {head}inconclusive: within the tolerances, but still flagged at dt = {half:g} s "
@@ -88,27 +91,25 @@ def scenario_warnings(name: str, row: Mapping[str, Any], sim: SimConfig,
         what = "diverged (a state turned non-finite)" if not row["finite"] else "left the envelope"
         when = row["violation_time"]
         at = f" at t = {when:.4g} s" if when is not None else ""
-        cure = (measured if check is not None or isinstance(sim.integrator, Kvaerno5) else
+        cure = (measured if check is not None or sim.integrator.adaptive else
                 f". If the gains should hold the envelope, rerun with a smaller step, e.g. --dt "
                 f"{min(SMALLER_DT, sim.dt / 2):g} (now {sim.dt:g})")
         lines.append(f"warning: scenario {name} {what}{at} (violation_time); outputs after that are NaN{cure}")
     integrator = sim.integrator
     if "x2_sign_change_fraction" in flags:
         fraction = row["x2_sign_change_fraction"]
-        cure = measured or ("; rerun with --integrator implicit-kick (implicit in the torque: it does not chatter; "
-                            "a smaller dt does not cure RK4's chatter)" if isinstance(integrator, RK4) else
-                            f"; rerun with --dt {integrator.dt / 2:g} and compare")
+        cure = measured or (f"; rerun with {_alternative(sim)}; a smaller dt does not cure its chatter"
+                            if integrator.alternative else f"; rerun with --dt {integrator.dt / 2:g} and compare")
         lines.append(f"warning: scenario {name}: x2 chattered across 0 at {100 * fraction:.2g} % of the steps "
-                     f"(x2_sign_change_fraction = {fraction:.3g} > {TRUST_THRESHOLD:g}); the fixed-step result may "
+                     f"(x2_sign_change_fraction = {fraction:.3g} > {CHATTER_THRESHOLD:g}); the fixed-step result may "
                      f"be inaccurate for these gains{cure}")
     if "fuel_quadrature_gap" in flags:
         gap = row["fuel_quadrature_gap"]
-        what = ("RK4's fuel integral and Simpson's rule on the step nodes differ" if isinstance(integrator, RK4)
-                else "the extrapolation corrected the fuel integral")
         cure = measured or (f"; rerun with --dt {integrator.dt / 2:g} and compare the fuel"
-                            + (", or with --integrator implicit-kick" if isinstance(integrator, RK4) else "")
-                            + f" ({_kvaerno5_note()})")
-        lines.append(f"warning: scenario {name}: {what} by {gap:.2g} relative (fuel_quadrature_gap > "
+                            + (f", or with --integrator {integrator.alternative}" if integrator.alternative else "")
+                            + _reference_note(sim, " ({})"))
+        lines.append(f"warning: scenario {name}: {integrator.fuel_gap_meaning} by {gap:.2g} relative "
+                     f"(fuel_quadrature_gap > "
                      f"{integrator.gap_threshold:g}): the torque may vary within a step more than the step "
                      f"resolves{cure}")
     if check is not None:

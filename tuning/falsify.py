@@ -36,21 +36,17 @@ import numpy as np
 import optax
 from jax import Array
 
-from elppc_jax import (Gains, ImplicitKick, Kvaerno5, Metrics, Sampled, SimConfig, Trajectory, paper_case, simulate,
+from elppc_jax import (Execution, Gains, ImplicitKick, Metrics, SimConfig, Trajectory, paper_case, simulate,
                        simulate_batch)
-from elppc_jax.sim_config import Execution
 from elppc_jax.simulate import cast_tree
 
 from .checks import is_count, require
 from .outputs import atomic_open, previous_generation, usable_generation
 from .objective import ObjectiveConfig, requirement_margins
 from .sampling import ScenarioDistribution, draw_columns, n_draws, scenarios_from_unit, unit_draws
-from .step_check import finer
 
 OBJECTIVES = ("margin", "ise", "torque", "post_fault")
 ENVELOPES = ("controller", "requirement")
-SAMPLED_ACCURATE_FACTOR = 25
-"""The sampled-data loop's accurate path: 25 x the search's plant substeps per controller period."""
 
 
 @dataclass(frozen=True)
@@ -321,15 +317,15 @@ class Confirmation(NamedTuple):
 
 def confirm(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, config: FalsifyConfig,
             rtol: float = 1e-6, atol: float = 1e-8) -> Confirmation:
-    """Re-simulate the points ``u`` at dt/5 with the search's integrator and with Kvaerno5 at ``rtol``/``atol``
-    (the sampled-data loop: at ``SAMPLED_ACCURATE_FACTOR`` x its substeps) (``Confirmation``). The verdict applies to the margin objective; for the others it is "holds"."""
-    fine_integrator = finer(config.sim.integrator, 5)
+    """Re-simulate the points ``u`` at dt/5 with the search's integrator (``finer(5)``) and with its accurate
+    counterpart at ``rtol``/``atol`` (``reference``: Kvaerno5 for the continuous loop) (``Confirmation``). The
+    verdict applies to the margin objective; for the others it is "holds"."""
+    integrator = config.sim.integrator
+    fine_integrator = integrator.finer(5)
     if fine_integrator is None:
-        raise ValueError("falsify: the search's integrator must be a fixed-step one (rk4, implicit-kick, sampled)")
+        raise ValueError(f"falsify: the search's integrator must be a fixed-step one, not {integrator.name}")
     fine_sim = replace(config.sim, integrator=fine_integrator)
-    sampled = isinstance(config.sim.integrator, Sampled)      # Kvaerno5 integrates the continuous loop only
-    accurate_sim = replace(config.sim, integrator=finer(config.sim.integrator, SAMPLED_ACCURATE_FACTOR) if sampled
-                           else Kvaerno5(rtol, atol, dt0=config.sim.dt / 5))
+    accurate_sim = replace(config.sim, integrator=integrator.reference(rtol, atol))
     fast = evaluate_points(gains, dist, u, config)
     fine = evaluate_points(gains, dist, u, config, fine_sim)
     accurate = evaluate_points(gains, dist, u, config, accurate_sim)

@@ -18,10 +18,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Any, Mapping
 
+from elppc_jax import INTEGRATORS
 from elppc_jax.validation import validate_config
 
 from .checks import is_count, require
-from .config import simulation_config, simulation_settings
+from .config import simulation_over, simulation_settings
 from .falsify import ENVELOPES, OBJECTIVES, FalsifyConfig
 from .objective import ObjectiveConfig
 from .sampling import DISTRIBUTION_TABLE, ScenarioDistribution, distribution_from_values
@@ -52,7 +53,10 @@ class FalsifyRunConfig:
 
 
 _SIM_KEYS = ("integrator", "horizon", "dt", "controller")
-SEARCH_INTEGRATORS = ("implicit-kick", "rk4")
+SEARCH_INTEGRATORS = tuple(dict.fromkeys(cls.option for cls in INTEGRATORS.values()
+                                         if not cls.adaptive and cls.time_model == "continuous"))
+"""The integrators a search may take (fixed-step ones of the continuous loop: the search's keys have no
+time_model); the accurate one confirms what it finds."""
 _SEARCH_NOTES = {   # FalsifyConfig
     "objective": declare(STRING, choices=OBJECTIVES, help="margin: the smallest envelope margin; ise, torque, "
                          "post_fault: the largest ISE, peak torque, error after the onset"),
@@ -98,9 +102,9 @@ def falsify_run_from_table(table: Mapping[str, Any], overrides: Mapping[str, Any
     default_sim = simulation_settings(FalsifyConfig().sim)
     if values.get("integrator", default_sim["integrator"]) not in SEARCH_INTEGRATORS:
         raise ValueError(f"falsify.integrator = {values['integrator']!r}: the search needs a fixed-step integrator; "
-                         f"allowed values are {', '.join(SEARCH_INTEGRATORS)} (Kvaerno5 confirms what it finds)")
-    sim = simulation_config({**{k: default_sim[k] for k in ("integrator", "horizon", "dt")},
-                             **{k: values[k] for k in _SIM_KEYS if k in values}}, "falsify")
+                         f"allowed values are {', '.join(SEARCH_INTEGRATORS)} "
+                         f"(the accurate integrator confirms what it finds)")
+    sim = simulation_over(FalsifyConfig().sim, {k: values[k] for k in _SIM_KEYS if k in values}, "falsify")
     validate_config(sim)
     requirement = ObjectiveConfig(**objective_values(values.get("requirement", {}), "falsify.requirement"))
     search = FalsifyConfig(sim=sim, requirement=requirement, **{k: values[k] for k in _SEARCH_NOTES if k in values})

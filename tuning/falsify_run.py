@@ -28,10 +28,10 @@ import jax
 import numpy as np
 
 from elppc_jax import Gains, SimConfig, paper_case, simulate
-from elppc_jax.plots import fault_zoom_figure, mark_violation, save_figure
+from .plots import fault_zoom_figure, mark_violation, save_figure
 
 from .config import Experiment
-from .falsify import FalsifyConfig, FalsifyResult, confirm, evaluate_points, falsify, refine_onset, start_points
+from .falsify import FalsifyConfig, FalsifyResult, confirm, evaluate_points, falsify, refine_onset
 from .falsify_config import FalsifyRunConfig
 from .outputs import write_atomic
 from .progress import duration, progress_bar

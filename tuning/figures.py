@@ -1,5 +1,5 @@
 """The set of PNG figures written for one simulated scenario (file names and titles; drawing is in
-``elppc_jax.plots``)."""
+``tuning.plots``)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from elppc_jax import plots
+from . import plots
 
 ZOOM_BEFORE, ZOOM_AFTER = 0.5, 2.0   # the fault-onset zoom shows [t_f - 0.5, t_f + 2] (the paper's [9.5, 12])
 

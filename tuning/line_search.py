@@ -7,7 +7,7 @@ functions of the run's fixed ``Tuner`` and the current ``TunerState`` (``tuning.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, NamedTuple, Optional
+from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -15,9 +15,8 @@ import numpy as np
 
 from .acceptance import gradient_reason, line_search_order, line_search_reason, probe_reason
 from .objective import Evaluation
+from .tuner import Tuner, TunerState
 
-if TYPE_CHECKING:
-    from .tune import Tuner, TunerState
 
 
 class Search(NamedTuple):

@@ -14,6 +14,8 @@ import numpy as np
 
 from elppc_jax import Metrics, SimConfig, Trajectory
 
+from .config import simulation_settings
+
 METRICS_NOTE = ("null stands for a value that is not a finite number: for violation_time it means the envelope "
                 "was never crossed; for settling and recovery times that the error did not settle within the "
                 "horizon (or the run ended early); for fault_onset that the scenario has no fault. Times are in "
@@ -57,12 +59,10 @@ def derived_metrics(arrays: Mapping[str, np.ndarray], onset: float) -> dict[str,
 
 def simulation_summary(sim: SimConfig) -> dict[str, Any]:
     """The settings a reader needs to interpret the numbers."""
-    from .config import simulation_settings
-
     s = simulation_settings(sim)
     return {"dt": s["dt"], "horizon": s["horizon"], "sample_interval": s["sample_interval"], "dtype": s["dtype"],
             "integrator": s["integrator"], "time_model": s["time_model"], "controller": s["controller"],
-            "controller_period": s["controller_period"] if s["time_model"] == "sampled" else None}
+            "controller_period": s["controller_period"] if "controller_period" in sim.integrator.settings() else None}
 
 
 def write_trajectories(path: Path, arrays: Mapping[str, np.ndarray]) -> Path:

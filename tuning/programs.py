@@ -14,7 +14,7 @@ new scenario sets or base gains of the same shapes never recompile; ``make_*`` b
 from __future__ import annotations
 
 from functools import partial
-from typing import TYPE_CHECKING, Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -25,9 +25,8 @@ from elppc_jax.simulate import cast_tree
 
 from .objective import CostScale, Evaluation, ObjectiveConfig, Summary, combine, summarise
 from .parameters import ParameterSpec
+from .tune_settings import TuneConfig
 
-if TYPE_CHECKING:
-    from .tune import TuneConfig
 
 ON_SHARE = Execution(spread=False)
 """A share of the batch runs on the device it was placed on (``DeviceShares``)."""

@@ -6,7 +6,7 @@ from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
-from elppc_jax import Gains, Kvaerno5, SimConfig
+from elppc_jax import Gains, SimConfig
 
 ABOUT = 1.1   # "about X s" is read as "at most 1.1 X s"
 
@@ -116,8 +116,7 @@ def gains_summary(gains: Gains, names: Sequence[str] = ("K1", "K2", "gamma", "si
 
 def how_computed(sim: SimConfig, gains: Gains, elapsed: float) -> str:
     i = sim.integrator
-    integrator = f"diffrax Kvaerno5 (rtol {i.rtol:g}, atol {i.atol:g})" if isinstance(i, Kvaerno5) else \
-        f"fixed-step RK4 at dt = {sim.dt:g} s"
+    integrator = i.describe()
     return (f"Computed by `elppc reproduce` in one batched simulation of the three cases: {integrator}, "
             f"{sim.dtype}, {sim.time_model} time model, horizon {sim.horizon:g} s, gains {gains_summary(gains)}; "
             f"{elapsed:.1f} s "

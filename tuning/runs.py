@@ -12,7 +12,7 @@ from typing import Callable, NamedTuple, Optional, Sequence
 import jax
 import numpy as np
 
-from elppc_jax import PAPER_CASES, Execution, Gains, Kvaerno5, Sampled, Scenario, SimConfig, SimResult, paper_case, \
+from elppc_jax import PAPER_CASES, Execution, Gains, Scenario, SimConfig, SimResult, paper_case, \
     paper_gains, simulate, stack_scenarios
 from elppc_jax.integrators.monitor import MONITOR, SolveStatus
 
@@ -23,7 +23,7 @@ from .outputs import derived_metrics, failure_warning, metrics_row, trajectory_a
     write_trajectories
 from .progress import KVAERNO5_TIME_LIMIT_S, TimeLimitReached, duration
 from .report import render_report
-from .step_check import compare, describe as describe_check, finer
+from .step_check import compare, describe as describe_check
 from .toml_dump import dump_experiment
 
 Progress = Callable[[str], None]
@@ -42,9 +42,7 @@ class RunResult(NamedTuple):
 def describe(sim: SimConfig) -> str:
     """One line of settings for the progress output."""
     i = sim.integrator
-    step = f"rtol = {i.rtol:g}" if isinstance(i, Kvaerno5) else f"dt = {sim.dt:g} s"
-    model = f"sampled time model, Ts = {i.period:g} s" if isinstance(i, Sampled) else f"{sim.time_model} time model"
-    return f"{i.name}, {step}, horizon {sim.horizon:g} s, {sim.dtype}, {model}"
+    return f"{i.name}, {i.step_text}, horizon {sim.horizon:g} s, {sim.dtype}, {sim.time_model} time model"
 
 
 class Simulated(NamedTuple):
@@ -69,7 +67,7 @@ def simulate_named(names: Sequence[str], gains: Gains, scenarios: Sequence[Scena
     """One batched ``simulate`` call over ``scenarios`` (recording trajectories). A Kvaerno5 solve is monitored
     (``elppc_jax.integrators.monitor``): a progress line with its ETA every 10 s, stopped after ``time_limit``
     wall seconds of solving (inf: never); the caller decides what a stop means (``Simulated.solve.stopped``)."""
-    adaptive = isinstance(sim.integrator, Kvaerno5)
+    adaptive = sim.integrator.adaptive
     devices = 1 if adaptive else len(jax.devices())      # a monitored solve runs on one device (ej.simulate)
     progress(f"simulating {', '.join(names)} ({len(names)} scenario(s) on {devices} device(s); "
              f"{describe(sim)}) ...")
@@ -161,7 +159,7 @@ def check_steps(names: Sequence[str], gains: Gains, scenarios: Sequence[Scenario
     from .memory import check_simulation
 
     flagged = [i for i, name in enumerate(names) if trust_flags(rows[name], sim)]
-    integrator = finer(sim.integrator, 2)
+    integrator = sim.integrator.finer(2)
     if not flagged or integrator is None:
         return {}, []
     half = replace(sim, integrator=integrator)
@@ -232,7 +230,7 @@ def compare_controllers(cases: Sequence[str], scenarios: Sequence[Scenario], gai
     ``paper``: rows[controller][case] of metrics, and per case figures of the errors and torques of all three in
     out_dir/comparison/. Returns the rows."""
     from elppc_jax import CONTROLLER_NAMES
-    from elppc_jax.plots import compared_errors_figure, compared_torques_figure, save_figure
+    from .plots import compared_errors_figure, compared_torques_figure, save_figure
 
     results = {"paper": paper}
     for name in CONTROLLER_NAMES[1:]:

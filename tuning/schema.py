@@ -21,8 +21,9 @@ defaults read from ``SimConfig`` and its integrators, ``paper_gains()`` and ``pa
 next to their readers, defaults read from the dataclasses they build: the scenario distribution in ``tuning.sampling``
 (``DISTRIBUTION_TABLE``, checks from the dataclass fields' metadata), [sweep] in ``tuning.sweep``
 (``SWEEP_TABLE``), [tune] with [tune.bounds], [tune.objective] and [tune.train] in ``tuning.tune_config``
-(``TUNE_TABLE``). ``tables.document(command)`` is the whole file of ``elppc simulate | tune | sweep``,
-``tables.show(command)`` its annotated defaults (``elppc config --show COMMAND``) and ``load(command, data)`` the command's own reader.
+(``TUNE_TABLE``). ``documents.document(command)`` is the whole file of ``elppc simulate | tune | sweep``,
+``documents.show(command)`` its annotated defaults (``elppc config --show COMMAND``) and ``load(command, data)`` the
+command's own reader.
 """
 
 from __future__ import annotations
@@ -67,7 +68,8 @@ FINITE = Check(math.isfinite, "finite")
 FRACTION = Check(lambda x: 0 < x <= 1, "(0, 1]")
 OPEN_UNIT = Check(lambda x: 0 < x < 1, "(0, 1)")
 COUNT = Check(lambda x: x >= 0, "an integer >= 0")
-LIMIT, LIMIT_TEXT = 1e6, "1e6"   # bound of the physical numbers of a config (gains, scenario): beyond it results overflow
+LIMIT, LIMIT_TEXT = 1e6, "1e6"   # bound of the physical numbers of a config (gains, scenario): beyond it results
+                                 # overflow
 POSITIVE_BOUNDED = Check(lambda x: 0 < x <= LIMIT, f"> 0 and <= {LIMIT_TEXT}")
 NON_NEGATIVE_BOUNDED = Check(lambda x: 0 <= x <= LIMIT, f">= 0 and <= {LIMIT_TEXT}")
 BOUNDED = Check(lambda x: -LIMIT <= x <= LIMIT, f"in [-{LIMIT_TEXT}, {LIMIT_TEXT}]")

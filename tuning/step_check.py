@@ -1,6 +1,6 @@
 """The step-halving check of ``elppc simulate`` and ``elppc reproduce``, measured instead of advised: a fixed-step
 scenario that its trust metrics flag (x2 chatter, fuel quadrature gap above its integrator's threshold) or that
-left the envelope or diverged is simulated once more at half the step with the same integrator (``finer``; one
+left the envelope or diverged is simulated once more at half the step with the same integrator (its ``finer()``; one
 batched call over the flagged scenarios, ``tuning.runs.check_steps``), and the two results are compared on what
 a user reads (``compare``): the relative change of fuel and ISE, the largest |p difference| on the output grid,
 and whether the run left the envelope at one step and not at the other.
@@ -16,7 +16,6 @@ reliable. The warning says what to try in each case (``tuning.diagnostics.step_c
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import TYPE_CHECKING, Any, Mapping, Optional
 
 import numpy as np
@@ -27,18 +26,6 @@ if TYPE_CHECKING:      # jax-free at import: the command line reads TOLERANCES b
 TOLERANCES = {"fuel": 0.01, "ise": 0.01, "p": 1e-3}
 """Converged below: 1 % relative change of the fuel and of the ISE integral, and 1e-3 rad of max |p(dt) -
 p(dt / 2)| on the output samples (1 % of the paper's final envelope alpha_inf = 0.1 rad)."""
-
-
-def finer(integrator, factor: int = 2) -> Optional[Any]:
-    """The same fixed-step integrator at 1/``factor`` of its step (``Sampled``: ``factor`` x the plant substeps
-    per controller period, the period being part of the physics); None for an adaptive one (``Kvaerno5``)."""
-    from elppc_jax import RK4, ImplicitKick, Sampled
-
-    if isinstance(integrator, (RK4, ImplicitKick)):
-        return replace(integrator, dt=integrator.dt / factor)
-    if isinstance(integrator, Sampled):
-        return replace(integrator, substeps=factor * integrator.substeps)
-    return None
 
 
 def relative_change(before: Optional[float], after: Optional[float]) -> Optional[float]:

@@ -24,16 +24,22 @@ from typing import Callable, Sequence
 import jax
 import numpy as np
 
-from elppc_jax import METRIC_NAMES, RK4, Gains, Scenario, SimConfig, simulate
-from elppc_jax.plots import errors_figure, mark_violation, save_figure
+from elppc_jax import CONTROLLER_NAMES, METRIC_NAMES, Gains, Scenario, SimConfig, simulate
+from .plots import errors_figure, mark_violation, save_figure
+from elppc_jax.validation import validate_config
 
 from .checks import is_count, require
+from .config import simulation_config
 from .hosts import from_writer, is_writer
 from .outputs import atomic_open, failure_warning, metrics_row, write_atomic
 from .progress import progress_bar
 from .report import gains_summary
 from .runs import describe
-from .sampling import ScenarioDistribution, sample_scenarios
+from .sampling import DISTRIBUTION_TABLE, ScenarioDistribution, distribution_from_values, sample_scenarios
+from .schema import AT_LEAST_ONE, COUNT, INTEGER, NUMBER, OPEN_UNIT, STRING, Field, Table, declare, from_dataclass, \
+    read
+from .statistics import clopper_pearson_upper
+from .tables import SIMULATION
 
 Progress = Callable[[str], None]
 QUANTILES = (0.5, 0.9, 0.99, 1.0)
@@ -56,23 +62,6 @@ class SweepConfig:
         require(self, "sweep", ("seed", "worst", "confirm"), is_count, "an integer >= 0")
         require(self, "sweep", ("confidence",), lambda v: 0 < v < 1, "(0, 1)")
         object.__setattr__(self, "chunk", min(self.chunk, self.n))
-
-
-def clopper_pearson_upper(k: int, n: int, confidence: float = 0.95) -> float:
-    """Exact one-sided upper confidence bound on a binomial rate after k events in n trials: the p with
-    P(X <= k | n, p) = 1 - confidence, i.e. the ``confidence`` quantile of Beta(k + 1, n - k) (1 if k = n)."""
-    if k >= n:
-        return 1.0
-    from jax.scipy.special import betainc
-
-    lo, hi = 0.0, 1.0
-    for _ in range(60):           # bisection on the regularised incomplete beta function
-        mid = (lo + hi) / 2
-        if float(betainc(k + 1.0, float(n - k), mid)) < confidence:
-            lo = mid
-        else:
-            hi = mid
-    return hi
 
 
 def scenario_columns(batch: Scenario) -> dict[str, np.ndarray]:
@@ -141,12 +130,6 @@ def concatenate_chunks(files: list[Path], path: Path) -> None:
                     out.write(line)
 
 
-from elppc_jax import CONTROLLER_NAMES  # noqa: E402  (the [sweep] schema, next to its reader)
-
-from .schema import AT_LEAST_ONE, COUNT, INTEGER, NUMBER, OPEN_UNIT, STRING, Field, Table, \
-    declare, from_dataclass, read  # noqa: E402
-from .tables import SIMULATION
-from .sampling import DISTRIBUTION_TABLE, distribution_from_values  # noqa: E402
 
 _SWEEP_SIM_KEYS = ("horizon", "dt", "dtype")
 _SWEEP_NOTES = {
@@ -155,7 +138,8 @@ _SWEEP_NOTES = {
     "seed": declare(INTEGER, COUNT, help="seed of the scenario stream (scenario k is the same for any n)"),
     "worst": declare(INTEGER, COUNT, help="worst scenarios by margin re-simulated and plotted"),
     "confidence": declare(NUMBER, OPEN_UNIT, help="level of the one-sided Clopper-Pearson upper bound"),
-    "confirm": declare(INTEGER, COUNT, help="violations are re-simulated with RK4 at dt / confirm (0: not)"),
+    "confirm": declare(INTEGER, COUNT,
+                       help="violations are re-simulated with the sweep's integrator at dt / confirm (0: not)"),
 }
 
 
@@ -181,10 +165,6 @@ SWEEP_KEYS = SWEEP_TABLE.names
 def sweep_config_from_table(table: dict, overrides: dict | None = None) -> SweepConfig:
     """SweepConfig from a ``[sweep]`` table (``SWEEP_TABLE``); ``overrides`` (e.g. from flags; None: not given)
     win. Missing keys keep SweepConfig's defaults; every error is a ValueError naming ``sweep.<key>``."""
-    from elppc_jax.validation import validate_config
-
-    from .config import simulation_config
-
     table = {**table, **{k: v for k, v in (overrides or {}).items() if v is not None}}
     values = read(SWEEP_TABLE, table, "sweep")
     own = {f.name: values[f.name] for f in _SWEEP_OWN if f.name in values}
@@ -230,7 +210,8 @@ def _summary_md(s: dict) -> str:
              "| metric | 50 % | 90 % | 99 % | max |", "|---|---|---|---|---|"]
     c = s.get("confirmation")
     if c:
-        lines[6:6] = [f"Re-simulated at dt = {c['dt']:g} s (RK4, {c['checked']} violating scenario(s)): "
+        lines[6:6] = [f"Re-simulated at dt = {c['dt']:g} s ({c.get('integrator', 'rk4')}, "
+                      f"{c['checked']} violating scenario(s)): "
                       f"{len(c['confirmed_indices'])} confirmed {c['confirmed_indices'][:20]}, "
                       f"{len(c['numerical_indices'])} numerical (the finer step keeps the envelope) "
                       f"{c['numerical_indices'][:20]}" + (f", {c['unchecked']} not re-checked (counted as confirmed)"
@@ -398,24 +379,26 @@ CONFIRM_MAX = 4096
 
 
 def _confirm_violations(config: SweepConfig, gains: Gains, violating: list[int], progress: Progress) -> dict:
-    """Re-simulate the violating scenarios (the first CONFIRM_MAX) with RK4 at dt / config.confirm: an explicit
-    integrator can leave the envelope through instability at aggressive gains (K1 = gamma = 2 "violates" within
+    """Re-simulate the violating scenarios (the first CONFIRM_MAX) with the sweep's integrator at dt /
+    config.confirm (``finer``; nothing for an adaptive one): an explicit integrator can leave the envelope
+    through instability at aggressive gains (K1 = gamma = 2 "violates" within
     0.01 s at dt 5e-4 and keeps the envelope at 1e-4), and such a violation is a numerical artefact, not a
     property of the controller. Returns which violations persist ("confirmed") and which do not ("numerical"),
     with the confirmed rate's exact bound; {} when there is nothing to confirm or confirm = 0."""
     padded = np.full(CONFIRM_MAX, -1, dtype=np.int64)
     padded[:min(len(violating), CONFIRM_MAX)] = violating[:CONFIRM_MAX]
     indices = [int(k) for k in from_writer(padded) if k >= 0]          # the same list on every process
-    if config.confirm == 0 or not indices:
+    finer = config.sim.integrator.finer(config.confirm) if config.confirm else None
+    if finer is None or not indices:
         return {}
-    fine = replace(config.sim, integrator=RK4(config.sim.dt / config.confirm))
+    fine = replace(config.sim, integrator=finer)
     progress(f"confirming {len(indices)} violation(s) at dt = {fine.dt:g} s ...")
     m = simulate(gains, sample_scenarios(config.distribution, config.seed, indices, gains), fine, record=False).metrics
     still = np.asarray(m.violated)
     confirmed = [k for k, v in zip(indices, still) if v]
     unchecked = max(0, len(violating) - CONFIRM_MAX)        # counted as confirmed (conservative)
     k = len(confirmed) + unchecked
-    return dict(dt=fine.dt, checked=len(indices), confirmed_indices=confirmed,
+    return dict(dt=fine.dt, integrator=fine.integrator.name, checked=len(indices), confirmed_indices=confirmed,
                 numerical_indices=[k_ for k_, v in zip(indices, still) if not v], unchecked=unchecked,
                 confirmed_rate=k / config.n, confirmed_rate_upper=clopper_pearson_upper(k, config.n, config.confidence))
 

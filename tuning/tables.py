@@ -1,42 +1,57 @@
-"""The declared tables of every command's config file: [simulation], [gains] and [scenario...] of ``elppc
-simulate`` (defaults from ``SimConfig`` and its integrators, ``paper_gains()`` and the built-in case), and, by
-name, the [tune] and [sweep] tables declared beside their readers; ``document``, ``show`` and ``load`` of a whole
-file (``elppc config --show``)."""
+"""The tables of ``elppc simulate``'s config file: [simulation] (defaults from ``SimConfig`` and the integrators'
+declared ``SETTINGS``), [gains] (``paper_gains()``) and [scenario...] (the built-in case). The [tune], [sweep] and
+[falsify] tables are declared beside their readers; ``tuning.documents`` joins them into whole files."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any, Mapping
 
 import numpy as np
 
-from elppc_jax import CONTROLLER_NAMES, PAPER_CASES, RK4, TWO_LINK, Kvaerno5, Sampled, SimConfig, paper_case, paper_gains
+from elppc_jax import CONTROLLER_NAMES, INTEGRATORS, PAPER_CASES, TWO_LINK, SimConfig, paper_case, paper_gains
+from elppc_jax.integrators import options, time_models
 from elppc_jax.sim_config import DTYPES
 
-from .schema import NUMBER, INTEGER, STRING, TABLE, JOINTS, COMMANDS, DEFAULT_CASE, Check, POSITIVE, NON_NEGATIVE, FINITE, FRACTION, OPEN_UNIT, AT_LEAST_ONE, POSITIVE_BOUNDED, NON_NEGATIVE_BOUNDED, BOUNDED, Field, Table, check_keys, shown, defaults, annotated_toml
+from .schema import NUMBER, INTEGER, STRING, TABLE, JOINTS, DEFAULT_CASE, Check, POSITIVE, FRACTION, POSITIVE_BOUNDED, \
+    NON_NEGATIVE_BOUNDED, BOUNDED, Field, Table
 
 
 # --------------------------------------------------------------------------------------------- [simulation]
 
-_SIM, _RK4, _SAMPLED, _KVAERNO5 = SimConfig(), RK4(), Sampled(), Kvaerno5()
+_SIM = SimConfig()
+
+
+def _integrator_settings() -> tuple[Field, ...]:
+    """The [simulation] keys the integrators read (``AbstractIntegrator.SETTINGS``), in registry order: the
+    first integrator that declares a key gives its default, unit, range and help; the help of ``dt`` lists each
+    integrator's own default step."""
+    out: dict[str, Field] = {}
+    for cls in INTEGRATORS.values():
+        for s in cls.SETTINGS:
+            if s.key not in out:
+                out[s.key] = Field(s.key, INTEGER if s.integer else NUMBER, getattr(cls(), s.attribute), s.unit,
+                                   Check(s.ok, s.allowed), s.help)
+    steps = ", ".join(f"{cls.name} {cls().dt:g}" for cls in INTEGRATORS.values()
+                      if any(s.key == "dt" for s in cls.SETTINGS) and cls.option == cls.name)
+    out["dt"] = replace(out["dt"], help=f"{out['dt'].help}; default per integrator: {steps}")
+    return tuple(out.values())
+
+
+_INTEGRATOR_FIELDS = _integrator_settings()
 
 SIMULATION = Table((
-    Field("dt", NUMBER, _RK4.dt, "s", POSITIVE, "RK4 step (the first step of kvaerno5; implicit-kick's default is "
-          "1e-3); starts near the envelope need a smaller one"),
+    _INTEGRATOR_FIELDS[0],
     Field("horizon", NUMBER, _SIM.horizon, "s", POSITIVE, "simulated time T"),
     Field("sample_interval", NUMBER, _SIM.sample_interval, "s", POSITIVE,
           "output interval of the trajectories, a whole multiple of dt"),
     Field("dtype", STRING, _SIM.dtype, choices=DTYPES, help="floating-point type of the simulation"),
-    Field("integrator", STRING, _SIM.integrator.name, choices=("rk4", "implicit-kick", "kvaerno5"),
-          help="fixed-step RK4 (fast), implicit-kick (fixed step, implicit in the torque: no chatter at stiff "
-          "gains) or diffrax Kvaerno5 (implicit, adaptive, accurate)"),
-    Field("time_model", STRING, _SIM.time_model, choices=("continuous", "sampled"),
+    Field("integrator", STRING, _SIM.integrator.option, choices=options(),
+          help="; ".join(f"{cls.option}: {cls.summary}" for cls in INTEGRATORS.values() if cls.option == cls.name)),
+    Field("time_model", STRING, _SIM.time_model, choices=time_models(),
           help="the paper's continuous loop, or a controller every controller_period with ZOH torque"),
-    Field("controller_period", NUMBER, _SAMPLED.period, "s", POSITIVE,
-          "Ts of the sampled time model, a whole multiple of dt"),
-    Field("rtol", NUMBER, _KVAERNO5.rtol, "", OPEN_UNIT, "relative tolerance of kvaerno5"),
-    Field("atol", NUMBER, _KVAERNO5.atol, "", POSITIVE, "absolute tolerance of kvaerno5"),
-    Field("max_adaptive_steps", INTEGER, _KVAERNO5.max_steps, "", AT_LEAST_ONE, "step budget of kvaerno5"),
+    *_INTEGRATOR_FIELDS[1:],
     Field("controller", STRING, _SIM.controller, choices=CONTROLLER_NAMES,
           help="the control law: the paper's, the log-barrier PPC or the PD baseline"),
 ), help="how the loop is simulated")
@@ -123,58 +138,3 @@ SIMULATE = Table((
     Field("gains", TABLE, help=GAINS.help, table=GAINS),
     Field("scenario", TABLE, help=SCENARIO.help, table=SCENARIO),
 ), help="a config file of elppc simulate")
-
-
-# ------------------------------------------------------------------------------------------------- commands
-
-
-def document(command: str) -> Table:
-    """The schema of a whole config file of ``elppc <command>`` (simulate, tune or sweep)."""
-    if command == "simulate":
-        return SIMULATE
-    if command == "tune":
-        from .tune_config import TUNE_TABLE
-
-        return Table((Field("tune", TABLE, help=TUNE_TABLE.help, table=TUNE_TABLE),), "a config file of elppc tune")
-    if command == "sweep":
-        from .sweep import SWEEP_TABLE
-
-        return Table((Field("sweep", TABLE, help=SWEEP_TABLE.help, table=SWEEP_TABLE),),
-                     "a config file of elppc sweep")
-    if command == "falsify":
-        from .falsify_config import FALSIFY_TABLE
-
-        return Table((Field("falsify", TABLE, help=FALSIFY_TABLE.help, table=FALSIFY_TABLE),),
-                     "a config file of elppc falsify")
-    raise ValueError(f"command = {command!r}: allowed values are {', '.join(COMMANDS)}")
-
-
-def show(command: str) -> str:
-    """The defaults of ``elppc <command>``'s config file as annotated TOML; ``load`` reads it to the defaults."""
-    return annotated_toml(document(command), defaults(document(command)), header=(
-        f"Every key of an elppc {command} config with its default: unit; allowed range; help.\n"
-        f"Any key may be left out (it keeps this default); unknown keys are errors."))
-
-
-def load(command: str, data: Mapping[str, Any], source: str = "config") -> Any:
-    """A parsed config file of ``elppc <command>`` through that command's reader: an ``Experiment``
-    (simulate), a ``TuneRunConfig`` (tune), a ``SweepConfig`` (sweep) or a ``FalsifyRunConfig`` (falsify)."""
-    if command == "simulate":
-        from .config import experiment_from_dict
-
-        return experiment_from_dict(data, source)
-    (key,) = document(command).names
-    try:
-        check_keys(data, (key,), "")
-        table = data.get(key, {})
-        if not isinstance(table, Mapping):
-            raise ValueError(f"{key} = {shown(table)}: expected a table [{key}]")
-        if command == "tune":
-            from .tune_config import tune_run_from_table as reader
-        elif command == "falsify":
-            from .falsify_config import falsify_run_from_table as reader
-        else:
-            from .sweep import sweep_config_from_table as reader
-        return reader(dict(table))
-    except ValueError as err:
-        raise ValueError(f"{source}: {err}") from None

@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, NamedTuple, Optional
 
@@ -30,75 +29,23 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from elppc_jax import Gains, ImplicitKick, Scenario, SimConfig, paper_gains
+from elppc_jax import Gains, Scenario, paper_gains
 from elppc_jax.scenario import batch_size, concatenate_batches
 from elppc_jax.simulate import cast_tree
 
-from .acceptance import (ascent_reason, chaos_reason, line_search_order, line_search_reason,  # noqa: F401
-                         loss_reason, probe_reason, rejection_reason, worse_trust)
-from .checks import is_count, require
-from .objective import Evaluation, ObjectiveConfig
-from .outputs import atomic_open
-from .parameters import ParameterSpec
-from .programs import Bound, cost_scale, make_candidate_losses, make_trust_probe, make_value_and_grad  # noqa: F401
+from .acceptance import rejection_reason
 from .line_search import halving_search, line_search
+from .objective import Evaluation
+from .outputs import atomic_open
+from .programs import cost_scale, make_candidate_losses, make_trust_probe, make_value_and_grad
 from .quasi_newton import direction, held_coordinates, inverse_hessian, keep_pair
+from .tune_settings import TuneConfig
+from .tuner import Tuner, TunerState
 
-GRADIENT_MODES = ("auto", "forward", "reverse")
 HISTORY_FIELDS = ("iteration", "phase", "loss", "cost", "ise", "fuel", "tv", "hard_margin", "soft_margin",
                   "feasible", "trust", "gap", "grad_norm", "grad_trusted", "step_scale", "rejected", "reasons",
                   "gradients", "losses", "seconds")
 GRAD_NORM_WINDOW = 20     # trusted gradient norms kept for the running median
-TUNE_DT = 2e-3            # s, the implicit-kick step of the search (validated by Kvaerno5; docs/tuning.md)
-GAP_TOLERANCES = {"rk4": 1e-3, "implicit-kick": 0.05}
-"""The default rise of the fuel quadrature gap that rejects a step, per integrator (their gaps differ in kind:
-``elppc_jax.metrics``)."""
-
-
-@dataclass(frozen=True)
-class TuneConfig:
-    """Everything a tuning run needs besides the scenario sets."""
-
-    sim: SimConfig = field(default_factory=lambda: SimConfig(ImplicitKick(TUNE_DT), horizon=20.0))
-    spec: ParameterSpec = field(default_factory=ParameterSpec)
-    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
-    iterations: int = 30
-    learning_rate: float = 0.3
-    clip_norm: float = 1.0
-    tolerance: float = 1e-4
-    patience: int = 3
-    max_rejections: int = 5
-    gradient_mode: str = "auto"
-    explode_factor: float = 1e3
-    trust_tolerance: float = 1e-4
-    gap_tolerance: Optional[float] = None     # None: the integrator's (GAP_TOLERANCES)
-    ascent_tolerance: float = 0.01
-    chaos_factor: float = 100.0
-    line_search: tuple = (2.0, 1.0, 0.5, 0.25, 0.125, 0.0625)
-    quasi_newton: bool = True
-    quasi_newton_tolerance: float = 1e-6
-
-    def __post_init__(self):
-        if self.gap_tolerance is None:
-            object.__setattr__(self, "gap_tolerance", GAP_TOLERANCES.get(self.sim.integrator.name, 1e-3))
-        if self.gradient_mode not in GRADIENT_MODES:
-            raise ValueError(f"tune.gradient_mode = {self.gradient_mode!r}: allowed: {', '.join(GRADIENT_MODES)}")
-        require(self, "tune", ("iterations", "max_rejections", "patience"), is_count, "an integer >= 0")
-        require(self, "tune", ("learning_rate", "clip_norm", "explode_factor", "chaos_factor"), lambda v: v > 0,
-                "> 0")
-        require(self, "tune", ("trust_tolerance", "gap_tolerance", "ascent_tolerance", "tolerance",
-                               "quasi_newton_tolerance"), lambda v: v >= 0, ">= 0")
-        if not isinstance(self.quasi_newton, bool):
-            raise ValueError(f"tune.quasi_newton = {self.quasi_newton!r}: allowed values are true and false")
-        object.__setattr__(self, "line_search", tuple(float(f) for f in self.line_search))
-        if any(not (0 < f <= 4) for f in self.line_search) or len(set(self.line_search)) != len(self.line_search):
-            raise ValueError(f"tune.line_search = {list(self.line_search)}: distinct step factors in (0, 4] "
-                             "(or empty: one candidate per value-and-gradient, halved on rejection)")
-
-    @property
-    def trust_tolerances(self) -> np.ndarray:
-        """Tolerances of the two trust metrics (x2 chatter fraction, fuel quadrature gap), see ``worse_trust``."""
-        return np.array([self.trust_tolerance, self.gap_tolerance])
 
 
 class TuneResult(NamedTuple):
@@ -126,43 +73,6 @@ def resolve_mode(config: TuneConfig, n_params: int, n_scenarios: int) -> str:
     if n_params <= FORWARD_MODE_MAX_PARAMS and n_scenarios <= FORWARD_MODE_MAX_SCENARIOS:
         return "forward"
     return "reverse"
-
-
-class Tuner(NamedTuple):
-    """What a run holds fixed: its settings, the programs bound to its data, and the reference at the start."""
-
-    config: TuneConfig
-    base: Gains
-    optimiser: optax.GradientTransformation
-    value_and_grad: Bound               # theta -> (gradient, Evaluation)
-    candidate_losses: Optional[Bound]   # thetas (K, n) -> Evaluation (K, ...); None without a line search
-    probe: Optional[Bound]              # theta -> (trust (P, 2), requirement met (P,)); None without a probe set
-    theta0: np.ndarray                  # the initial gains' theta
-    start: tuple                        # (gradient, Evaluation) at theta0
-    probe0: Optional[tuple]             # the probe's result at theta0
-
-    @property
-    def trust0(self) -> np.ndarray:
-        """RK4's trust per training scenario at the initial gains."""
-        return np.asarray(self.start[1].trust)
-
-
-class TunerState(NamedTuple):
-    """Everything that changes from one iteration to the next; ``step`` returns a new one."""
-
-    theta: np.ndarray                   # the current (last accepted) iterate
-    opt_state: optax.OptState           # the optimiser's state at theta
-    grad: jax.Array                     # the loss's gradient at theta
-    evaluation: Evaluation              # the loss and its parts at theta
-    best_theta: np.ndarray              # the accepted iterate with the lowest loss
-    best_loss: float
-    iteration: int                      # iterations done
-    step_scale: float                   # the next search's step length relative to the optimiser's step
-    stable: int                         # consecutive iterations that improved the loss by < the phase's tolerance
-    grad_norms: tuple[float, ...]       # the last ``GRAD_NORM_WINDOW`` trusted gradient norms
-    status: str                         # "running", "converged" or "stalled"
-    phase: str = "adam"                 # "adam", then (``quasi_newton``) "bfgs" once Adam has converged
-    pairs: tuple = ()                   # the recent curvature pairs (s, y) of accepted steps (``quasi_newton``)
 
 
 def with_constraints(scenarios: Scenario, constraints: Optional[Scenario]) -> tuple[Scenario, Optional[int]]:
@@ -279,7 +189,8 @@ def save_checkpoint(path: Path, state: TunerState, history: list[dict]) -> None:
     """Write atomically (``atomic_open``): a kill loses at most the iteration in progress."""
     arrays = {f"opt_{i}": np.asarray(leaf) for i, leaf in enumerate(jax.tree.leaves(state.opt_state))}
     meta = dict(iteration=state.iteration, step_scale=state.step_scale, history=history, status=state.status,
-                stable=state.stable, grad_norms=list(state.grad_norms), best_theta=np.asarray(state.best_theta).tolist(),
+                stable=state.stable, grad_norms=list(state.grad_norms),
+                best_theta=np.asarray(state.best_theta).tolist(),
                 best_loss=state.best_loss, phase=state.phase)
     if state.pairs:
         arrays["pairs_s"] = np.stack([s for s, _ in state.pairs])

@@ -7,7 +7,8 @@ unit, allowed range and help; in short:
     free = ["K1", "K2", "gamma", "sigma0"]
     n_train_random = 9         train_seed = 0           n_heldout = 200           heldout_seed = 1
     n_accurate = 64   n_accurate_sample = 8   validation_tolerance = 0.01   accurate_rtol = 1e-6   accurate_atol = 1e-8
-    n_trust_probe = 64         trust_tolerance = 1e-4   gap_tolerance = 0.05   ascent_tolerance = 0.01   chaos_factor = 100
+    n_trust_probe = 64         trust_tolerance = 1e-4   gap_tolerance = 0.05   ascent_tolerance = 0.01
+    chaos_factor = 100
     line_search = [2.0, 1.0, 0.5, 0.25, 0.125, 0.0625]       # step factors tried at once; [] = halving
     quasi_newton = true        # after Adam converges: projected L-BFGS until it converges too
     tolerance = 1e-4   quasi_newton_tolerance = 1e-6   patience = 3   # the phases' convergence rules
@@ -30,16 +31,14 @@ from typing import Any, Mapping
 from elppc_jax import TUNABLE_FIELDS
 from elppc_jax.validation import validate_config
 
-from .adversarial import AdversarialConfig
-from .config import simulation_config, simulation_settings
+from .config import simulation_over, simulation_settings
 from .objective import AGGREGATES, ObjectiveConfig
 from .parameters import ParameterSpec
 from .sampling import DISTRIBUTION_TABLE, distribution_from_values
 from .schema import BOOLEAN, COUNT, INTEGER, NAMES, NON_NEGATIVE, NUMBER, NUMBERS, OPEN_UNIT, POSITIVE, RANGE, \
     STRING, TABLE, Check, Field, Table, declare, defaults, from_dataclass, read
 from .tables import SIMULATION
-from .tune import GAP_TOLERANCES, GRADIENT_MODES, TUNE_DT, TuneConfig
-from .tune_run import TuneRunConfig
+from .tune_settings import GRADIENT_MODES, AdversarialConfig, TuneConfig, TuneRunConfig
 
 _TUNE_NOTES = {   # TuneConfig: the optimiser
     "iterations": declare(INTEGER, COUNT, help="maximum optimiser iterations"),
@@ -57,7 +56,7 @@ _TUNE_NOTES = {   # TuneConfig: the optimiser
     "trust_tolerance": declare(NUMBER, NON_NEGATIVE, help="rise of RK4's x2 chatter fraction over the start that "
                                "rejects a step"),
     "gap_tolerance": declare(NUMBER, NON_NEGATIVE, help="rise of the fuel quadrature gap over the start that "
-                             "rejects a step (default 0.05 for implicit-kick, 1e-3 for rk4)"),
+                             "rejects a step (default: the integrator's, 0.05 for implicit-kick, 1e-3 for rk4)"),
     "ascent_tolerance": declare(NUMBER, NON_NEGATIVE, help="relative loss rise over the best accepted that "
                                 "rejects a step"),
     "chaos_factor": declare(NUMBER, POSITIVE, help="a candidate whose gradient norm exceeds this x the running "
@@ -172,13 +171,8 @@ def tune_run_from_table(table: Mapping[str, Any], overrides: Mapping[str, Any] |
     table = {**table, **{k: v for k, v in (overrides or {}).items() if v is not None}}
     values = read(TUNE_TABLE, table, "tune")
     spec = ParameterSpec(**({"free": values["free"]} if "free" in values else {}), bounds=values.get("bounds", {}))
-    sim_values = {"integrator": "implicit-kick", "dt": TUNE_DT}
-    if values.get("integrator", "implicit-kick") != "implicit-kick" or values.get("time_model") == "sampled":
-        sim_values = {"integrator": "rk4"}
-    sim = simulation_config({**sim_values, **{k: values[k] for k in _SIM_KEYS if k in values}}, "tune")
+    sim = simulation_over(TuneConfig().sim, {k: values[k] for k in _SIM_KEYS if k in values}, "tune")
     validate_config(sim)
-    if "gap_tolerance" not in values:
-        values = {**values, "gap_tolerance": GAP_TOLERANCES.get(sim.integrator.name, GAP_TOLERANCES["rk4"])}
     objective = _build(ObjectiveConfig, objective_values(values.get("objective", {})), "tune.objective")
     tune = _build(TuneConfig, dict(sim=sim, spec=spec, objective=objective,
                                    **{f.name: values[f.name] for f in _TUNE_FIELDS if f.name in values}), "tune")

@@ -8,7 +8,7 @@ import json
 import math
 import re
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -16,62 +16,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from elppc_jax import PAPER_CASES, Gains, Kvaerno5, Sampled, Scenario, paper_case, paper_gains, simulate, stack_scenarios
-from elppc_jax.plots import before_after_errors_figure, save_figure, tuning_history_figure
+from elppc_jax import PAPER_CASES, Gains, Scenario, paper_case, paper_gains, simulate, stack_scenarios
+from .plots import before_after_errors_figure, save_figure, tuning_history_figure
 from elppc_jax.scenario import concatenate_batches
 
-from .adversarial import AdversarialConfig, robust_tune
-from .checks import is_count, require
+from .adversarial import robust_tune
 from .objective import requirement_envelope, requirement_margins
 from .outputs import atomic_open, failure_warning, write_atomic
-from .sampling import ScenarioDistribution, overlapping_rows, sample_scenarios
-from .sweep import clopper_pearson_upper
+from .sampling import overlapping_rows, sample_scenarios
+from .statistics import clopper_pearson_upper
 from .toml_dump import gains_toml
-from .tune import HISTORY_FIELDS, TuneConfig, TuneResult, tune
+from .tune import HISTORY_FIELDS, TuneResult, tune
+from .tune_settings import TuneConfig, TuneRunConfig
 
 Progress = Callable[[str], None]
-
-
-@dataclass(frozen=True)
-class TuneRunConfig:
-    """A tuning run: the optimiser settings and the seeded training and held-out sets. The training set is the
-    paper's three cases plus ``n_train_random`` scenarios drawn with ``train_seed``; the held-out set is
-    ``n_heldout`` scenarios drawn with ``heldout_seed`` (never seen by the optimiser). The held-out result is
-    checked against Kvaerno5 at ``accurate_rtol``/``accurate_atol`` (``accurate_check``: every held-out scenario
-    RK4 does not trust, up to ``n_accurate``, and a seeded sample of ``n_accurate_sample`` of the others); an
-    estimated relative change of the set's mean ISE, mean fuel or hard margin above ``validation_tolerance``
-    marks the result as not validated.
-    ``n_trust_probe`` further scenarios from the training seed (indices after the training ones) are simulated,
-    metrics only, at every candidate step, and a step on which RK4 is less trusted on any of them than at the
-    start (either trust metric), or that loses the requirement on one of them, is rejected (docs/tuning.md)."""
-
-    tune: TuneConfig = field(default_factory=TuneConfig)
-    distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
-    adversarial: AdversarialConfig = field(default_factory=AdversarialConfig)
-    n_train_random: int = 9
-    train_seed: int = 0
-    n_heldout: int = 200
-    heldout_seed: int = 1
-    n_trust_probe: int = 64
-    n_accurate: int = 64
-    n_accurate_sample: int = 8
-    validation_tolerance: float = 0.01
-    accurate_rtol: float = 1e-6
-    accurate_atol: float = 1e-8
-
-    def __post_init__(self):
-        require(self, "tune", ("n_train_random", "n_heldout", "n_accurate", "n_accurate_sample", "train_seed",
-                               "heldout_seed", "n_trust_probe"),
-                is_count, "an integer >= 0")
-        if self.n_heldout < 1:
-            raise ValueError("tune.n_heldout = 0: allowed range is >= 1")
-        require(self, "tune", ("accurate_rtol", "accurate_atol", "validation_tolerance"), lambda v: v > 0, "> 0")
-        if self.adversarial.rounds and self.adversarial.seed == self.heldout_seed:
-            raise ValueError(f"tune.adversarial.seed = {self.adversarial.seed}: must differ from tune.heldout_seed "
-                             f"(the search would start from the held-out scenarios)")
-        if self.train_seed == self.heldout_seed:
-            raise ValueError(f"tune.heldout_seed = {self.heldout_seed}: must differ from tune.train_seed (the "
-                             f"held-out set would repeat the training set)")
 
 
 def scenario_sets(run: TuneRunConfig, gains: Gains) -> tuple[Scenario, Scenario]:
@@ -104,20 +62,13 @@ def trust_probe_set(run: TuneRunConfig, gains: Gains, heldout: Scenario) -> Opti
     return probe
 
 
-ACCURATE_SUBSTEPS = 5
-"""The sampled-data loop has no adaptive counterpart: its accurate check integrates the plant with this many
-times the substeps (the controller period, hence the physics, unchanged)."""
-
-
-def set_summary(gains: Gains, scenarios: Scenario, run: TuneRunConfig, integrator: str = "rk4") -> dict:
+def set_summary(gains: Gains, scenarios: Scenario, run: TuneRunConfig, accurate: bool = False) -> dict:
     """Tracking cost, fuel, TV, peak torque, hard requirement margin and violations of ``gains`` on a set;
-    ``integrator = "kvaerno5"``: by the accurate path (Kvaerno5 at the run's tolerances for the continuous loop,
-    finer substeps for the sampled-data loop)."""
+    ``accurate``: by the tuner's integrator's accurate counterpart at the run's tolerances (``reference``:
+    Kvaerno5 for the continuous loop, more plant substeps for the sampled-data loop)."""
     sim = run.tune.sim
-    if integrator == "kvaerno5" and isinstance(sim.integrator, Sampled):
-        sim = replace(sim, integrator=Sampled(sim.integrator.period, sim.integrator.substeps * ACCURATE_SUBSTEPS))
-    elif integrator == "kvaerno5":
-        sim = replace(sim, integrator=Kvaerno5(run.accurate_rtol, run.accurate_atol, dt0=sim.dt))
+    if accurate:
+        sim = replace(sim, integrator=sim.integrator.reference(run.accurate_rtol, run.accurate_atol))
     res = simulate(gains, scenarios, sim, record=True)
     m = res.metrics
     g = np.asarray(requirement_margins(res.trajectory, run.tune.objective))
@@ -126,7 +77,8 @@ def set_summary(gains: Gains, scenarios: Scenario, run: TuneRunConfig, integrato
     per_margin = np.where(crossed, -1.0, per_margin)
     return dict(ise=float(np.mean(m.ise)), fuel=float(np.mean(m.fuel)), tv=float(np.mean(m.tv_total)),
                 peak_u=float(np.max(m.peak_u)), hard_margin=float(per_margin.min()),
-                violations=int(np.sum(per_margin <= 0)), chattering=int(np.sum(np.asarray(m.x2_sign_change_fraction) > 0)),
+                violations=int(np.sum(per_margin <= 0)),
+                chattering=int(np.sum(np.asarray(m.x2_sign_change_fraction) > 0)),
                 per_ise=np.asarray(m.ise), per_fuel=np.asarray(m.fuel), per_margin=per_margin,
                 per_trust=np.asarray(m.x2_sign_change_fraction), per_gap=np.asarray(m.fuel_quadrature_gap),
                 trajectory=res.trajectory)
@@ -174,7 +126,7 @@ def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunCon
     rng = np.random.default_rng(run.heldout_seed)
     sample = np.sort(rng.choice(rest, min(run.n_accurate_sample, rest.size), replace=False)) if rest.size else rest
     chosen = np.concatenate([checked, sample]).astype(int)
-    accurate = set_summary(gains, jax.tree.map(lambda x: np.asarray(x)[chosen], heldout), run, integrator="kvaerno5")
+    accurate = set_summary(gains, jax.tree.map(lambda x: np.asarray(x)[chosen], heldout), run, accurate=True)
     weight = np.concatenate([np.ones(checked.size), np.full(sample.size, rest.size / max(sample.size, 1))])
 
     def set_change(key: str) -> float:
@@ -261,8 +213,8 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
              f"Status: **{result.status}** after {len(result.history)} iterations ({phases(result.history)}, "
              f"{elapsed:.0f} s). Training set: "
              f"the paper's 3 cases + {run.n_train_random} random scenarios (seed {run.train_seed}); held-out: "
-             f"{run.n_heldout} scenarios (seed {run.heldout_seed}), never seen by the optimiser; the integrator's trust "
-             f"checked at every step on {run.n_trust_probe} more training-seed scenarios. "
+             f"{run.n_heldout} scenarios (seed {run.heldout_seed}), never seen by the optimiser; the integrator's "
+             f"trust checked at every step on {run.n_trust_probe} more training-seed scenarios. "
              f"{run.tune.sim.integrator.name}, dt = "
              f"{run.tune.sim.dt:g} s, horizon {run.tune.sim.horizon:g} s. Hard margin: min over scenarios, joints "
              f"and the 0.01 s grid of 1 - |p_e| / ((1 - {run.tune.objective.margin:g}) alpha_req).", "",
@@ -276,11 +228,13 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
         lines.append(f"| {set_name} | {which} | {fmt(s['ise'])} | {fmt(s['fuel'])} | {fmt(s['tv'])} | "
                      f"{fmt(s['peak_u'])} | {fmt(s['hard_margin'])} | {s['violations']} | {s['chattering']} |")
     before, after = rows[("held-out", "initial")], rows[("held-out", "tuned")]
-    lines += ["", f"On the held-out set the tuned gains change ISE by {100 * (after['ise'] / before['ise'] - 1):+.1f} % "
+    lines += ["", f"On the held-out set the tuned gains change ISE by "
+              f"{100 * (after['ise'] / before['ise'] - 1):+.1f} % "
               f"and fuel by {100 * (after['fuel'] / before['fuel'] - 1):+.1f} %, with {after['violations']} violations "
               f"({violation_bound(after['violations'], run.n_heldout)}).",
               "", "Accurate-integrator check (Kvaerno5) of the tuned gains on the held-out set: "
-              f"{check['checked']} of the {check.get('untrusted', 0)} scenarios on which {run.tune.sim.integrator.name} "
+              f"{check['checked']} of the {check.get('untrusted', 0)} scenarios on which "
+              f"{run.tune.sim.integrator.name} "
               f"is not trusted (x2 chatters, or fuel quadrature gap > {run.tune.sim.integrator.gap_threshold:g}) and "
               f"a random "
               f"sample of {check['sampled']} of the others, standing for the rest. Estimated relative change of the "
@@ -347,7 +301,8 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
         result, adversarial = tune(run.tune, train, base, progress=on_iteration, checkpoint=ckpt,
                                    trust_probe=probe), None
     _write_history(out_dir / "history.csv", result.history)
-    write_atomic(out_dir / "gains.toml", gains_toml(result.gains, "Tuned by `elppc tune`; load with `elppc simulate --gains gains.toml`"))
+    write_atomic(out_dir / "gains.toml",
+                 gains_toml(result.gains, "Tuned by `elppc tune`; load with `elppc simulate --gains gains.toml`"))
     progress(f"tuning {result.status}; validating on {run.n_heldout} held-out scenarios ...")
     rows = {}
     for set_name, scen in (("training", train), ("held-out", heldout)):
@@ -366,7 +321,8 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
                    fuel_change=a["fuel"] / b["fuel"] - 1, violations=a["violations"], validated=check["validated"],
                    seconds=elapsed)
     progress(f"held-out: ISE {100 * summary['ise_change']:+.1f} %, fuel {100 * summary['fuel_change']:+.1f} %, "
-             f"{a['violations']} violations ({violation_bound(a['violations'], run.n_heldout)}); accurate check: {'validated' if check['validated'] else 'NOT validated'}")
+             f"{a['violations']} violations ({violation_bound(a['violations'], run.n_heldout)}); accurate check: "
+             f"{'validated' if check['validated'] else 'NOT validated'}")
     if not check["validated"]:
         progress(f"warning: the accurate integrator disagrees with {run.tune.sim.integrator.name} on the tuned gains "
                  "beyond the tolerance; "

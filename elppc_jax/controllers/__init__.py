@@ -33,4 +33,5 @@ def controller_law(name: str) -> ControllerLaw:
 
 
 __all__ = ["CONTROLLERS", "CONTROLLER_NAMES", "ControllerLaw", "ControllerOutput", "ControllerState",
-           "IMPLICIT_GAINS", "ImplicitGain", "controller_law", "implicit_gain", "linear_gain", "log_ppc_law", "paper_law", "pd_gravity_law", "stateless_output", "virtual_control"]
+           "IMPLICIT_GAINS", "ImplicitGain", "controller_law", "implicit_gain", "linear_gain", "log_ppc_law",
+           "paper_law", "pd_gravity_law", "stateless_output", "virtual_control"]

@@ -65,7 +65,8 @@ class ImplicitGain(NamedTuple):
 
     def s(self, r: Array) -> Array:
         """s(r) for r = ||x2|| >= 0."""
-        return self.scalar + self.near1 * self.theta ** 2 / (self.theta * r + self.sigma0) + self.near2 / (r + self.sigma0)
+        return (self.scalar + self.near1 * self.theta ** 2 / (self.theta * r + self.sigma0)
+                + self.near2 / (r + self.sigma0))
 
     def ds_dr(self, r: Array) -> Array:
         """s'(r) (<= 0 for non-negative coefficients)."""

@@ -35,7 +35,8 @@ def transformed_error(x1: Array) -> tuple[Array, Array]:
 
 
 def log_ppc_law(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJoint, alpha: PerJoint, alpha_dot: PerJoint,
-                b_low: Array, gravity, state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
+                b_low: Array, gravity, state: ControllerState,
+                gains: Gains) -> tuple[ControllerOutput, ControllerState]:
     """u of the log-transformation PPC (module docstring), joint by joint; uses K1, K2 and the envelope of the
     gains."""
     p_e, v, x2, u = [], [], [], []

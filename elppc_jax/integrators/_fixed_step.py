@@ -12,24 +12,25 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import partial
-from typing import TYPE_CHECKING, Any, Callable, ClassVar, NamedTuple, Optional
+from dataclasses import replace
+from typing import Any, Callable, ClassVar, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 from jax import Array, lax
 
 from ..closed_loop import Exogenous, LoopState, closed_loop_rates, exogenous, initial_state
+from ..controllers import ControllerLaw
+from ..execution import Execution
 from ..gains import Gains
 from ..joints import join, split
 from ..metrics import Metrics, MetricsCarry, finalize, init_carry, observe_control, observe_state
+from ..plant import Plant
 from ..scenario import Scenario
 from ..time_grid import OnsetGrid, is_faulted, node_time, onset_grid, simpson_weights
 from ..trajectory import Trajectory, all_finite, snapshot
-
-if TYPE_CHECKING:
-    from ..controllers import ControllerLaw
-    from ..plant import Plant
-    from ..sim_config import Execution, SimConfig
+from .base import AbstractIntegrator, RunLength
+from .kvaerno5 import Kvaerno5
 
 
 class StepInputs(NamedTuple):
@@ -63,17 +64,19 @@ def accept(m: MetricsCarry, x: LoopState, x_new: LoopState, end: Exogenous,
 def stage(field: Callable, checkpoint: bool) -> Callable:
     """The vector field as the RK4 stages evaluate it: with ``checkpoint`` (reverse mode) each stage is a
     ``jax.checkpoint`` of its own, so the recomputation of a block stores only the stages' inputs and the
-    backward pass recomputes each stage's linearisation beside its transpose (docs/numerics.md, "Throughput and gradients")."""
+    backward pass recomputes each stage's linearisation beside its transpose (docs/numerics.md, "Throughput and
+    gradients")."""
     return jax.checkpoint(field, prevent_cse=False) if checkpoint else field
 
 
 @dataclass(frozen=True)
-class FixedStep:
-    """Base of the fixed-step integrators (``RK4``, ``Sampled``): a step of ``dt`` seconds, ``steps_per_update``
-    steps per evaluation of the controller (1: continuous time), and ``make_step`` building the scan's step."""
+class FixedStep(AbstractIntegrator):
+    """Base of the fixed-step integrators (``RK4``, ``ImplicitKick``, ``Sampled``): a step of ``dt`` seconds,
+    ``steps_per_update`` steps per evaluation of the controller (1: continuous time), and ``make_step`` building
+    the scan's step. ``finer`` divides its step; its ``reference`` is Kvaerno5 at the given tolerances, its
+    first step this one's (``Sampled`` overrides both)."""
 
-    compiler_options: ClassVar[Optional[dict]] = None
-    shardable: ClassVar[bool] = True
+    time_model: ClassVar[str] = "continuous"
     node_quadrature: ClassVar[bool] = True  # the scan's step gets each node's Simpson weight (the fuel gap of RK4)
     fuel_gap: ClassVar[bool] = True         # the carry's fuel_nodes holds a second fuel integral (else gap = 0)
     grouped: ClassVar[bool] = False         # the scan's step is a controller update of steps_per_update steps
@@ -93,7 +96,13 @@ class FixedStep:
     def steps_per_sample(self, sample_interval: float) -> int:
         return int(round(sample_interval / self.dt))
 
-    def validate(self, config: "SimConfig") -> None:
+    def finer(self, factor: int = 2) -> "FixedStep":
+        return replace(self, dt=self.dt / factor)
+
+    def reference(self, rtol: float, atol: float) -> AbstractIntegrator:
+        return Kvaerno5(rtol, atol, dt0=self.dt)
+
+    def validate(self, config: RunLength) -> None:
         """ValueError naming the setting unless the horizon and the sample interval are whole numbers of steps."""
         if not (self.dt > 0 and math.isfinite(self.dt)):
             raise ValueError(f"dt = {self.dt!r}: allowed range is dt > 0 seconds (finite)")
@@ -113,12 +122,12 @@ class FixedStep:
             raise ValueError(f"sample_interval = {config.sample_interval:g} s: must divide the horizon "
                              f"{config.horizon:g} s")
 
-    def make_step(self, plant: "Plant", law: "ControllerLaw", execution: "Execution", gains: Gains,
+    def make_step(self, plant: Plant, law: ControllerLaw, execution: Execution, gains: Gains,
                   scenario: Scenario, field: Callable) -> Callable:
         """The inner scan's body: (carry, units) -> (carry, None), units being a block's inputs per update."""
         raise NotImplementedError
 
-    def integrate(self, plant: "Plant", law: "ControllerLaw", config: "SimConfig", execution: "Execution",
+    def integrate(self, plant: Plant, law: ControllerLaw, config: RunLength, execution: Execution,
                   gains: Gains, scenario: Scenario, record: bool) -> tuple[Optional[Trajectory], Metrics]:
         return integrate_fixed_step(self, plant, law, config, execution, gains, scenario, record)
 
@@ -146,8 +155,8 @@ def _per_update(tree: Any, unit: int, grouped: bool) -> Any:
     return jax.tree.map(one, tree)
 
 
-def integrate_fixed_step(method: FixedStep, plant: "Plant", law: "ControllerLaw", config: "SimConfig",
-                         execution: "Execution", gains: Gains, scenario: Scenario,
+def integrate_fixed_step(method: FixedStep, plant: Plant, law: ControllerLaw, config: RunLength,
+                         execution: Execution, gains: Gains, scenario: Scenario,
                          record: bool) -> tuple[Optional[Trajectory], Metrics]:
     """Simulate one scenario over [0, T] with the fixed steps of ``method``; (trajectory or None, metrics)."""
     dtype = jnp.dtype(config.dtype)

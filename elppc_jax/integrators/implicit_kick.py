@@ -13,7 +13,8 @@ splitting Phi_h = kick(h/2) . bristle(h/2) . drift(h) . bristle(h/2) . kick(h/2)
 - bristle(tau): the LuGre state w (49) integrated exactly for p' frozen (w' is linear in w then), and its
   damping torque -chi1 w' applied as its exact impulse -chi1 (w+ - w) on p'.
 - drift(h): p moves exactly (p' frozen), the TD (30), the adaptive laws (29) and the ISE/IAE integrals by the
-  explicit midpoint rule with p' and w frozen. The fuel integral of a step is h ||(u_a + u_b) / 2||^2 over its two kick torques.
+  explicit midpoint rule with p' and w frozen. The fuel integral of a step is h ||(u_a + u_b) / 2||^2 over its two
+  kick torques.
 
 Phi_h is first order (backward Euler kicks); its leading error term is cancelled by the extrapolation, which is
 second order and keeps backward Euler's damping of the stiff modes (the stability function of extrapolated
@@ -200,21 +201,22 @@ def _continuous_step(plant, law, checkpoint, gains, scenario, carry, inputs: tup
     return accept(m, x, x_new, inputs[-1], scenario.faults.onset), None
 
 
-DEFAULT_DT = 1e-3
-"""docs/numerics.md: the error against Kvaerno5 on the paper's cases at this step."""
-
-
 @dataclass(frozen=True)
 class ImplicitKick(FixedStep):
     """Fixed-step integrator implicit in the control torque (module docstring), step ``dt`` seconds; second
-    order, no numerical chattering."""
+    order, no numerical chattering. The default 1e-3 s: docs/numerics.md gives its error against Kvaerno5 on the
+    paper's cases."""
 
-    dt: float = DEFAULT_DT
+    dt: float = 1e-3
     name: ClassVar[str] = "implicit-kick"
-    time_model: ClassVar[str] = "continuous"
+    option: ClassVar[str] = "implicit-kick"
+    label: ClassVar[str] = "fixed-step implicit-kick"
+    summary: ClassVar[str] = "fixed step, implicit in the torque: no chatter at stiff gains"
     trust_metrics: ClassVar[tuple[str, ...]] = ("x2_sign_change_fraction", "fuel_quadrature_gap")
     gap_threshold: ClassVar[float] = 0.05     # the extrapolation's fuel correction above which it is suspect
                                               # (its fuel error was <= 2.5 x the square of it, docs/numerics.md)
+    gap_tolerance: ClassVar[float] = 0.05     # the rise of that correction the tuner accepts in a step
+    fuel_gap_meaning: ClassVar[str] = "the extrapolation corrected the fuel integral"
     input_fractions: ClassVar[tuple[float, ...]] = (0.0, 0.25, 0.5, 0.75, 1.0)
     node_quadrature: ClassVar[bool] = False     # its fuel gap is the extrapolation's correction, not Simpson's
 

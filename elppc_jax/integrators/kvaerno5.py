@@ -15,7 +15,7 @@ ETA), which can stop the solve at its time limit; the metrics of a stopped solve
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import ClassVar, Optional
 
 import diffrax
@@ -27,11 +27,19 @@ from ..closed_loop import closed_loop_rates, exogenous, initial_state
 from ..joints import join, split
 from ..metrics import Metrics, finalize, init_carry, observe_control, observe_state
 from ..trajectory import Trajectory, all_finite, snapshot
+from .base import POSITIVE_SECONDS, STEP, AbstractIntegrator, Setting
 from .monitor import stop_requested
 
 
+RTOL = Setting("rtol", "rtol", "", lambda x: 0 < x < 1, "(0, 1)", "relative tolerance of kvaerno5")
+ATOL = Setting("atol", "atol", "", *POSITIVE_SECONDS, "absolute tolerance of kvaerno5")
+MAX_STEPS = Setting("max_adaptive_steps", "max_steps", "", lambda x: x >= 1, "an integer >= 1",
+                    "step budget of kvaerno5", integer=True)
+FIRST_STEP = STEP._replace(attribute="dt0")
+
+
 @dataclass(frozen=True)
-class Kvaerno5:
+class Kvaerno5(AbstractIntegrator):
     """Adaptive implicit Kvaerno5 at relative / absolute tolerances ``rtol`` / ``atol``; ``dt0`` the first
     step (s), ``max_steps`` the most steps before the scenario is reported as not finished (non-finite)."""
 
@@ -40,18 +48,32 @@ class Kvaerno5:
     dt0: float = 5e-4
     max_steps: int = 2_000_000
     name: ClassVar[str] = "kvaerno5"
+    option: ClassVar[str] = "kvaerno5"
     time_model: ClassVar[str] = "continuous"
+    label: ClassVar[str] = "diffrax Kvaerno5"
+    summary: ClassVar[str] = "diffrax Kvaerno5: implicit, adaptive, accurate"
+    adaptive: ClassVar[bool] = True
     compiler_options: ClassVar[Optional[dict]] = {"xla_cpu_use_fusion_emitters": False}
     shardable: ClassVar[bool] = False
-    trust_metrics: ClassVar[tuple[str, ...]] = ()
+    SETTINGS: ClassVar[tuple[Setting, ...]] = (FIRST_STEP, RTOL, ATOL, MAX_STEPS)
 
     @property
     def dt(self) -> float:
         return self.dt0
 
-    def n_steps(self, horizon: float) -> int:
-        """Nominal steps of dt0 (only normalises metrics that are 0 on this path)."""
-        return max(1, int(round(horizon / self.dt0)))
+    def finer(self, factor: int = 2) -> None:
+        """None: an adaptive solve has no step to divide."""
+        return None
+
+    def reference(self, rtol: float, atol: float) -> "Kvaerno5":
+        return replace(self, rtol=rtol, atol=atol)
+
+    def describe(self) -> str:
+        return f"{self.label} (rtol {self.rtol:g}, atol {self.atol:g})"
+
+    @property
+    def step_text(self) -> str:
+        return f"rtol = {self.rtol:g}"
 
     def validate(self, config) -> None:
         if not 0 < self.rtol < 1:

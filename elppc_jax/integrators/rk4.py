@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, Callable, ClassVar
+from typing import Any, Callable, ClassVar, Optional
 
 import jax
 from jax import Array
@@ -47,11 +47,6 @@ def rk4_step(f: VectorField, t: Array, x: Any, h: Array, *args: Any) -> tuple[An
     return rk4_step_inputs(lambda y, s, *a: f(s, y, *a), x, h, t, t + h / 2, t + h, *args)
 
 
-DEFAULT_DT = 5e-4
-"""Safe on the paper's three cases (error ~1e-9 rad against Kvaerno5); 1e-3 is 0.04 rad off on paper-c
-(docs/numerics.md)."""
-
-
 def _continuous_step(rhs, gains, scenario, carry, step: tuple[StepInputs, object]):
     """One RK4 step with the vector field ``rhs`` (the state in per-joint form); ``step``: its inputs and the
     Simpson weight of its first node."""
@@ -64,14 +59,20 @@ def _continuous_step(rhs, gains, scenario, carry, step: tuple[StepInputs, object
 
 @dataclass(frozen=True)
 class RK4(FixedStep):
-    """Fixed-step RK4 of the continuous-time closed loop, step ``dt`` seconds."""
+    """Fixed-step RK4 of the continuous-time closed loop, step ``dt`` seconds. The default 5e-4 s is safe on the
+    paper's three cases (error ~1e-9 rad against Kvaerno5); 1e-3 is 0.04 rad off on paper-c (docs/numerics.md)."""
 
-    dt: float = DEFAULT_DT
+    dt: float = 5e-4
     name: ClassVar[str] = "rk4"
-    time_model: ClassVar[str] = "continuous"
+    option: ClassVar[str] = "rk4"
+    label: ClassVar[str] = "fixed-step RK4"
+    summary: ClassVar[str] = "fixed-step RK4, the fast path"
     trust_metrics: ClassVar[tuple[str, ...]] = ("x2_sign_change_fraction", "fuel_quadrature_gap")
     gap_threshold: ClassVar[float] = 1e-4    # fuel quadrature gap above which RK4 is suspect (<= 4e-5 at the
                                              # paper's gains on 200 scenarios, docs/numerics.md)
+    gap_tolerance: ClassVar[float] = 1e-3    # the rise of the gap the tuner accepts in a step
+    alternative: ClassVar[Optional[str]] = "implicit-kick"   # implicit in the torque: it does not chatter
+    fuel_gap_meaning: ClassVar[str] = "RK4's fuel integral and Simpson's rule on the step nodes differ"
 
     def make_step(self, plant, law, execution, gains, scenario, field):
         return partial(_continuous_step, stage(field, execution.checkpoint), gains, scenario)

@@ -5,9 +5,9 @@ are advanced by their exact zero-order-hold discretisation, and the plant and Lu
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
-from typing import ClassVar
+from typing import Any, ClassVar, Collection, Mapping
 
 import jax
 import jax.numpy as jnp
@@ -19,6 +19,7 @@ from ..differentiator import td_zoh_matrices
 from ..faults import actual_torque
 from ..metrics import observe_control
 from ._fixed_step import FixedStep, StepInputs, accept, stage
+from .base import POSITIVE_SECONDS, STEP, Setting
 from .rk4 import rk4_step_inputs
 
 
@@ -59,18 +60,30 @@ def _period(plant, law, period: float, checkpoint: bool, gains, scenario, zoh, c
     return (LoopState(plant_state, ctrl, costs), m), None
 
 
+REFERENCE_SUBSTEPS = 25
+"""The reference of a sampled-data run (``Sampled.reference``): the same controller period with this many times
+the plant substeps (the period is part of the physics, so no adaptive solver of the continuous loop applies)."""
+
+CONTROLLER_PERIOD = Setting("controller_period", "period", "s", *POSITIVE_SECONDS,
+                            "Ts of the sampled time model, a whole multiple of dt")
+
+
 @dataclass(frozen=True)
 class Sampled(FixedStep):
-    """Sampled-data controller every ``period`` seconds (ZOH), plant by ``substeps`` RK4 steps per period."""
+    """Sampled-data controller every ``period`` seconds (ZOH), plant by ``substeps`` RK4 steps per period. In the
+    [simulation] table: integrator = "rk4" with time_model = "sampled"; dt = period / substeps."""
 
     period: float = 1e-3
     substeps: int = 2
     name: ClassVar[str] = "sampled"
+    option: ClassVar[str] = "rk4"
     time_model: ClassVar[str] = "sampled"
+    label: ClassVar[str] = "sampled-data controller"
+    summary: ClassVar[str] = "the controller every controller_period with zero-order hold, the plant by RK4 substeps"
     node_quadrature: ClassVar[bool] = False       # u is held between samples: the quadrature gap is undefined
     fuel_gap: ClassVar[bool] = False
     grouped: ClassVar[bool] = True
-    trust_metrics: ClassVar[tuple[str, ...]] = ()
+    SETTINGS: ClassVar[tuple[Setting, ...]] = (STEP, CONTROLLER_PERIOD)
 
     @property
     def dt(self) -> float:
@@ -90,6 +103,32 @@ class Sampled(FixedStep):
         if every % self.substeps or steps % self.substeps:
             raise ValueError(f"sample_interval = {config.sample_interval:g} s and horizon = {config.horizon:g} s: "
                              f"must be whole multiples of the controller period {self.period:g} s")
+
+    def finer(self, factor: int = 2) -> "Sampled":
+        """``factor`` x the plant substeps per controller period (the period is part of the physics)."""
+        return replace(self, substeps=factor * self.substeps)
+
+    def reference(self, rtol: float, atol: float) -> "Sampled":
+        """``REFERENCE_SUBSTEPS`` x the plant substeps (the tolerances do not apply to a fixed step)."""
+        return self.finer(REFERENCE_SUBSTEPS)
+
+    @property
+    def step_text(self) -> str:
+        return f"dt = {self.dt:g} s, Ts = {self.period:g} s"
+
+    def describe(self) -> str:
+        return (f"{self.label} every Ts = {self.period:g} s (zero-order hold), plant by {self.substeps} RK4 substeps "
+                f"(dt = {self.dt:g} s)")
+
+    @classmethod
+    def from_settings(cls, values: Mapping[str, Any], given: Collection[str] = (),
+                      where: str = "simulation") -> "Sampled":
+        """The period ``controller_period`` in substeps of ``dt``; ValueError unless it is a whole multiple."""
+        period, dt = values["controller_period"], values["dt"]
+        substeps = round(period / dt)
+        if substeps < 1 or abs(period / dt - substeps) > 1e-6:
+            raise ValueError(f"{where}.controller_period = {period:g}: must be a whole multiple of dt = {dt:g}")
+        return cls(period, substeps)
 
     def make_step(self, plant, law, execution, gains, scenario, field):
         zoh = td_zoh_matrices(gains.c0, gains.c1, gains.c2, self.period)
