@@ -48,9 +48,14 @@ CHATTER_THRESHOLD = 0.0
 class RunLength(Protocol):
     """What an integrator reads of the run's settings (``SimConfig`` provides it)."""
 
-    horizon: float
-    sample_interval: float
-    dtype: str
+    @property
+    def horizon(self) -> float: ...
+
+    @property
+    def sample_interval(self) -> float: ...
+
+    @property
+    def dtype(self) -> str: ...
 
     @property
     def n_samples(self) -> int: ...
