@@ -107,8 +107,9 @@ class AbstractIntegrator:
         raise NotImplementedError
 
     def n_steps(self, horizon: float) -> int:
-        """Steps over ``horizon`` seconds (nominal steps of ``dt`` for an adaptive integrator)."""
-        return max(1, int(round(horizon / self.dt))) if self.adaptive else int(round(horizon / self.dt))
+        """Nominal steps of ``dt`` over ``horizon`` seconds, at least 1 (an adaptive integrator's: it only
+        normalises metrics; ``FixedStep`` counts its real steps)."""
+        return max(1, int(round(horizon / self.dt)))
 
     def validate(self, config: RunLength) -> None:
         """ValueError naming the setting if this integrator cannot run ``config``."""
