@@ -92,7 +92,7 @@ def test_accurate_check_estimates_the_set_change():
     heldout = sample_scenarios(run.distribution, run.heldout_seed, range(3), gains)
     fast = set_summary(gains, heldout, run)
     check = accurate_check(gains, heldout, fast, run)
-    slow = set_summary(gains, heldout, run, integrator="kvaerno5")
+    slow = set_summary(gains, heldout, run, accurate=True)
     assert check["checked"] + check["sampled"] == 3
     np.testing.assert_allclose(check["change_ise"], slow["ise"] / fast["ise"] - 1, rtol=1e-6, atol=1e-15)
     np.testing.assert_allclose(check["change_fuel"], slow["fuel"] / fast["fuel"] - 1, rtol=1e-6, atol=1e-15)
