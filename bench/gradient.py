@@ -69,14 +69,14 @@ def main() -> None:
 
     for batch in args.batches:
         scen = ej.stack_scenarios([cases[i % 3] for i in range(batch)])
-        scale = cost_scale(base, scen, config.sim)
+        scale = cost_scale(base, scen, config.sim, config.objective)
         theta = jnp.asarray(config.spec.flatten(base))
         scen64, base64 = cast_tree(scen, jnp.float64), cast_tree(base, jnp.float64)
 
         def loss(th, execution=ej.Execution()):
             tr, m = ej.simulate_batch(config.spec.unflatten(th, base64), scen64, config=config.sim,
                                       execution=execution, record=True)
-            return evaluate(tr, m, scale, config.objective).loss
+            return evaluate(tr, m, scale, config.objective, scen64.faults.onset).loss
 
         forward = jax.jit(loss)
         t_fwd = timed(forward, theta)

@@ -44,7 +44,8 @@ def main() -> None:
     run, train, _ = bench_problem(DEFAULT_FREE)
     config = run.tune
     base = ej.paper_gains()
-    scale = jax.device_get(cost_scale(base, train, config.sim))   # host arrays: no device of their own
+    # host arrays: no device of their own
+    scale = jax.device_get(cost_scale(base, train, config.sim, config.objective))
     base64 = cast_tree(base, jnp.float64)
     scenarios = cast_tree(train, jnp.float64)
 

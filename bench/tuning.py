@@ -93,7 +93,7 @@ def main() -> None:
     base = ej.paper_gains()
     batch = int(np.shape(train.p0)[0])
     steps_per_eval = batch * sim.n_steps
-    scale = cost_scale(base, train, sim)
+    scale = cost_scale(base, train, sim, config.objective)
     theta0 = config.spec.flatten(base)
     n_params = theta0.size
     scen64, base64 = cast_tree(train, jnp.float64), cast_tree(base, jnp.float64)
@@ -103,7 +103,7 @@ def main() -> None:
         ``step_scale`` is closed over: a constant of the program, whatever devices it lives on)."""
         def evaluation(gains):
             tr, m = ej.simulate_batch(gains, scen64, config=step_config, record=True)
-            return evaluate(tr, m, step_scale, config.objective)
+            return evaluate(tr, m, step_scale, config.objective, scen64.faults.onset)
         return evaluation
 
     tuner_evaluation = training_evaluation(sim, scale)
@@ -214,7 +214,7 @@ def main() -> None:
     def loss_at(dt: float, gains) -> float:
         """The training loss with the tuner's integrator at step dt (and the cost scale at that step)."""
         refined = replace(sim, integrator=replace(sim.integrator, dt=dt))
-        evaluation = training_evaluation(refined, cost_scale(base, train, refined))
+        evaluation = training_evaluation(refined, cost_scale(base, train, refined, config.objective))
         return float(jax.jit(evaluation)(cast_tree(gains, jnp.float64)).loss)
 
     refinement = {name: [loss_at(sim.dt / k, gains) for k in (1, 2, 4)]

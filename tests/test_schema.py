@@ -17,6 +17,7 @@ from elppc_jax import SimConfig, paper_case, paper_gains
 from tuning import documents, schema, tables
 from tuning.config import read_toml
 from tuning.objective import ObjectiveConfig
+from tuning.requirements import Requirement, RequirementSettings
 from tuning.sampling import DISTRIBUTION_TABLE, AdditiveFaultDistribution, ReferenceDistribution, \
     ScenarioDistribution, distribution_from_table
 from tuning.falsify import FalsifyConfig
@@ -95,7 +96,8 @@ def _notes_cover(table: schema.Table, cls: type, skip=()) -> None:
 def test_every_dataclass_field_is_declared():
     _notes_cover(TUNE_TABLE, TuneConfig, skip=("sim", "spec", "objective"))
     _notes_cover(TUNE_TABLE, TuneRunConfig, skip=("tune", "distribution"))
-    _notes_cover(TUNE_TABLE["objective"].table, ObjectiveConfig)
+    _notes_cover(TUNE_TABLE["objective"].table, ObjectiveConfig, skip=("requirements",))
+    _notes_cover(TUNE_TABLE["requirements"].table, RequirementSettings, skip=("requirements",))
     _notes_cover(SWEEP_TABLE, SweepConfig, skip=("sim", "distribution"))
     _notes_cover(FALSIFY_TABLE, FalsifyConfig, skip=("sim", "requirement"))
     _notes_cover(FALSIFY_TABLE, FalsifyRunConfig, skip=("search", "distribution"))
@@ -111,6 +113,9 @@ def test_defaults_come_from_the_dataclasses():
     assert TUNE_TABLE["iterations"].default == TuneConfig().iterations
     assert TUNE_TABLE["n_heldout"].default == TuneRunConfig().n_heldout
     assert TUNE_TABLE["objective"].table["w_fuel"].default == ObjectiveConfig().w_fuel
+    assert TUNE_TABLE["requirements"].table["slack"].default == RequirementSettings().slack
+    settling = TUNE_TABLE["requirements"].table["settling"].table
+    assert settling["statements"].default == Requirement("settling").statements
     assert SWEEP_TABLE["chunk"].default == SweepConfig().chunk
     assert SWEEP_TABLE["onset"].default == ScenarioDistribution().onset
     np.testing.assert_array_equal(tables.GAINS["K2"].default, paper_gains().K2)

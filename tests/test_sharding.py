@@ -116,7 +116,7 @@ def test_reverse_mode_gradient_on_two_devices_equals_one_bitwise():
     config = TuneConfig(sim=replace(TuneConfig().sim, horizon=0.2))
     batch = cast_tree(sample_scenarios(ScenarioDistribution(), 7, range(5), ej.paper_gains()), np.float64)
     base = cast_tree(ej.paper_gains(), np.float64)
-    scale = cost_scale(base, batch, config.sim)
+    scale = cost_scale(base, batch, config.sim, config.objective)
     theta = np.asarray(config.spec.flatten(ej.paper_gains()))
     results = [value_and_grad_program(theta, DeviceShares.of(batch, devices), base, scale, Problem.of(config),
                                       "reverse") for devices in (jax.devices()[:1], jax.devices()[:2])]

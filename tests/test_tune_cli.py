@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
@@ -30,9 +31,19 @@ def test_tune_writes_the_run_directory_and_resumes(tmp_path):
     run = tmp_path / "run"
     assert main(["tune", "--out", str(run), "--iterations", "1", *TINY]) == 0
     for name in ("config.json", "history.csv", "checkpoint.npz", "gains.toml", "report.md", "history.png",
-                 "worst_heldout.png"):
+                 "worst_heldout.png", "summary.json"):
         assert (run / name).exists(), name
     assert len(_history(run)) == 1
+    summary = json.loads((run / "summary.json").read_text())
+    held = summary["heldout"]
+    assert held["n"] == 2 and held["ise_change_ci"][0] <= held["ise_change_ci"][1]
+    assert 0 < held["violation_bound"] <= 1 and isinstance(summary["validated"], bool)
+    rows = summary["requirements"]
+    assert len(rows) == 18 and {"name", "statement", "initial", "tuned", "ci", "pass"} <= set(rows[0])
+    for row in rows:   # relative rows: the change of the statements, a pass exactly when the interval is <= 0
+        assert row["value"] == pytest.approx(row["tuned"] / max(row["initial"], 0.01) - 1, rel=1e-9, abs=1e-12)
+        assert row["pass"] == (row["ci"][1] <= 0)
+    assert "## Sign-off" in (run / "report.md").read_text()
     gains = load_gains(run / "gains.toml")
     assert np.all(np.asarray(gains.K2) > 0)
     assert "held-out" in (run / "report.md").read_text()

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import elppc_jax as ej
-from tuning.objective import ObjectiveConfig, evaluate, requirement_margins
+from tuning.objective import ObjectiveConfig, evaluate, requirement_margins, summarise
 from tuning.parameters import ParameterSpec
 from tuning.acceptance import ascent_reason, chaos_reason, probe_reason
 from tuning.programs import cost_scale, make_value_and_grad
@@ -35,7 +35,7 @@ def central_differences(config, base, scen, scale, theta, eps: float = 1e-5) -> 
     def loss(th):
         tr, m = ej.simulate_batch(config.spec.unflatten(th, jax.tree.map(jnp.asarray, base)), scen64,
                                   config=SHORT, record=True)
-        return evaluate(tr, m, scale, config.objective).loss
+        return evaluate(tr, m, scale, config.objective, scen64.faults.onset).loss
 
     return np.array([(loss(theta.at[i].add(eps)) - loss(theta.at[i].add(-eps))) / (2 * eps)
                      for i in range(theta.size)])
@@ -47,7 +47,7 @@ def gradient_setup():
     # error into a central difference; this test is about the gradient through the simulation
     config = TuneConfig(sim=SHORT, objective=ObjectiveConfig(fuel_cap=math.inf))
     base, scen = ej.paper_gains(), _scenarios()
-    scale = cost_scale(base, scen, SHORT)
+    scale = cost_scale(base, scen, SHORT, config.objective)
     theta = jnp.asarray(config.spec.flatten(base))
     return config, base, scen, scale, theta
 
@@ -90,7 +90,7 @@ def test_new_scenarios_do_not_recompile(gradient_setup):
     jitted = {name: f for name, f in vars(prog).items() if hasattr(f, "_cache_size")}
 
     def run(gains, scenarios):
-        scale = cost_scale(gains, scenarios, SHORT)
+        scale = cost_scale(gains, scenarios, SHORT, config.objective)
         bound = (make_value_and_grad(config, gains, scenarios, scale, "forward"),
                  make_candidate_losses(config, gains, scenarios, scale), make_trust_probe(config, gains, scenarios))
         for f, x in zip(bound, (theta, jnp.stack([theta, theta]), theta)):
@@ -112,16 +112,18 @@ def test_constraint_scenarios_count_only_in_the_margin():
 
     run = ej.simulate(ej.paper_gains(), _scenarios(), ej.SimConfig(ej.RK4(1e-3), horizon=1.0))
     tr, m, obj = run.trajectory, run.metrics, ObjectiveConfig()
-    scale = CostScale(1.1 * m.ise, 0.9 * m.fuel, m.tv_total)      # any positive per-scenario scale
+    onset = _scenarios().faults.onset
+    reference = summarise(tr, m, obj, onset).requirements
+    scale = CostScale(1.1 * m.ise, 0.9 * m.fuel, m.tv_total, 1.2 * reference)   # any positive per-scenario scale
     first = lambda tree: jax.tree.map(lambda x: x[:2], tree)  # noqa: E731
-    joint = evaluate(tr, m, scale, obj, cost_count=2)
-    alone = evaluate(first(tr), first(m), first(scale), obj)
-    for field in ("cost", "ise", "fuel", "tv", "fuel_ratio"):
-        np.testing.assert_allclose(float(getattr(joint, field)), float(getattr(alone, field)), rtol=1e-12)
+    joint = evaluate(tr, m, scale, obj, onset, cost_count=2)
+    alone = evaluate(first(tr), first(m), first(scale), obj, onset[:2])
+    for field in ("cost", "ise", "fuel", "tv", "fuel_ratio", "requirements"):
+        np.testing.assert_allclose(np.asarray(getattr(joint, field)), np.asarray(getattr(alone, field)), rtol=1e-12)
     g = np.asarray(requirement_margins(tr, obj))
     assert float(joint.hard_margin) == pytest.approx(float(g.min()), rel=1e-12)
     assert float(joint.soft_margin) < float(alone.soft_margin)      # the third scenario's margins count
-    assert float(evaluate(tr, m, scale, obj).fuel) != pytest.approx(float(joint.fuel), rel=1e-6)
+    assert float(evaluate(tr, m, scale, obj, onset).fuel) != pytest.approx(float(joint.fuel), rel=1e-6)
 
 
 def test_auto_gradient_mode():
@@ -142,7 +144,7 @@ def test_gradient_finite_near_the_envelope():
     base = ej.paper_gains()
     case = ej.paper_case("paper-b")
     scen = ej.stack_scenarios([case._replace(p0=np.array([3.2, -3.2]))])
-    scale = cost_scale(base, scen, config.sim)
+    scale = cost_scale(base, scen, config.sim, config.objective)
     grad, ev = make_value_and_grad(config, base, scen, scale, "forward")(jnp.asarray(config.spec.flatten(base)))
     assert bool(ev.feasible) or float(ev.hard_margin) < 0.2
     assert np.all(np.isfinite(np.asarray(grad)))

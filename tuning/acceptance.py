@@ -1,7 +1,8 @@
 """Step acceptance: pure predicates on a candidate's ``Evaluation``, its gradient and its trust-probe result.
 
-Each returns '' if the candidate passes the rule, else why not (the history's ``reasons``). ``trust0`` is RK4's
-trust (B, 2) per scenario at the initial gains; ``config`` is the run's ``TuneConfig``.
+Each returns '' if the candidate passes the rule, else why not (the history's ``reasons``). ``start`` is the
+``Evaluation`` at the initial gains (its trust (B, 2) per scenario and its requirement ratios are the references);
+``config`` is the run's ``TuneConfig``.
 """
 
 from __future__ import annotations
@@ -22,16 +23,18 @@ def worse_trust(trust: np.ndarray, trust0: np.ndarray, tolerance) -> np.ndarray:
     return np.flatnonzero(np.any(np.asarray(trust) > np.asarray(trust0) + tolerance, axis=-1))
 
 
-def rejection_reason(ev: Evaluation, trust0: np.ndarray, tolerance) -> str:
+def rejection_reason(ev: Evaluation, start: Evaluation, tolerance) -> str:
     """'' if the candidate is feasible (within the fuel budget), its loss finite, and on no training scenario is
-    RK4 less trusted than at the initial gains by more than ``tolerance`` (``worse_trust``)."""
+    RK4 less trusted than at the initial gains by more than ``tolerance`` (``worse_trust``). The requirements are
+    penalties only (``objective.combine``): a rejection rule on them stalls the tuner at the start, which sits on
+    the bound of every relative requirement at once (docs/tuning.md, "Requirements")."""
     if not bool(ev.feasible):
         if float(ev.hard_margin) > 0:
             return f"over the fuel budget (fuel {float(ev.fuel_ratio):.4f} x the initial gains')"
         return f"infeasible (hard margin {float(ev.hard_margin):.3g})"
     if not np.isfinite(np.asarray(ev.loss)):
         return "loss not finite"
-    worse = worse_trust(ev.trust, trust0, tolerance)
+    worse = worse_trust(ev.trust, start.trust, tolerance)
     if worse.size:
         return f"integrator not trusted on training scenario(s) {worse[:5].tolist()}"
     return ""
@@ -71,29 +74,29 @@ def probe_reason(trust: np.ndarray, trust0: np.ndarray, tolerance, met: Optional
     return ""
 
 
-def loss_reason(ev: Evaluation, trust0: np.ndarray, config: TuneConfig, best_loss: float) -> str:
+def loss_reason(ev: Evaluation, start: Evaluation, config: TuneConfig, best_loss: float) -> str:
     """The rules that need only the candidate's Evaluation: ``rejection_reason``, then ``ascent_reason``."""
-    return (rejection_reason(ev, trust0, config.trust_tolerances)
+    return (rejection_reason(ev, start, config.trust_tolerances)
             or ascent_reason(float(ev.loss), best_loss, config.ascent_tolerance))
 
 
-def gradient_reason(ev: Evaluation, grad, trust0: np.ndarray, median: float, config: TuneConfig,
+def gradient_reason(ev: Evaluation, grad, start: Evaluation, median: float, config: TuneConfig,
                     best_loss: float) -> str:
     """The rules on a candidate whose value and gradient are known: ``loss_reason``, then ``chaos_reason``."""
-    return (loss_reason(ev, trust0, config, best_loss)
+    return (loss_reason(ev, start, config, best_loss)
             or chaos_reason(np.asarray(grad), median, config.chaos_factor))
 
 
-def line_search_order(evs: Evaluation, trust0: np.ndarray, config: TuneConfig, best_loss: float) -> list[int]:
+def line_search_order(evs: Evaluation, start: Evaluation, config: TuneConfig, best_loss: float) -> list[int]:
     """Indices of the candidates of a line search (leading axis of ``evs``) that pass ``loss_reason``, lowest
     loss first; ties keep the larger step (candidates are ordered by decreasing step)."""
     evs = jax.device_get(evs)
     ok = [j for j in range(len(evs.loss))
-          if not loss_reason(jax.tree.map(lambda x: x[j], evs), trust0, config, best_loss)]
+          if not loss_reason(jax.tree.map(lambda x: x[j], evs), start, config, best_loss)]
     return sorted(ok, key=lambda j: float(evs.loss[j]))
 
 
-def line_search_reason(evs: Evaluation, trust0: np.ndarray, config: TuneConfig, best_loss: float) -> str:
+def line_search_reason(evs: Evaluation, start: Evaluation, config: TuneConfig, best_loss: float) -> str:
     """Why no candidate of a line search was acceptable: the reasons of its smallest step."""
     ev = jax.tree.map(lambda x: np.asarray(x)[-1], evs)
-    return loss_reason(ev, trust0, config, best_loss) or "no acceptable step"
+    return loss_reason(ev, start, config, best_loss) or "no acceptable step"

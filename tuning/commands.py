@@ -163,6 +163,10 @@ def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[P
         write_atomic(out_dir / "tune_table.json", json.dumps(table))
         summary = run_tune(run, out_dir, progress)
     warnings = [] if summary["validated"] else ["warning: tuned gains not validated by the accurate integrator"]
+    failed = [r["name"] for r in summary["requirements"] if not r["pass"]]
+    if failed:
+        warnings.append(f"warning: {len(failed)} requirements not met on the held-out set ({', '.join(failed)}); "
+                        "see the sign-off table in report.md")
     return RunResult(out_dir, {}, warnings, [])
 
 

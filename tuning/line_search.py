@@ -49,7 +49,7 @@ def halving_search(tuner: Tuner, state: TunerState, updates: np.ndarray, median:
     while True:
         candidate = config.spec.project(state.theta + scale * updates, tuner.base)
         grad, ev = tuner.value_and_grad(jnp.asarray(candidate))
-        reason = (gradient_reason(ev, grad, tuner.trust0, median, config, state.best_loss)
+        reason = (gradient_reason(ev, grad, tuner.start[1], median, config, state.best_loss)
                   or _probe_reason(tuner, candidate))
         if not reason:
             break
@@ -72,7 +72,7 @@ def line_search(tuner: Tuner, state: TunerState, updates: np.ndarray, median: fl
     Accepted: the next search is centred (geometrically) on the accepted step, at most the optimiser's own.
     Stalled after more than ``max_rejections`` failed searches. ``rejected`` counts candidates (a search with
     no candidate passing ``loss_reason`` counts one)."""
-    config, trust0, best = tuner.config, tuner.trust0, state.best_loss
+    config, start, best = tuner.config, tuner.start[1], state.best_loss
     scale, rejected, failed, reasons, gradients, losses = state.step_scale, 0, 0, [], 0, 0
     middle = math.sqrt(max(config.line_search) * min(config.line_search))
     while failed <= config.max_rejections:
@@ -80,16 +80,16 @@ def line_search(tuner: Tuner, state: TunerState, updates: np.ndarray, median: fl
         candidates = np.stack([config.spec.project(state.theta + sc * updates, tuner.base) for sc in scales])
         evs = tuner.candidate_losses(jnp.asarray(candidates))
         losses += len(scales)
-        order = line_search_order(evs, trust0, config, best)
+        order = line_search_order(evs, start, config, best)
         if not order:
-            reasons.append(line_search_reason(evs, trust0, config, best))
+            reasons.append(line_search_reason(evs, start, config, best))
             rejected += 1
         for j in order:
             reason, grad, ev = _probe_reason(tuner, candidates[j]), None, None
             if not reason:
                 grad, ev = tuner.value_and_grad(jnp.asarray(candidates[j]))
                 gradients += 1
-                reason = gradient_reason(ev, grad, trust0, median, config, best)
+                reason = gradient_reason(ev, grad, start, median, config, best)
             if not reason:
                 return Search(candidates[j], grad, ev, min(1.0, scales[j] / middle), rejected, tuple(reasons),
                               gradients, losses, False)

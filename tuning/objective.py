@@ -12,12 +12,17 @@ output grid, plus the controller's own crossing flag) decides feasibility and is
 
 Fuel budget: the mean fuel over the set, relative to the initial gains', must stay <= fuel_cap. A quadratic
 penalty fuel_penalty * max(0, ratio - (cap - fuel_slack))^2 aims a little inside the budget, and a step over the
-cap is infeasible and rejected, so every accepted iterate respects it. Why these choices: docs/tuning.md.
+cap is infeasible and rejected, so every accepted iterate respects it. The requirements (``tuning.requirements``:
+settling, recovery, peak torque, torque variation, fuel, late envelope at the mean and quantiles, relative to the
+initial gains or absolute) are constraints of the same form on their smooth statements over the set: a penalty
+``requirements.penalty * max(0, value / bound - (1 - requirements.slack))^2`` each (penalties only: the start sits
+on every relative bound at once, where a rejection rule stalls the tuner); the held-out sign-off decides. Why
+these choices: docs/tuning.md.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple, Optional
 
 import jax
@@ -27,9 +32,10 @@ from jax import Array
 from elppc_jax import Metrics, Trajectory
 
 from .checks import require
+from .requirements import RequirementSettings, constraint_bounds, constraint_values, surrogates
 
 AGGREGATES = ("mean", "cvar", "smoothmax")
-FUEL_TOLERANCE = 1e-9   # the start re-simulated by another program may differ from the reference in the last bits
+BUDGET_TOLERANCE = 1e-9   # the start re-simulated by another program may differ from the reference in the last bits
 
 
 @dataclass(frozen=True)
@@ -53,6 +59,7 @@ class ObjectiveConfig:
     fuel_cap: float = 1.0
     fuel_penalty: float = 1000.0
     fuel_slack: float = 0.02
+    requirements: RequirementSettings = field(default_factory=RequirementSettings)
 
     def __post_init__(self):
         if self.aggregate not in AGGREGATES:
@@ -72,11 +79,12 @@ class ObjectiveConfig:
 
 
 class CostScale(NamedTuple):
-    """Per-scenario ISE, fuel and TV at the reference (paper's) gains."""
+    """Per-scenario ISE, fuel, TV and requirement surrogates (B, M) at the reference (initial) gains."""
 
     ise: Array
     fuel: Array
     tv: Array
+    requirements: Array
 
 
 class Evaluation(NamedTuple):
@@ -90,6 +98,7 @@ class Evaluation(NamedTuple):
     feasible: Array
     trust: Array           # (B, 2): x2 chatter fraction and fuel quadrature gap per scenario (RK4's trust)
     fuel_ratio: Array      # mean fuel / the reference gains' mean fuel on the same set
+    requirements: Array    # (C,) each requirement constraint's value / its bound (<= 1: met)
 
 
 def trust_metrics(metrics: Metrics) -> Array:
@@ -102,10 +111,15 @@ def requirement_envelope(t: Array, obj: ObjectiveConfig) -> Array:
         + obj.requirement_alpha_inf
 
 
+def requirement_bound(trajectory: Trajectory, obj: ObjectiveConfig) -> Array:
+    """(B, T, n): the required bound (1 - m) alpha_req on |p_e| on the output grid."""
+    return jnp.broadcast_to((1 - obj.margin) * requirement_envelope(trajectory.t, obj)[..., None],
+                            trajectory.pe.shape)
+
+
 def requirement_margins(trajectory: Trajectory, obj: ObjectiveConfig) -> Array:
     """g_{b,t,i} = 1 - |p_e| / ((1 - m) alpha_req) on the output grid; -1 where a run had ended (NaN)."""
-    bound = (1 - obj.margin) * requirement_envelope(trajectory.t, obj)[..., None]
-    g = 1 - jnp.abs(trajectory.pe) / bound
+    g = 1 - jnp.abs(trajectory.pe) / requirement_bound(trajectory, obj)
     return jnp.where(jnp.isfinite(g), g, -1.0)
 
 
@@ -130,15 +144,23 @@ class Summary(NamedTuple):
     min_margin: Array      # min over the output grid and joints of g_{b,t,i}
     crossed: Array         # bool: the controller's barrier crossed or the run not finite
     trust: Array           # (B, 2): ``trust_metrics``
+    requirements: Array    # (B, M): the requirement surrogates (``requirements.surrogates``)
 
 
-def summarise(trajectory: Trajectory, metrics: Metrics, obj: ObjectiveConfig) -> Summary:
-    """The per-scenario ``Summary`` of a batch simulation (trajectories recorded on the output grid)."""
+def summarise(trajectory: Trajectory, metrics: Metrics, obj: ObjectiveConfig, onset: Array) -> Summary:
+    """The per-scenario ``Summary`` of a batch simulation (trajectories recorded on the output grid); ``onset``
+    (B,): each scenario's fault onset, s (inf: none)."""
     g = requirement_margins(trajectory, obj)
     flat = g.reshape(g.shape[0], -1)
     return Summary(metrics.ise, metrics.fuel, metrics.tv_total,
                    jax.nn.logsumexp(-obj.softmin_sharpness * flat, axis=1), jnp.min(flat, axis=1),
-                   metrics.violated | ~metrics.finite, trust_metrics(metrics))
+                   metrics.violated | ~metrics.finite, trust_metrics(metrics),
+                   surrogates(trajectory, metrics, onset, requirement_bound(trajectory, obj), obj.requirements))
+
+
+def _penalty(ratio: Array, weight: float, slack: float) -> Array:
+    """The quadratic penalty of a budget: weight * max(0, ratio - (1 - slack))^2 summed (ratio: value / bound)."""
+    return weight * jnp.sum(jnp.maximum(ratio - (1 - slack), 0.0) ** 2)
 
 
 def combine(summary: Summary, scale: CostScale, obj: ObjectiveConfig, cost_count: Optional[int] = None) -> Evaluation:
@@ -157,13 +179,16 @@ def combine(summary: Summary, scale: CostScale, obj: ObjectiveConfig, cost_count
     fuel_ratio = jnp.mean(fuel) / jnp.mean(scale.fuel[:n])
     excess = fuel_ratio - obj.fuel_cap
     penalty = obj.fuel_penalty * jnp.maximum(excess + obj.fuel_slack, 0.0) ** 2
+    req = obj.requirements
+    ratios = constraint_values(summary.requirements[:n], scale.requirements[:n], req) / constraint_bounds(req)
+    penalty = penalty + _penalty(ratios, req.penalty, req.slack)
     loss = jnp.where(inside & ~crossed, J + barrier + penalty, jnp.inf)
-    within_budget = excess <= FUEL_TOLERANCE
+    within_budget = excess <= BUDGET_TOLERANCE
     return Evaluation(loss, J, jnp.mean(ise), jnp.mean(fuel), jnp.mean(tv), soft,
-                      hard, (hard > 0) & ~crossed & within_budget, summary.trust, fuel_ratio)
+                      hard, (hard > 0) & ~crossed & within_budget, summary.trust, fuel_ratio, ratios)
 
 
-def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: ObjectiveConfig,
+def evaluate(trajectory: Trajectory, metrics: Metrics, scale: CostScale, obj: ObjectiveConfig, onset: Array,
              cost_count: Optional[int] = None) -> Evaluation:
     """Loss and its parts from a batch simulation: ``combine`` of its ``summarise``."""
-    return combine(summarise(trajectory, metrics, obj), scale, obj, cost_count)
+    return combine(summarise(trajectory, metrics, obj, onset), scale, obj, cost_count)

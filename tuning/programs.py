@@ -32,7 +32,7 @@ ON_SHARE = Execution(spread=False)
 """A share of the batch runs on the device it was placed on (``DeviceShares``)."""
 CHECKPOINTED_ON_SHARE = Execution(checkpoint=True, spread=False)
 """The same, over checkpointed blocks (reverse mode)."""
-DIFFERENTIATED = ("ise", "fuel", "tv", "softmin_terms")
+DIFFERENTIATED = ("ise", "fuel", "tv", "softmin_terms", "requirements")
 """The summary fields the loss depends on smoothly (the rest: hard margin, flags, trust)."""
 
 
@@ -71,24 +71,27 @@ def _summary(theta, base: Gains, scenarios: Scenario, problem: Problem,
     """The per-scenario ``Summary`` of one share under the gains theta (log of the tuned fields) over ``base``."""
     tr, m = simulate_batch(problem.gains(theta, base), scenarios, config=problem.sim, execution=execution,
                            record=True)
-    return summarise(tr, m, problem.objective)
+    return summarise(tr, m, problem.objective, scenarios.faults.onset)
 
 
 def _differentiated(summary: Summary) -> tuple:
     return tuple(getattr(summary, name) for name in DIFFERENTIATED)
 
 
-@partial(jax.jit, static_argnames=("sim",))
-def _scale_share(gains: Gains, scenarios: Scenario, sim: SimConfig) -> CostScale:
-    _, m = simulate_batch(gains, scenarios, config=sim, execution=ON_SHARE)
+@partial(jax.jit, static_argnames=("sim", "objective"))
+def _scale_share(gains: Gains, scenarios: Scenario, sim: SimConfig, objective: ObjectiveConfig) -> CostScale:
+    tr, m = simulate_batch(gains, scenarios, config=sim, execution=ON_SHARE, record=True)
+    summary = summarise(tr, m, objective, scenarios.faults.onset)
     tiny = 1e-12
-    return CostScale(jnp.maximum(m.ise, tiny), jnp.maximum(m.fuel, tiny), jnp.maximum(m.tv_total, tiny))
+    return CostScale(jnp.maximum(m.ise, tiny), jnp.maximum(m.fuel, tiny), jnp.maximum(m.tv_total, tiny),
+                     summary.requirements)
 
 
-def cost_scale(gains: Gains, scenarios: Scenario, sim: SimConfig) -> CostScale:
-    """ISE, fuel and TV per scenario at ``gains`` (the normalisation of the objective)."""
+def cost_scale(gains: Gains, scenarios: Scenario, sim: SimConfig, objective: ObjectiveConfig) -> CostScale:
+    """ISE, fuel, TV and the requirement surrogates per scenario at ``gains`` (the normalisation of the objective
+    and the reference of the relative requirements)."""
     shares = DeviceShares.of(cast_tree(scenarios, jnp.float64))
-    return shares.map(partial(_scale_share, sim=sim), cast_tree(gains, jnp.float64))
+    return shares.map(partial(_scale_share, sim=sim, objective=objective), cast_tree(gains, jnp.float64))
 
 
 @partial(jax.jit, static_argnames=("problem",))
@@ -117,7 +120,7 @@ def _combine_jacobians(summary: Summary, jacobians: tuple, scale: CostScale, pro
     """(gradient of the loss, Evaluation): the loss's derivative with respect to the per-scenario summaries
     contracted with their Jacobians, field after field."""
     cotangents, ev = _loss_cotangents(summary, scale, problem)
-    grad = sum(jnp.einsum("b,bn->n", c, j) for c, j in zip(cotangents, jacobians))
+    grad = sum(jnp.tensordot(c, j, axes=c.ndim) for c, j in zip(cotangents, jacobians))
     return grad, ev
 
 

@@ -43,8 +43,8 @@ from .tune_settings import TuneConfig
 from .tuner import Tuner, TunerState
 
 HISTORY_FIELDS = ("iteration", "phase", "loss", "cost", "ise", "fuel", "tv", "hard_margin", "soft_margin",
-                  "feasible", "trust", "gap", "grad_norm", "grad_trusted", "step_scale", "rejected", "reasons",
-                  "gradients", "losses", "seconds")
+                  "worst_requirement", "feasible", "trust", "gap", "grad_norm", "grad_trusted", "step_scale",
+                  "rejected", "reasons", "gradients", "losses", "seconds")
 GRAD_NORM_WINDOW = 20     # trusted gradient norms kept for the running median
 
 
@@ -89,7 +89,7 @@ def make_tuner(config: TuneConfig, scenarios: Scenario, base: Gains, trust_probe
     ``constraints``: scenarios whose requirement margin is constrained like the training set's but which do not
     count in the cost or the fuel budget."""
     scenarios, cost_count = with_constraints(scenarios, constraints)
-    scale = cost_scale(base, scenarios, config.sim)
+    scale = cost_scale(base, scenarios, config.sim, config.objective)
     theta0 = config.spec.flatten(base)
     mode = resolve_mode(config, theta0.size, int(np.shape(scenarios.p0)[0]))
     value_and_grad = make_value_and_grad(config, base, scenarios, scale, mode, cost_count)
@@ -122,7 +122,7 @@ def init(tuner: Tuner, saved: Optional[dict] = None) -> TunerState:
                            saved["iteration"], saved["step_scale"], saved["stable"], tuple(saved["grad_norms"]),
                            saved["status"], saved.get("phase", "adam"), saved.get("pairs", ()))
     ev = state.evaluation
-    if rejection_reason(ev, tuner.trust0, np.inf):
+    if rejection_reason(ev, tuner.start[1], np.inf):
         raise ValueError(f"tune: the initial gains are not a valid start (loss {float(ev.loss):.4g}, hard margin "
                          f"{float(ev.hard_margin):.4g}); start from feasible gains")
     return state
@@ -132,7 +132,8 @@ def _row(iteration: int, phase: str, ev: Evaluation, grad_norm: float, trusted: 
          seconds: float) -> dict:
     f = lambda x: float(np.asarray(x))  # noqa: E731
     return dict(iteration=iteration, phase=phase, loss=f(ev.loss), cost=f(ev.cost), ise=f(ev.ise), fuel=f(ev.fuel),
-                tv=f(ev.tv), hard_margin=f(ev.hard_margin), soft_margin=f(ev.soft_margin), feasible=bool(ev.feasible),
+                tv=f(ev.tv), hard_margin=f(ev.hard_margin), soft_margin=f(ev.soft_margin),
+                worst_requirement=float(np.max(np.asarray(ev.requirements), initial=0.0)), feasible=bool(ev.feasible),
                 trust=float(np.max(np.asarray(ev.trust)[:, 0])), gap=float(np.max(np.asarray(ev.trust)[:, 1])),
                 grad_norm=grad_norm, grad_trusted=trusted,
                 step_scale=scale, rejected=rejected, reasons="", gradients=0, losses=0, seconds=seconds)

@@ -16,6 +16,9 @@ unit, allowed range and help; in short:
     time_model = "sampled"     controller_period = 1e-3  # tune for a controller running every Ts (ZOH)
     [tune.bounds]              K2 = [1.0, 1000.0]   gamma = [0.3, 3.0]   ...
     [tune.objective]           w_ise = 1.0  w_fuel = 0.3  w_tv = 0.2  aggregate = "mean"  margin = 0.05 ...
+    [tune.requirements]        window = 1.0  penalty = 1000  slack = 0.02 ...   # constraints, signed off held-out
+    [tune.requirements.settling]   statements = ["mean", "q90", "q99"]  relative_limit = 1.0  absolute_limit = inf
+                               (also recovery, peak_torque, torque_variation, fuel, late_envelope)
     [tune.train]               the scenario distribution (tuning.sampling), for training and held-out sets
     [tune.adversarial]         rounds = 0  add = 4  starts = 32  iterations = 10   # robust tuning (--adversarial K)
 
@@ -34,6 +37,7 @@ from elppc_jax.validation import validate_config
 from .config import simulation_over, simulation_settings
 from .objective import AGGREGATES, ObjectiveConfig
 from .parameters import ParameterSpec
+from .requirements import METRICS, STATEMENTS, UNITS, Requirement, RequirementSettings
 from .sampling import DISTRIBUTION_TABLE, distribution_from_values
 from .schema import BOOLEAN, COUNT, INTEGER, NAMES, NON_NEGATIVE, NUMBER, NUMBERS, OPEN_UNIT, POSITIVE, RANGE, \
     STRING, TABLE, Check, Field, Table, declare, defaults, from_dataclass, read
@@ -102,6 +106,52 @@ _OBJECTIVE_NOTES = {   # ObjectiveConfig
     "fuel_slack": declare(NUMBER, NON_NEGATIVE, help="how far inside the budget the penalty starts"),
 }
 
+_LIMIT = Check(lambda x: x > 0, "> 0 (inf: none)")
+_REQUIREMENT_HELP = {
+    "settling": "last time max_i |p_e,i| > 0.05 rad",
+    "recovery": "last time after the fault onset that max_i |p_e,i| > 0.05 rad, minus the onset",
+    "peak_torque": "max over t and joints of |u|",
+    "torque_variation": "total variation of u on [0, T]",
+    "fuel": "int ||u||^2 dt",
+    "late_envelope": "max after the window of |p_e| / ((1 - margin) alpha_req)",
+}
+
+
+def _requirement_table(metric: str) -> Table:
+    default = Requirement(metric)
+    return Table((
+        Field("statements", NAMES, default.statements, choices=STATEMENTS,
+              help="levels over the scenarios: mean, quantiles qXX, max (every scenario); [] = not required"),
+        Field("relative_limit", NUMBER, default.relative_limit, check=_LIMIT,
+              help="statement(tuned) <= this x statement(initial gains); 1 = no worse"),
+        Field("absolute_limit", NUMBER, default.absolute_limit, UNITS[metric], _LIMIT,
+              help="statement(tuned) <= this")), help=_REQUIREMENT_HELP[metric])
+
+
+_REQUIREMENT_NOTES = {   # RequirementSettings
+    "window": declare(NUMBER, NON_NEGATIVE, "s", help="initial window the late envelope leaves out"),
+    "soft_band": declare(NUMBER, POSITIVE, "rad", help="eps of the sigmoid of the smooth settling and recovery "
+                         "times (the gradient's)"),
+    "sharpness": declare(NUMBER, POSITIVE, help="k of the late envelope's smooth max"),
+    "penalty": declare(NUMBER, NON_NEGATIVE, help="weight of each requirement's quadratic penalty near its bound"),
+    "slack": declare(NUMBER, Check(lambda x: 0 <= x < 1, "[0, 1)"),
+                     help="how far inside its bound (relative) each requirement's penalty starts"),
+}
+REQUIREMENTS_TABLE = Table(
+    from_dataclass(RequirementSettings(), _REQUIREMENT_NOTES, skip=("requirements",))
+    + tuple(Field(m, TABLE, help=_REQUIREMENT_HELP[m], table=_requirement_table(m)) for m in METRICS),
+    help="requirements over the scenario distribution, each relative to the initial gains and/or absolute "
+         "(tuning.requirements); signed off on the held-out set")
+
+
+def requirements_from_values(values: Mapping[str, Any]) -> RequirementSettings:
+    """RequirementSettings from the read [tune.requirements] values (a metric's missing table keeps its
+    default)."""
+    rules = tuple(Requirement(m, **values.get(m, {})) for m in METRICS)
+    rest = {k: v for k, v in values.items() if k not in METRICS}
+    return _build(RequirementSettings, dict(requirements=rules, **rest), "tune.requirements")
+
+
 _ADVERSARIAL_NOTES = {   # AdversarialConfig
     "rounds": declare(INTEGER, COUNT, help="tuning rounds, each after a worst-case search (0: plain tuning; "
                       "--adversarial K sets 2 when 0)"),
@@ -124,7 +174,7 @@ _BOUNDS = Table(tuple(
 _SIM_KEYS = ("integrator", "horizon", "dt", "time_model", "controller_period")
 _TUNE_FIELDS = from_dataclass(TuneConfig(), _TUNE_NOTES, skip=("sim", "spec", "objective"))
 _RUN_FIELDS = from_dataclass(TuneRunConfig(), _RUN_NOTES, skip=("tune", "distribution", "adversarial"))
-OBJECTIVE_TABLE = Table(from_dataclass(ObjectiveConfig(), _OBJECTIVE_NOTES),
+OBJECTIVE_TABLE = Table(from_dataclass(ObjectiveConfig(), _OBJECTIVE_NOTES, skip=("requirements",)),
                    help="the objective and the requirement envelope")
 
 TUNE_TABLE = Table(
@@ -133,6 +183,7 @@ TUNE_TABLE = Table(
     + (Field("free", NAMES, ParameterSpec().free, choices=TUNABLE_FIELDS, help="the tuned gains"),
        Field("bounds", TABLE, help=_BOUNDS.help, table=_BOUNDS),
        Field("objective", TABLE, help=OBJECTIVE_TABLE.help, table=OBJECTIVE_TABLE),
+       Field("requirements", TABLE, help=REQUIREMENTS_TABLE.help, table=REQUIREMENTS_TABLE),
        Field("train", TABLE, help="the scenario distribution of the training, trust-probe and held-out sets",
              table=DISTRIBUTION_TABLE),
        Field("adversarial", TABLE, help=_ADVERSARIAL.help, table=_ADVERSARIAL)),
@@ -173,7 +224,9 @@ def tune_run_from_table(table: Mapping[str, Any], overrides: Mapping[str, Any] |
     spec = ParameterSpec(**({"free": values["free"]} if "free" in values else {}), bounds=values.get("bounds", {}))
     sim = simulation_over(TuneConfig().sim, {k: values[k] for k in _SIM_KEYS if k in values}, "tune")
     validate_config(sim)
-    objective = _build(ObjectiveConfig, objective_values(values.get("objective", {})), "tune.objective")
+    objective = _build(ObjectiveConfig, dict(objective_values(values.get("objective", {})),
+                                             requirements=requirements_from_values(values.get("requirements", {}))),
+                       "tune.objective")
     tune = _build(TuneConfig, dict(sim=sim, spec=spec, objective=objective,
                                    **{f.name: values[f.name] for f in _TUNE_FIELDS if f.name in values}), "tune")
     extra = {"distribution": distribution_from_values(values["train"], "tune.train")} if "train" in values else {}

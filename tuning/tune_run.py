@@ -21,7 +21,9 @@ from .plots import before_after_errors_figure, save_figure, tuning_history_figur
 from elppc_jax.scenario import concatenate_batches
 
 from .adversarial import robust_tune
-from .objective import requirement_envelope, requirement_margins
+from .objective import requirement_bound, requirement_envelope, requirement_margins
+from .requirements import exact_metrics
+from .signoff import cost_change, markdown_table, requirement_rows, resample_indices, violation_statement
 from .outputs import atomic_open, failure_warning, write_atomic
 from .sampling import overlapping_rows, sample_scenarios
 from .statistics import clopper_pearson_upper
@@ -75,7 +77,9 @@ def set_summary(gains: Gains, scenarios: Scenario, run: TuneRunConfig, accurate:
     per_margin = g.min(axis=(1, 2))
     crossed = np.asarray(m.violated) | ~np.asarray(m.finite)
     per_margin = np.where(crossed, -1.0, per_margin)
-    return dict(ise=float(np.mean(m.ise)), fuel=float(np.mean(m.fuel)), tv=float(np.mean(m.tv_total)),
+    obj = run.tune.objective
+    exact = exact_metrics(res.trajectory, m, np.asarray(requirement_bound(res.trajectory, obj)), obj.requirements)
+    return dict(exact=exact, ise=float(np.mean(m.ise)), fuel=float(np.mean(m.fuel)), tv=float(np.mean(m.tv_total)),
                 peak_u=float(np.max(m.peak_u)), hard_margin=float(per_margin.min()),
                 violations=int(np.sum(per_margin <= 0)),
                 chattering=int(np.sum(np.asarray(m.x2_sign_change_fraction) > 0)),
@@ -205,8 +209,42 @@ def _adversarial_lines(run: TuneRunConfig, adversarial: dict) -> list[str]:
     return lines
 
 
+def sign_off(run: TuneRunConfig, rows: dict, check: dict, elapsed: float) -> dict:
+    """The held-out statement of a tuning result (``tuning.signoff``): ISE and fuel changes of the means and
+    every requirement at its statement levels, paired against the initial gains with 95 % intervals, the violation
+    rate's exact bound; what ``summary.json`` holds under ``heldout`` and ``requirements``."""
+    before, after = rows[("held-out", "initial")], rows[("held-out", "tuned")]
+    index = resample_indices(run.n_heldout, run.heldout_seed)
+    ise, fuel = cost_change(before["per_ise"], after["per_ise"], index), \
+        cost_change(before["per_fuel"], after["per_fuel"], index)
+    constraints = run.tune.objective.requirements.constraints
+    requirement = requirement_rows(before["exact"], after["exact"], constraints, index)
+    violations = violation_statement(after["violations"], run.n_heldout)
+    heldout = dict(n=run.n_heldout, seed=run.heldout_seed, ise_change=ise["change"], ise_change_ci=ise["ci"],
+                   fuel_change=fuel["change"], fuel_change_ci=fuel["ci"], violations=violations["violations"],
+                   violation_bound=violations["bound"])
+    return dict(heldout=heldout, requirements=[r.as_dict() for r in requirement],
+                passed=all(r.passed for r in requirement), validated=bool(check["validated"]), seconds=elapsed,
+                table=markdown_table(requirement, constraints))
+
+
+def _signoff_lines(run: TuneRunConfig, statement: dict) -> list[str]:
+    h = statement["heldout"]
+    ci = lambda pair: f"[{100 * pair[0]:+.1f}, {100 * pair[1]:+.1f}] %"  # noqa: E731
+    return ["", "## Sign-off (held-out set, paired against the initial gains)", "",
+            f"{h['n']} held-out scenarios (seed {h['seed']}), never seen by the optimiser, each simulated under "
+            f"both gains. Mean ISE {100 * h['ise_change']:+.1f} % {ci(h['ise_change_ci'])}, mean fuel "
+            f"{100 * h['fuel_change']:+.1f} % {ci(h['fuel_change_ci'])}; {h['violations']} violations (rate <= "
+            f"{h['violation_bound']:.2g} at 95 % confidence, exact). Intervals: 95 %, paired bootstrap of the "
+            f"scenarios. A relative requirement passes when its whole interval lies at or below its bound's change "
+            f"(\"no worse\": at or below 0), an absolute one when the interval of the tuned statement lies at or "
+            f"below the limit. Times are censored at the horizon.", "", *statement["table"], "",
+            "**Every requirement passes.**" if statement["passed"] else
+            "**Not every requirement passes**: do not sign these gains off for the requirements that fail."]
+
+
 def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, elapsed: float,
-            adversarial: Optional[dict] = None) -> str:
+            adversarial: Optional[dict] = None, statement: Optional[dict] = None) -> str:
     names = ("K1", "K2", "gamma", "sigma0")
     fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
     lines = ["# Gain tuning report", "",
@@ -246,6 +284,8 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
                  f"discretisation artefacts; do not use these gains without checking them"), "",
               "Figures: `history.png` (loss and margin per iteration), `worst_heldout.png` (errors of the worst "
               "held-out scenario before and after, against the requirement)."]
+    if statement is not None:
+        lines += _signoff_lines(run, statement)
     if adversarial is not None:
         lines += _adversarial_lines(run, adversarial)
     return "\n".join(lines) + "\n"
@@ -310,23 +350,29 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
             rows[(set_name, which)] = set_summary(gains, scen, run)
     check = accurate_check(result.gains, heldout, rows[("held-out", "tuned")], run)
     elapsed = time.perf_counter() - start
-    write_atomic(out_dir / "report.md", _report(run, result, rows, check, elapsed, adversarial))
+    statement = sign_off(run, rows, check, elapsed)
+    summary = dict(status=result.status, iterations=len(result.history),
+                   **{k: v for k, v in statement.items() if k != "table"})
+    write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
+    write_atomic(out_dir / "report.md", _report(run, result, rows, check, elapsed, adversarial, statement))
     hist = result.history
     try:
         _figures(run, hist, rows, out_dir)
     except Exception as err:  # noqa: BLE001 - a figure must never lose the report and gains already written
         progress(failure_warning("the tuning figures", err, "report.md"))
-    b, a = rows[("held-out", "initial")], rows[("held-out", "tuned")]
-    summary = dict(status=result.status, iterations=len(hist), ise_change=a["ise"] / b["ise"] - 1,
-                   fuel_change=a["fuel"] / b["fuel"] - 1, violations=a["violations"], validated=check["validated"],
-                   seconds=elapsed)
-    progress(f"held-out: ISE {100 * summary['ise_change']:+.1f} %, fuel {100 * summary['fuel_change']:+.1f} %, "
-             f"{a['violations']} violations ({violation_bound(a['violations'], run.n_heldout)}); accurate check: "
-             f"{'validated' if check['validated'] else 'NOT validated'}")
+    h = summary["heldout"]
+    failed = [r["name"] for r in summary["requirements"] if not r["pass"]]
+    progress(f"held-out ({h['n']} scenarios): ISE {100 * h['ise_change']:+.1f} % "
+             f"[{100 * h['ise_change_ci'][0]:+.1f}, {100 * h['ise_change_ci'][1]:+.1f}], fuel "
+             f"{100 * h['fuel_change']:+.1f} %, {h['violations']} violations "
+             f"({violation_bound(h['violations'], run.n_heldout)}); requirements: "
+             + (f"all {len(summary['requirements'])} pass" if not failed
+                else f"{len(failed)} fail: {', '.join(failed)}")
+             + f"; accurate check: {'validated' if check['validated'] else 'NOT validated'}")
     if not check["validated"]:
         progress(f"warning: the accurate integrator disagrees with {run.tune.sim.integrator.name} on the tuned gains "
                  "beyond the tolerance; "
                  "the result may be a discretisation artefact (see report.md)")
-    progress(f"wrote {out_dir}/report.md, gains.toml, history.csv, history.png, worst_heldout.png "
+    progress(f"wrote {out_dir}/report.md, summary.json, gains.toml, history.csv, history.png, worst_heldout.png "
              f"({elapsed:.0f} s)")
     return summary

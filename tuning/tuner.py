@@ -30,11 +30,6 @@ class Tuner(NamedTuple):
     start: tuple                        # (gradient, Evaluation) at theta0
     probe0: Optional[tuple]             # the probe's result at theta0
 
-    @property
-    def trust0(self) -> np.ndarray:
-        """RK4's trust per training scenario at the initial gains."""
-        return np.asarray(self.start[1].trust)
-
 
 class TunerState(NamedTuple):
     """Everything that changes from one iteration to the next; ``step`` returns a new one."""

@@ -1,0 +1,243 @@
+"""The requirements a user signs off: per-scenario metrics, their smooth surrogates and statement levels.
+
+A requirement is a per-scenario metric (lower is better) stated at one or more levels over the fault
+distribution (the mean, a quantile qXX, or every scenario: max), each bounded relative to the initial gains
+(``relative_limit``: statement(tuned) <= relative_limit * statement(initial); 1.0 is "no worse") and/or in
+absolute terms (``absolute_limit``, in the metric's unit). The metrics:
+
+    settling          s     last time max_i |p_e,i| > 0.05 rad (the settling band; never settled: T)
+    recovery          s     last time after the fault onset that max_i |p_e,i| > 0.05 rad, minus the onset
+                            (0 without a fault or an excursion; never settled: T)
+    peak_torque       N m   max_{t,i} |u_i| (commanded torque, eq. 28)
+    torque_variation  N m   total variation of u on [0, T], summed over the joints
+    fuel              N^2 m^2 s   int ||u||^2 dt
+    late_envelope     1     max over t >= window, i of |p_e,i| / ((1 - m) alpha_req,i): how much of the required
+                            envelope the error uses after the initial window (the start's error, which no gain
+                            changes, is left out); > 1 is a crossing
+
+Two forms of each: ``exact_metrics`` (from the simulator's node metrics and the output grid) decides acceptance
+and every report; ``surrogates`` is what the tuner differentiates: the times and the late envelope smoothed on the
+output grid, the others the node metrics themselves (peak torque and TV are differentiable almost everywhere; the
+grid's torque is not used, so that reverse and forward mode need not record its tangents).
+The surrogate of a time "last t with e(t) > band" (e = max_i |p_e,i|) is the time before it, smoothed:
+
+    sum_k dt_k sigmoid(max_{s >= t_k} (e(s) - band) / eps)
+
+(the suffix maximum is exact, and differentiable almost everywhere), which tends to the exact time on the grid as
+eps -> 0 and whose gradient lives where the error's suffix maximum is within a few eps of the band, i.e. around
+the last exceedance; recovery sums only over t_k > onset. The
+statement levels over a training set are smooth too (``smooth_statement``: a qXX by the CVaR at XX, the mean
+of the worst (1 - XX) share, which bounds the quantile from above); over a held-out set they are exact
+(``exact_statement``: the empirical quantile, no interpolation). Why these choices: docs/tuning.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from elppc_jax import Metrics, Trajectory
+from elppc_jax.metrics import SETTLING_TOLERANCES
+
+METRICS = ("settling", "recovery", "peak_torque", "torque_variation", "fuel", "late_envelope")
+UNITS = {"settling": "s", "recovery": "s", "peak_torque": "N m", "torque_variation": "N m", "fuel": "N^2 m^2 s",
+         "late_envelope": ""}
+STATEMENTS = ("mean", "q50", "q90", "q95", "q99", "max")
+DEFAULT_STATEMENTS = ("mean", "q90", "q99")
+SETTLING_BAND = SETTLING_TOLERANCES[0]   # rad, the band of the simulator's settling_time_005
+FLOORS = {"settling": 0.01, "recovery": 0.01}
+"""Smallest denominator of a relative statement (a time of 0 would make "relative to the initial" undefined):
+one output sample interval, s."""
+
+
+@dataclass(frozen=True)
+class Requirement:
+    """One metric at its ``statements`` (each of ``STATEMENTS``), with its limits (see the module docstring)."""
+
+    metric: str
+    statements: tuple[str, ...] = DEFAULT_STATEMENTS
+    relative_limit: float = 1.0
+    absolute_limit: float = math.inf
+
+    def __post_init__(self):
+        where = f"tune.requirements.{self.metric}"
+        if self.metric not in METRICS:
+            raise ValueError(f"tune.requirements: unknown metric {self.metric!r}; allowed: {', '.join(METRICS)}")
+        object.__setattr__(self, "statements", tuple(self.statements))
+        for s in self.statements:
+            if s not in STATEMENTS:
+                raise ValueError(f"{where}.statements: {s!r} is not a statement; allowed: {', '.join(STATEMENTS)}")
+        if len(set(self.statements)) != len(self.statements):
+            raise ValueError(f"{where}.statements = {list(self.statements)}: each statement once")
+        if not 0 < self.relative_limit <= math.inf:
+            raise ValueError(f"{where}.relative_limit = {self.relative_limit}: allowed range is > 0 (inf: none)")
+        if not 0 < self.absolute_limit <= math.inf:
+            raise ValueError(f"{where}.absolute_limit = {self.absolute_limit}: allowed range is > 0 (inf: none)")
+
+
+DEFAULT_REQUIREMENTS = tuple(Requirement(m) for m in METRICS)
+
+
+class Constraint(NamedTuple):
+    """One row of the requirements: ``metric`` at ``statement`` <= ``bound``, relative to the initial gains'
+    statement (``relative``) or absolute."""
+
+    metric: str
+    statement: str
+    relative: bool
+    bound: float
+
+    @property
+    def name(self) -> str:
+        return f"{self.metric} {self.statement}"
+
+
+def constraints(requirements: Sequence[Requirement]) -> tuple[Constraint, ...]:
+    """Every (metric, statement, limit) row of ``requirements``; an infinite limit is no row."""
+    rows = []
+    for r in requirements:
+        for s in r.statements:
+            if math.isfinite(r.relative_limit):
+                rows.append(Constraint(r.metric, s, True, r.relative_limit))
+            if math.isfinite(r.absolute_limit):
+                rows.append(Constraint(r.metric, s, False, r.absolute_limit))
+    return tuple(rows)
+
+
+@dataclass(frozen=True)
+class RequirementSettings:
+    """The requirements and the settings of their metrics and surrogates."""
+
+    requirements: tuple[Requirement, ...] = field(default_factory=lambda: DEFAULT_REQUIREMENTS)
+    window: float = 1.0          # s, the initial window the late envelope leaves out
+    soft_band: float = 0.005     # rad, eps of the sigmoid of the smooth times
+    sharpness: float = 200.0     # k of the late envelope's soft max, (1/k) logsumexp(k r)
+    penalty: float = 1000.0      # weight of the quadratic penalty of each constraint near its bound
+    slack: float = 0.0           # how far inside its bound (relative) each constraint's penalty starts
+
+    def __post_init__(self):
+        object.__setattr__(self, "requirements", tuple(self.requirements))
+        names = [r.metric for r in self.requirements]
+        if len(set(names)) != len(names):
+            raise ValueError(f"tune.requirements: each metric once (got {names})")
+        for name in ("window", "soft_band", "sharpness", "penalty", "slack"):
+            value = getattr(self, name)
+            positive = name in ("soft_band", "sharpness")
+            if not ((value > 0 if positive else value >= 0) and math.isfinite(value)):
+                raise ValueError(f"tune.requirements.{name} = {value}: allowed range is "
+                                 f"{'> 0' if positive else '>= 0'} and finite")
+
+    @property
+    def constraints(self) -> tuple[Constraint, ...]:
+        return constraints(self.requirements)
+
+    @property
+    def metrics(self) -> tuple[str, ...]:
+        """The metrics some constraint needs, in ``METRICS`` order (the columns of the per-scenario arrays)."""
+        used = {c.metric for c in self.constraints}
+        return tuple(m for m in METRICS if m in used)
+
+
+def _envelope_use(trajectory: Trajectory, bound: Array, window: float) -> Array:
+    """(B, T, n): |p_e| / bound after ``window`` (0 before it); inf where the run had ended."""
+    r = jnp.abs(trajectory.pe) / bound
+    r = jnp.where(jnp.isfinite(r), r, jnp.inf)
+    return jnp.where((trajectory.t >= window)[..., None], r, 0.0)
+
+
+def _smooth_time_before_last_exceedance(t: Array, excess: Array, after: Array, eps: float) -> Array:
+    """(B,): sum over t_k > after of dt_k sigmoid(max_{s >= t_k} excess(s) / eps) (module docstring); t (B, T),
+    excess (B, T) in rad, after (B,) s."""
+    dt = jnp.diff(t, axis=1, prepend=t[:, :1])
+    suffix = jax.lax.cummax(excess, axis=1, reverse=True)
+    return jnp.sum(jnp.where(t > after[:, None], dt, 0.0) * jax.nn.sigmoid(suffix / eps), axis=1)
+
+
+def surrogates(trajectory: Trajectory, metrics: Metrics, onset: Array, bound: Array,
+               settings: RequirementSettings) -> Array:
+    """(B, len(settings.metrics)): each metric's smooth surrogate per scenario. ``onset`` (B,) s (inf: no fault);
+    ``bound`` (B, T, n): the required envelope (1 - m) alpha_req on the output grid."""
+    t = trajectory.t
+    error = jnp.max(jnp.abs(trajectory.pe), axis=-1)
+    excess = jnp.where(jnp.isfinite(error), error - SETTLING_BAND, 1.0)
+    t_end = t[:, -1]
+    after = jnp.where(onset < t_end, onset, t_end)
+    eps = settings.soft_band
+    columns = {
+        "settling": lambda: _smooth_time_before_last_exceedance(t, excess, t[:, 0] - 1.0, eps),
+        "recovery": lambda: _smooth_time_before_last_exceedance(t, excess, after, eps),
+        "peak_torque": lambda: metrics.peak_u,
+        "torque_variation": lambda: metrics.tv_total,
+        "fuel": lambda: metrics.fuel,
+        "late_envelope": lambda: jax.nn.logsumexp(
+            settings.sharpness * jnp.minimum(_envelope_use(trajectory, bound, settings.window), 10.0)
+            .reshape(t.shape[0], -1), axis=1) / settings.sharpness,
+    }
+    return jnp.stack([columns[m]() for m in settings.metrics], axis=1)
+
+
+def exact_metrics(trajectory: Trajectory, metrics: Metrics, bound: np.ndarray, settings: RequirementSettings,
+                  names: Sequence[str] = METRICS) -> dict[str, np.ndarray]:
+    """Each of ``names``: its exact per-scenario value (B,), host arrays (recovery from each scenario's own onset,
+    measured by the simulator). Times are censored at the horizon T (never settled: T), so that every statement
+    is finite unless a run crossed the envelope (late_envelope: inf)."""
+    t_end = np.asarray(trajectory.t)[:, -1]
+    values = {
+        "settling": lambda: np.minimum(np.asarray(metrics.settling_time_005), t_end),
+        "recovery": lambda: np.minimum(np.asarray(metrics.recovery_time_005), t_end),
+        "peak_torque": lambda: np.asarray(metrics.peak_u),
+        "torque_variation": lambda: np.asarray(metrics.tv_total),
+        "fuel": lambda: np.asarray(metrics.fuel),
+        "late_envelope": lambda: np.where(np.asarray(metrics.violated), np.inf, np.max(np.asarray(
+            _envelope_use(trajectory, jnp.asarray(bound), settings.window)).reshape(t_end.shape[0], -1), axis=1)),
+    }
+    return {name: values[name]() for name in names}
+
+
+def _level(statement: str) -> float:
+    return float(statement[1:]) / 100
+
+
+def smooth_statement(values: Array, statement: str) -> Array:
+    """A statement over a training set (values (B,)): mean; qXX: CVaR at XX (mean of the worst
+    max(1, round((1 - XX) B)) values); max."""
+    if statement == "mean":
+        return jnp.mean(values)
+    if statement == "max":
+        return jnp.max(values)
+    k = max(1, int(round((1 - _level(statement)) * values.shape[0])))
+    return jnp.mean(jax.lax.top_k(values, k)[0])
+
+
+def exact_statement(values: np.ndarray, statement: str, axis: int = -1) -> np.ndarray:
+    """A statement over a held-out set: mean; qXX: the empirical quantile (inverted CDF: an observed value, so
+    that an inf stays inf); max."""
+    if statement == "mean":
+        return np.mean(values, axis=axis)
+    if statement == "max":
+        return np.max(values, axis=axis)
+    return np.quantile(values, _level(statement), axis=axis, method="inverted_cdf")
+
+
+def constraint_values(surrogate: Array, initial: Array, settings: RequirementSettings) -> Array:
+    """(C,): each constraint's value over a training set, to be <= its bound: the smooth statement of the
+    surrogates (B, M), relative to the initial gains' statement (``initial`` (B, M)) or absolute."""
+    columns = settings.metrics
+    out = []
+    for c in settings.constraints:
+        j = columns.index(c.metric)
+        value = smooth_statement(surrogate[:, j], c.statement)
+        if c.relative:
+            value = value / jnp.maximum(smooth_statement(initial[:, j], c.statement), FLOORS.get(c.metric, 1e-12))
+        out.append(value)
+    return jnp.stack(out) if out else jnp.zeros((0,))
+
+
+def constraint_bounds(settings: RequirementSettings) -> np.ndarray:
+    return np.array([c.bound for c in settings.constraints], dtype=np.float64)
