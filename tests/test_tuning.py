@@ -190,11 +190,12 @@ def test_line_search_takes_the_lowest_acceptable_loss():
     trust = np.zeros((5, 3, 2))
     trust[3, 1, 0] = 1e-2                          # RK4 chatters on a training scenario there
     one = np.ones(5)
-    evs = Evaluation(loss, one, one, one, one, one, np.where(feasible, 0.1, -0.1), feasible, trust, one)
+    evs = Evaluation(loss, one, one, one, one, one, np.where(feasible, 0.1, -0.1), feasible, trust, one,
+                     np.ones((5, 18)))
+    start = jax.tree.map(lambda x: np.asarray(x)[0], evs)._replace(trust=np.zeros((3, 2)))
     config = TuneConfig()
-    assert line_search_order(evs, np.zeros((3, 2)), config, best_loss=1.0) == [1, 4]   # 1.2: 20 % above best
-    assert "infeasible" in line_search_reason(Evaluation(*[np.asarray(x)[:1] for x in evs]), np.zeros((3, 2)),
-                                              config, 1.0)
+    assert line_search_order(evs, start, config, best_loss=1.0) == [1, 4]   # 1.2: 20 % above best
+    assert "infeasible" in line_search_reason(Evaluation(*[np.asarray(x)[:1] for x in evs]), start, config, 1.0)
     with pytest.raises(ValueError, match="tune.line_search"):
         TuneConfig(line_search=(1.0, 1.0))
 
