@@ -14,6 +14,7 @@ import pytest
 
 import elppc_jax as ej
 from tuning.objective import ObjectiveConfig, evaluate, requirement_margins, summarise
+from tuning.requirements import RequirementSettings
 from tuning.parameters import ParameterSpec
 from tuning.acceptance import ascent_reason, chaos_reason, probe_reason
 from tuning.programs import cost_scale, make_value_and_grad
@@ -43,9 +44,12 @@ def central_differences(config, base, scen, scale, theta, eps: float = 1e-5) -> 
 
 @pytest.fixture(scope="module")
 def gradient_setup():
-    # no fuel budget here: the start sits on it, where the one-sided quadratic penalty puts an O(penalty * eps)
-    # error into a central difference; this test is about the gradient through the simulation
-    config = TuneConfig(sim=SHORT, objective=ObjectiveConfig(fuel_cap=math.inf))
+    # no fuel budget and no requirements here: the start sits on their bounds, where the one-sided quadratic
+    # penalty puts an O(penalty * eps) error into a central difference, and the requirements' statements are
+    # maxima over scenarios that tie (paper-a and paper-b agree until the fault); this test is about the gradient
+    # through the simulation
+    config = TuneConfig(sim=SHORT, objective=ObjectiveConfig(fuel_cap=math.inf,
+                                                             requirements=RequirementSettings(requirements=())))
     base, scen = ej.paper_gains(), _scenarios()
     scale = cost_scale(base, scen, SHORT, config.objective)
     theta = jnp.asarray(config.spec.flatten(base))
@@ -67,10 +71,10 @@ def test_forward_reverse_and_finite_differences_agree(gradient_setup):
 @pytest.mark.slow
 def test_differentiator_and_initial_estimates_gradients_match_finite_differences(gradient_setup):
     """The fields beyond the default free set (c0, c1, c2 of eq. 30, mu_hat0) carry exact gradients too."""
-    _, base, scen, scale, _ = gradient_setup
+    setup, base, scen, scale, _ = gradient_setup
     extra = tuple(f for f in ej.TUNABLE_FIELDS if f not in ParameterSpec().free)
     assert set(extra) == {"c0", "c1", "c2", "mu_hat0"}
-    config = TuneConfig(sim=SHORT, spec=ParameterSpec(free=extra), objective=ObjectiveConfig(fuel_cap=math.inf))
+    config = TuneConfig(sim=SHORT, spec=ParameterSpec(free=extra), objective=setup.objective)
     theta = jnp.asarray(config.spec.flatten(base))
     assert theta.size == 5
     g, _ = make_value_and_grad(config, base, scen, scale, "forward")(theta)

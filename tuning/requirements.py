@@ -179,6 +179,8 @@ def surrogates(trajectory: Trajectory, metrics: Metrics, onset: Array, bound: Ar
             settings.sharpness * jnp.minimum(_envelope_use(trajectory, bound, settings.window), 10.0)
             .reshape(t.shape[0], -1), axis=1) / settings.sharpness,
     }
+    if not settings.metrics:
+        return jnp.zeros((t.shape[0], 0), t.dtype)
     return jnp.stack([columns[m]() for m in settings.metrics], axis=1)
 
 
