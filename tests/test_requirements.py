@@ -118,3 +118,37 @@ def test_sign_off_pass_rules_and_interval():
     noisy = initial * rng.lognormal(mean=-0.1, sigma=0.2, size=1000)
     _, _, change, (low, high) = relative_change(initial, noisy, "mean", index)
     assert low < change < high and low < np.mean(noisy) / np.mean(initial) - 1 < high
+
+
+@pytest.mark.slow
+def test_surrogate_gradients_match_finite_differences():
+    """The per-scenario requirement surrogates are differentiable through the simulation: jacfwd against central
+    differences in log(K1, K2, gamma, sigma0) on sampled scenarios with a fault at 2 s inside an 8 s horizon (so
+    settling, recovery and the late envelope all move)."""
+    import jax
+
+    from elppc_jax.simulate import cast_tree
+    from tuning.parameters import ParameterSpec
+    from tuning.sampling import ScenarioDistribution, sample_scenarios
+
+    obj = ObjectiveConfig()
+    sim = ej.SimConfig(ej.RK4(1e-3), horizon=8.0)
+    base = cast_tree(ej.paper_gains(), jnp.float64)
+    scen = sample_scenarios(ScenarioDistribution(), 5, range(3), ej.paper_gains())
+    scen = cast_tree(scen._replace(faults=scen.faults._replace(onset=np.full(3, 2.0))), jnp.float64)
+    spec = ParameterSpec()
+
+    @jax.jit
+    def values(theta):
+        tr, m = ej.simulate_batch(spec.unflatten(theta, base), scen, config=sim, record=True)
+        return surrogates(tr, m, scen.faults.onset, requirement_bound(tr, obj), obj.requirements)
+
+    theta = jnp.asarray(spec.flatten(ej.paper_gains()))
+    jac = np.asarray(jax.jit(jax.jacfwd(values))(theta))           # (B, M, n)
+    eps = 1e-5
+    fd = np.stack([(np.asarray(values(theta.at[i].add(eps))) - np.asarray(values(theta.at[i].add(-eps)))) / (2 * eps)
+                   for i in range(theta.size)], axis=-1)
+    assert np.abs(fd).max() > 0 and np.all(np.isfinite(jac))
+    for j, name in enumerate(obj.requirements.metrics):
+        scale = np.abs(fd[:, j]).max() + 1e-12
+        np.testing.assert_allclose(jac[:, j], fd[:, j], rtol=1e-3, atol=1e-3 * scale, err_msg=name)
