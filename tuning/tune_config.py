@@ -5,7 +5,7 @@ unit, allowed range and help; in short:
     [tune]
     iterations = 30            learning_rate = 0.3      gradient_mode = "auto"    # or "forward", "reverse"
     free = ["K1", "K2", "gamma", "sigma0"]
-    n_train_random = 9         train_seed = 0           n_heldout = 200           heldout_seed = 1
+    n_train_random = 9         train_seed = 0           n_heldout = 1000          heldout_seed = 1
     n_accurate = 64   n_accurate_sample = 8   validation_tolerance = 0.01   accurate_rtol = 1e-6   accurate_atol = 1e-8
     n_trust_probe = 64         trust_tolerance = 1e-4   gap_tolerance = 0.05   ascent_tolerance = 0.01
     chaos_factor = 100

@@ -105,7 +105,7 @@ class TuneRunConfig:
     adversarial: AdversarialConfig = field(default_factory=AdversarialConfig)
     n_train_random: int = 9
     train_seed: int = 0
-    n_heldout: int = 200
+    n_heldout: int = 1000
     heldout_seed: int = 1
     n_trust_probe: int = 64
     n_accurate: int = 64
