@@ -156,13 +156,13 @@ def test_gradient_finite_near_the_envelope():
 
 @pytest.mark.slow
 def test_short_run_lowers_the_loss_and_stays_feasible():
-    config = TuneConfig(sim=ej.SimConfig(horizon=3.0), iterations=6)
+    config = TuneConfig(sim=ej.SimConfig(horizon=3.0), iterations=6, objective=ObjectiveConfig(fuel_cap=1.0))
     result = tune(config, _scenarios())
     losses = [row["loss"] for row in result.history]
     first_loss = result.history[0]["loss"]
     assert losses[-1] < first_loss * 0.97
     assert all(row["feasible"] for row in result.history) and all(row["trust"] == 0 for row in result.history)
-    # the fuel budget (default: no more than the initial gains) holds for the result, re-simulated independently
+    # the fuel budget (here: no more than the initial gains) holds for the result, re-simulated independently
     fuel = lambda g: float(np.mean(ej.simulate(g, _scenarios(), config.sim, record=False).metrics.fuel))  # noqa: E731
     assert fuel(result.gains) <= fuel(ej.paper_gains()) * (1 + 1e-9)
 

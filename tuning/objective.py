@@ -40,9 +40,10 @@ BUDGET_TOLERANCE = 1e-9   # the start re-simulated by another program may differ
 
 @dataclass(frozen=True)
 class ObjectiveConfig:
-    """Weights, aggregate and the requirement envelope. Defaults: the paper's envelope alpha0 = 4,
-    alpha_inf = 0.1, gamma = 0.3 with margin m = 0.05; ISE, fuel and TV weighted 1, 0.3, 0.2 relative to the
-    initial gains (within the fuel budget the fuel weight only ranks points)."""
+    """Weights, aggregate, the requirement envelope, the fuel budget and the requirements. Defaults: the paper's
+    envelope alpha0 = 4, alpha_inf = 0.1, gamma = 0.3 with margin m = 0.05; ISE, fuel and TV weighted 1, 0.3, 0.2
+    relative to the initial gains; no hard fuel budget (``fuel_cap`` inf: the requirements hold fuel no worse than
+    the initial gains' at the mean, q90 and q99; a finite cap adds the budget's rejection rule)."""
 
     w_ise: float = 1.0
     w_fuel: float = 0.3
@@ -56,7 +57,7 @@ class ObjectiveConfig:
     margin: float = 0.05
     barrier_weight: float = 0.01
     softmin_sharpness: float = 200.0
-    fuel_cap: float = 1.0
+    fuel_cap: float = float("inf")
     fuel_penalty: float = 1000.0
     fuel_slack: float = 0.02
     requirements: RequirementSettings = field(default_factory=RequirementSettings)

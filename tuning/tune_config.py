@@ -5,7 +5,7 @@ unit, allowed range and help; in short:
     [tune]
     iterations = 30            learning_rate = 0.3      gradient_mode = "auto"    # or "forward", "reverse"
     free = ["K1", "K2", "gamma", "sigma0"]
-    n_train_random = 9         train_seed = 0           n_heldout = 1000          heldout_seed = 1
+    n_train_random = 61        train_seed = 0           n_heldout = 1000          heldout_seed = 1
     n_accurate = 64   n_accurate_sample = 8   validation_tolerance = 0.01   accurate_rtol = 1e-6   accurate_atol = 1e-8
     n_trust_probe = 64         trust_tolerance = 1e-4   gap_tolerance = 0.05   ascent_tolerance = 0.01
     chaos_factor = 100
@@ -101,7 +101,8 @@ _OBJECTIVE_NOTES = {   # ObjectiveConfig
     "barrier_weight": declare(NUMBER, NON_NEGATIVE, help="mu of the log barrier on the soft-min margin"),
     "softmin_sharpness": declare(NUMBER, POSITIVE, help="k of the soft-min of the margin"),
     "fuel_cap": declare(NUMBER, Check(lambda x: x > 0, "> 0 (inf: no budget)"),
-                        help="fuel budget, relative to the initial gains' mean fuel"),
+                        help="hard fuel budget, relative to the initial gains' mean fuel (default none: the "
+                             "requirements carry fuel)"),
     "fuel_penalty": declare(NUMBER, NON_NEGATIVE, help="weight of the quadratic penalty near the fuel budget"),
     "fuel_slack": declare(NUMBER, NON_NEGATIVE, help="how far inside the budget the penalty starts"),
 }

@@ -103,7 +103,7 @@ class TuneRunConfig:
     tune: TuneConfig = field(default_factory=TuneConfig)
     distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
     adversarial: AdversarialConfig = field(default_factory=AdversarialConfig)
-    n_train_random: int = 9
+    n_train_random: int = 61
     train_seed: int = 0
     n_heldout: int = 1000
     heldout_seed: int = 1
