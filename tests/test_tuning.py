@@ -172,9 +172,10 @@ def test_short_run_lowers_the_loss_and_stays_feasible():
 def test_bad_steps_are_rejected(line_search):
     """A learning rate of 3 in log space (gains x 20 per step) lands infeasible or untrusted: without a line
     search those candidates are rejected and retried with smaller steps; the line search instead picks a step
-    shorter than the optimiser's. Every accepted iterate is feasible and trusted."""
+    shorter than the optimiser's. Every accepted iterate is feasible and trusted. With the fuel budget (off by
+    default; the requirements are penalties, which no step breaks outright)."""
     config = TuneConfig(sim=ej.SimConfig(horizon=2.0), iterations=3, learning_rate=3.0, clip_norm=100.0,
-                        line_search=line_search)
+                        line_search=line_search, objective=ObjectiveConfig(fuel_cap=1.0))
     result = tune(config, _scenarios())
     if line_search:
         assert all(row["step_scale"] < 1 for row in result.history)
