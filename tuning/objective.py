@@ -32,7 +32,7 @@ from jax import Array
 from elppc_jax import Metrics, Trajectory
 
 from .checks import require
-from .requirements import RequirementSettings, constraint_bounds, constraint_values, surrogates
+from .requirements import RequirementSettings, constraint_bounds, constraint_values, cvar, surrogates
 
 AGGREGATES = ("mean", "cvar", "smoothmax")
 BUDGET_TOLERANCE = 1e-9   # the start re-simulated by another program may differ from the reference in the last bits
@@ -128,8 +128,7 @@ def aggregate(costs: Array, obj: ObjectiveConfig) -> Array:
     if obj.aggregate == "mean":
         return jnp.mean(costs)
     if obj.aggregate == "cvar":
-        k = max(1, int(round((1 - obj.cvar_level) * costs.shape[0])))
-        return jnp.mean(jax.lax.top_k(costs, k)[0])
+        return cvar(costs, obj.cvar_level)
     tau = obj.smoothmax_temperature
     return jax.nn.logsumexp(tau * costs) / tau - jnp.log(costs.shape[0]) / tau
 

@@ -202,6 +202,17 @@ def exact_metrics(trajectory: Trajectory, metrics: Metrics, bound: np.ndarray, s
     return {name: values[name]() for name in names}
 
 
+def floor(metric: str) -> float:
+    """The smallest denominator of a relative statement of ``metric`` (``FLOORS``; 1e-12 for the others)."""
+    return FLOORS.get(metric, 1e-12)
+
+
+def cvar(values: Array, level: float) -> Array:
+    """The mean of the worst max(1, round((1 - level) B)) of ``values`` (B,)."""
+    k = max(1, int(round((1 - level) * values.shape[0])))
+    return jnp.mean(jax.lax.top_k(values, k)[0])
+
+
 def _level(statement: str) -> float:
     return float(statement[1:]) / 100
 
@@ -213,8 +224,7 @@ def smooth_statement(values: Array, statement: str) -> Array:
         return jnp.mean(values)
     if statement == "max":
         return jnp.max(values)
-    k = max(1, int(round((1 - _level(statement)) * values.shape[0])))
-    return jnp.mean(jax.lax.top_k(values, k)[0])
+    return cvar(values, _level(statement))
 
 
 def exact_statement(values: np.ndarray, statement: str, axis: int = -1) -> np.ndarray:
@@ -236,7 +246,7 @@ def constraint_values(surrogate: Array, initial: Array, settings: RequirementSet
         j = columns.index(c.metric)
         value = smooth_statement(surrogate[:, j], c.statement)
         if c.relative:
-            value = value / jnp.maximum(smooth_statement(initial[:, j], c.statement), FLOORS.get(c.metric, 1e-12))
+            value = value / jnp.maximum(smooth_statement(initial[:, j], c.statement), floor(c.metric))
         out.append(value)
     return jnp.stack(out) if out else jnp.zeros((0,))
 

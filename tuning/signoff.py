@@ -16,7 +16,7 @@ from typing import Mapping, NamedTuple, Sequence
 
 import numpy as np
 
-from .requirements import FLOORS, UNITS, Constraint, exact_statement
+from .requirements import UNITS, Constraint, exact_statement, floor
 from .statistics import clopper_pearson_upper
 
 RESAMPLES = 2000
@@ -69,7 +69,7 @@ def requirement_rows(initial: Mapping[str, np.ndarray], tuned: Mapping[str, np.n
     out = []
     for c in rows:
         a, b = np.asarray(initial[c.metric], float), np.asarray(tuned[c.metric], float)
-        s0, s1, change, ci = relative_change(a, b, c.statement, index, FLOORS.get(c.metric, 1e-12))
+        s0, s1, change, ci = relative_change(a, b, c.statement, index, floor(c.metric))
         if c.relative:
             text = f"{c.statement} <= {c.bound:g} x initial"
             out.append(Row(c.name, text, s0, s1, change, ci, bool(ci[1] <= c.bound - 1)))
