@@ -37,7 +37,7 @@ bench: $(STAMP)
 # Rewrites docs/benchmarks.md from today's measurements (each bench replaces its own section).
 bench-docs: $(STAMP)
 	$(BIN)/python bench/throughput.py --markdown
-	$(BIN)/python bench/gradient.py --batches 12 64 512 --markdown
+	$(BIN)/python bench/gradient.py --batches 12 64 256 --markdown
 
 clean:
 	rm -rf $(VENV) runs

@@ -1,8 +1,8 @@
 """Gradient-based gain tuning through the batched simulation: ``tune(config, scenarios, ...) -> TuneResult``.
 
 Adam (optax) on theta = log(gains), gradients clipped by global norm and the iterate projected onto the log-bounds;
-gradients in forward mode (jacfwd) for few tunable numbers on small training sets, else in reverse mode over
-checkpointed blocks of steps (``resolve_mode``; either on request). Each iteration searches along Adam's step
+gradients in forward mode (jacfwd) for few tunable numbers, else in reverse mode over checkpointed blocks of
+steps (``resolve_mode``; either on request). Each iteration searches along Adam's step
 (``tuning.line_search``): several step lengths are simulated in one vmapped forward program and the acceptable one with
 the lowest loss is taken (without a line search the step is halved on each rejection). A candidate is acceptable
 (``tuning.acceptance``) only if its loss is finite and within ``ascent_tolerance`` of the best, it is feasible
@@ -59,20 +59,19 @@ class TuneResult(NamedTuple):
 Progress = Callable[[dict], None]
 
 
-FORWARD_MODE_MAX_PARAMS = 8
-FORWARD_MODE_MAX_SCENARIOS = 64
+FORWARD_MODE_MAX_PARAMS = 12
 
 
 def resolve_mode(config: TuneConfig, n_params: int, n_scenarios: int) -> str:
     """"auto": forward mode (jacfwd, one tangent per tunable number) for at most ``FORWARD_MODE_MAX_PARAMS``
-    tunable numbers on at most ``FORWARD_MODE_MAX_SCENARIOS`` training scenarios, else reverse mode over
-    checkpointed blocks: each tangent adds to forward mode's cost, reverse mode's does not depend on the count
-    (bench/gradient.py measures the crossover). An explicit mode is kept."""
+    tunable numbers, else reverse mode over checkpointed blocks: each tangent adds to forward mode's cost,
+    reverse mode's does not depend on the count. Measured (bench/gradient.py, docs/benchmarks.md): with
+    implicit-kick forward mode is the cheaper one for 7 numbers at every batch size from 12 to 256 and for 12
+    numbers up to 64, equal at 256 (10.4 s against 10.0 s), and it compiles in about half the time; so the batch
+    size does not enter (``n_scenarios`` is kept for the callers). An explicit mode is kept."""
     if config.gradient_mode != "auto":
         return config.gradient_mode
-    if n_params <= FORWARD_MODE_MAX_PARAMS and n_scenarios <= FORWARD_MODE_MAX_SCENARIOS:
-        return "forward"
-    return "reverse"
+    return "forward" if n_params <= FORWARD_MODE_MAX_PARAMS else "reverse"
 
 
 def with_constraints(scenarios: Scenario, constraints: Optional[Scenario]) -> tuple[Scenario, Optional[int]]:

@@ -81,6 +81,8 @@ class FixedStep(AbstractIntegrator):
     fuel_gap: ClassVar[bool] = True         # the carry's fuel_nodes holds a second fuel integral (else gap = 0)
     grouped: ClassVar[bool] = False         # the scan's step is a controller update of steps_per_update steps
     input_fractions: ClassVar[tuple[float, ...]] = (0.0, 0.5, 1.0)    # where in a step its inputs are needed
+    checkpoint_each_step: ClassVar[bool] = False  # reverse mode: each step a jax.checkpoint inside its block's
+    saved_names: ClassVar[tuple[str, ...]] = ()   # values (checkpoint_name) reverse mode stores, not recomputes
 
     @property
     def dt(self) -> float:
@@ -167,6 +169,10 @@ def integrate_fixed_step(method: FixedStep, plant: Plant, law: ControllerLaw, co
     scenario_j = split(scenario)
     field = partial(closed_loop_rates, plant, law)
     step = method.make_step(plant, law, execution, gains, scenario_j, field)
+    policy = jax.checkpoint_policies.save_only_these_names(*method.saved_names) if method.saved_names else None
+    remat = partial(jax.checkpoint, policy=policy)
+    if execution.checkpoint and method.checkpoint_each_step:
+        step = remat(step, prevent_cse=False)
     unit = method.steps_per_update
     block = block_length(n_steps, method.steps_per_sample(config.sample_interval), unit, record)
 
@@ -201,7 +207,7 @@ def integrate_fixed_step(method: FixedStep, plant: Plant, law: ControllerLaw, co
         carry, _ = lax.scan(step, carry, units)
         return carry, sample
 
-    body = jax.checkpoint(outer) if execution.checkpoint else outer
+    body = remat(outer) if execution.checkpoint else outer
     (x, m), samples = lax.scan(body, (split(x0), m0), jnp.arange(n_steps // block))
     x = join(x)
     ex_end = node_inputs(n_steps)

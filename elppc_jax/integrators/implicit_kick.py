@@ -32,6 +32,7 @@ from typing import ClassVar, NamedTuple
 import jax
 import jax.numpy as jnp
 from jax import Array, lax
+from jax.ad_checkpoint import checkpoint_name
 
 from ..closed_loop import Exogenous, LoopState, PlantState, controller_signals
 from ..controllers import ControllerState, ImplicitGain, implicit_gain
@@ -39,11 +40,14 @@ from ..friction import LuGreParams, stribeck
 from ..metrics import observe_control
 from ..norms import safe_norm
 from ..plant import dynamics, solve
-from ._fixed_step import FixedStep, accept, stage
+from ._fixed_step import FixedStep, accept
 from .rk4 import axpy
 
 NEWTON_ITERATIONS = 8
 """Newton iterations of the kick's scalar equation before the final differentiated one (docs/numerics.md)."""
+KICK_ROOT = "kick_root"
+"""The name of the kick's root before its differentiated Newton step: reverse mode stores it, so that the
+backward pass's recomputation of a step skips the ``NEWTON_ITERATIONS`` (``ImplicitKick.saved_names``)."""
 
 
 def phi1(z: Array) -> Array:
@@ -90,7 +94,7 @@ def solve_kick(problem: KickProblem) -> tuple[tuple, Array]:
     r = r0
     for _ in range(NEWTON_ITERATIONS):     # unrolled: a loop inside the time scan's body would not fuse
         r = _newton(frozen, r)
-    r = _newton(problem, r)
+    r = _newton(problem, checkpoint_name(r, KICK_ROOT))
     s = problem.gain.s(r)
     return problem.solution(s)[0], s
 
@@ -157,7 +161,7 @@ def _drift_rates(plant, law, y: DriftState, inputs: tuple[Exogenous, tuple], sta
                       sum(jnp.abs(e) for e in out.p_e).astype(dtype)), None
 
 
-def split_step(plant, law, checkpoint: bool, h: Array, x: LoopState, inputs: tuple[Exogenous, Exogenous, Exogenous],
+def split_step(plant, law, h: Array, x: LoopState, inputs: tuple[Exogenous, Exogenous, Exogenous],
                gains, scenario) -> tuple[LoopState, KickSignals]:
     """Phi_h (module docstring), first order; the inputs at the step's start, midpoint and end."""
     ex0, ex_mid, ex1 = inputs
@@ -165,7 +169,7 @@ def split_step(plant, law, checkpoint: bool, h: Array, x: LoopState, inputs: tup
     pdot_a, node = kick(plant, law, h / 2, x, ex0, gains, scenario)
     state = bristle(plant, h / 2, x.plant._replace(pdot=pdot_a), scenario)
     p_at = lambda frac: tuple(state.p[i] + frac * h * state.pdot[i] for i in range(n))  # noqa: E731
-    rates = stage(partial(_drift_rates, plant, law), checkpoint)
+    rates = partial(_drift_rates, plant, law)
     y0 = DriftState(x.ctrl, x.costs[0], x.costs[1])
     k1, _ = rates(y0, (ex0, state.p), state, gains, scenario)          # explicit midpoint rule
     k2, _ = rates(axpy(y0, h / 2, k1), (ex_mid, p_at(0.5)), state, gains, scenario)
@@ -178,24 +182,24 @@ def split_step(plant, law, checkpoint: bool, h: Array, x: LoopState, inputs: tup
     return LoopState(state._replace(pdot=pdot_b), y1.ctrl, (y1.ise, y1.iae, fuel)), node
 
 
-def extrapolated_step(plant, law, checkpoint: bool, x: LoopState, inputs: tuple[Exogenous, ...], gains,
+def extrapolated_step(plant, law, x: LoopState, inputs: tuple[Exogenous, ...], gains,
                       scenario) -> tuple[LoopState, KickSignals, Array]:
     """2 Phi_{h/2}(Phi_{h/2}(x)) - Phi_h(x) from the inputs at 0, 1/4, 1/2, 3/4 and 1 of the step; the first
     kick's signals, and the fuel increment of the two half steps alone (for the fuel gap)."""
     e0, e1, e2, e3, e4 = inputs
     h = e4.t - e0.t
-    full, node = split_step(plant, law, checkpoint, h, x, (e0, e2, e4), gains, scenario)
-    half, _ = split_step(plant, law, checkpoint, h / 2, x, (e0, e1, e2), gains, scenario)
-    half, _ = split_step(plant, law, checkpoint, h / 2, half, (e2, e3, e4), gains, scenario)
+    full, node = split_step(plant, law, h, x, (e0, e2, e4), gains, scenario)
+    half, _ = split_step(plant, law, h / 2, x, (e0, e1, e2), gains, scenario)
+    half, _ = split_step(plant, law, h / 2, half, (e2, e3, e4), gains, scenario)
     return jax.tree.map(lambda a, b: 2 * a - b, half, full), node, half.costs[2] - x.costs[2]
 
 
-def _continuous_step(plant, law, checkpoint, gains, scenario, carry, inputs: tuple[Exogenous, ...]):
+def _continuous_step(plant, law, gains, scenario, carry, inputs: tuple[Exogenous, ...]):
     """One extrapolated step; the metrics see the first kick's torque and x2 at the start node, and the carry's
     ``fuel_nodes`` accumulates the half steps' own fuel: the fuel gap |fuel - fuel_nodes| / fuel is the size of
     the extrapolation's correction to the fuel integral, which measures how well the steps resolve u."""
     x, m = carry
-    x_new, node, half_fuel = extrapolated_step(plant, law, checkpoint, x, inputs, gains, scenario)
+    x_new, node, half_fuel = extrapolated_step(plant, law, x, inputs, gains, scenario)
     m = observe_control(m, inputs[0].t, node.u, node.x2, scenario.faults.onset)
     m = m._replace(fuel_nodes=jnp.where(m.alive, m.fuel_nodes + half_fuel, m.fuel_nodes))
     return accept(m, x, x_new, inputs[-1], scenario.faults.onset), None
@@ -219,6 +223,8 @@ class ImplicitKick(FixedStep):
     fuel_gap_meaning: ClassVar[str] = "the extrapolation corrected the fuel integral"
     input_fractions: ClassVar[tuple[float, ...]] = (0.0, 0.25, 0.5, 0.75, 1.0)
     node_quadrature: ClassVar[bool] = False     # its fuel gap is the extrapolation's correction, not Simpson's
+    checkpoint_each_step: ClassVar[bool] = True
+    saved_names: ClassVar[tuple[str, ...]] = (KICK_ROOT,)
 
     def make_step(self, plant, law, execution, gains, scenario, field):
-        return partial(_continuous_step, plant, law, execution.checkpoint, gains, scenario)
+        return partial(_continuous_step, plant, law, gains, scenario)
