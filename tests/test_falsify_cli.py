@@ -114,3 +114,21 @@ def test_pd_leaves_the_envelope_and_kvaerno5_confirms_it(tmp_path):
     assert any("real violation" in w for w in result.warnings)
     history = (tmp_path / "run" / "history.csv").read_text().splitlines()[1:]
     assert min(float(row.split(",")[1]) for row in history) <= 0           # found by the search itself
+
+
+@pytest.mark.parametrize("objective, envelope", [
+    ("post_fault", "controller"),       # the one that once failed for every config: in the default run
+    pytest.param("ise", "controller", marks=pytest.mark.slow),
+    pytest.param("torque", "controller", marks=pytest.mark.slow),
+    pytest.param("margin", "requirement", marks=pytest.mark.slow)])
+def test_every_objective_and_envelope_runs_end_to_end(objective, envelope, tmp_path):
+    """Each objective and envelope choice (besides the fixture's margin against the controller's envelope) runs
+    from its TOML to results.json, with finite values at every stage and the worst no better than the search's."""
+    table = {**SMALL, "starts": 2, "iterations": 1, "top": 1, "onset_points": 2, "compare_random": False,
+             "objective": objective, "envelope": envelope}
+    falsify_command(write_config(tmp_path, table), None, tmp_path / "run", None, {}, lambda _: None)
+    result = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert result["objective"] == objective and result["envelope"] == envelope
+    assert np.isfinite(result["search_worst"]) and result["worst"] <= result["search_worst"]
+    assert result["points"] and all(np.isfinite([p["fast"], p["fine"], p["accurate"]]).all()
+                                    for p in result["points"])

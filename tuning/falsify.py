@@ -111,7 +111,7 @@ def values(trajectory: Trajectory, metrics: Metrics, onset: Array, config: Falsi
     if config.objective == "torque":
         u = jnp.abs(trajectory.u).reshape(trajectory.u.shape[0], -1)
         return Values(-_soft_max(u, k), -metrics.peak_u)
-    after = trajectory.t[None, :, None] >= onset[:, None, None]
+    after = trajectory.t[..., None] >= onset[:, None, None]          # t: (B, T), each scenario's own grid
     e = jnp.where(after & jnp.isfinite(trajectory.pe), jnp.abs(trajectory.pe), 0.0).reshape(onset.shape[0], -1)
     return Values(-_soft_max(e, k), -jnp.max(e, axis=1))
 
