@@ -4,6 +4,13 @@ for Euler-Lagrange systems, applied to a 2-link arm (docs/model.md gives the pap
 One entry point, ``simulate(gains, scenarios, SimConfig(integrator=RK4(dt) | ImplicitKick(dt) | Sampled(...) |
 Kvaerno5(...)))``, and its traceable core ``simulate_batch`` for callers that jit or differentiate it themselves."""
 
+from importlib.metadata import PackageNotFoundError, version as _version
+
+try:
+    __version__ = _version("elppc-jax")
+except PackageNotFoundError:       # run from a source tree that was never installed
+    __version__ = "unknown"
+
 from .closed_loop import Exogenous, LoopState, PlantState, Signals, closed_loop_rates, exogenous, initial_state
 from .controllers import CONTROLLER_NAMES, CONTROLLERS, ControllerLaw, ControllerOutput, ControllerState, \
     controller_law, log_ppc_law, paper_law, pd_gravity_law, virtual_control

@@ -113,6 +113,11 @@ CASES = [
     ("binary-config", SIM, {"c.toml": b"\xff\xfe\x00\x01 = 3"}, "c.toml: not a text file"),
     ("binary-gains", CASE + ["--gains", "{d}/g.toml"], {"g.toml": b"[gains]\nK1 = \xff\n"}, "g.toml: not a text file"),
     ("binary-tune", TUNE, {"c.toml": b"\x89PNG\r\n\x1a\n"}, "c.toml: not a text file"),
+    ("huge-config", SIM, S("# " + "x" * (1 << 20) + "\n"), "c.toml: larger than 1 MiB"),
+    ("deep-config", SIM, S("a = " + "[" * 20000 + "]" * 20000 + "\n"), "c.toml: arrays or tables nested too deeply"),
+    ("deep-inline-tables", SIM, S("a = " + "{b = " * 20000 + "1" + "}" * 20000 + "\n"), "nested too deeply"),
+    ("folder-as-config", SIM, {"c.toml/inside": "x"}, "c.toml: not a regular file"),
+    ("huge-value-echoed-short", SIM, S("[gains]\nK1 = [" + "1.0, " * 100000 + "1.0]\n"), "characters left out"),
     ("sweep-dt-fast", SWEEP, S("[sweep]\ndt = \"fast\"\n"), "sweep.dt = 'fast'"),
     ("sweep-dt-nan", SWEEP, S("[sweep]\ndt = nan\n"), "sweep.dt = nan"),
     ("tune-dt-fast", TUNE, S("[tune]\ndt = \"fast\"\n"), "tune.dt = 'fast'"),
@@ -359,6 +364,18 @@ def test_bad_input_is_one_line_naming_the_field(argv, files, needle, tmp_path, c
     assert time.perf_counter() - start < 5, "refused only after work"
     after = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if not p.name.endswith(".tmp"))
     assert after == before, "a refused run left files behind"
+
+
+def test_a_fifo_as_config_or_gains_is_refused_at_once(tmp_path, capsys):
+    """A named pipe would be waited on for ever: it is refused before it is opened."""
+    fifo = tmp_path / "pipe.toml"
+    os.mkfifo(fifo)
+    for argv in (["simulate", "--config", str(fifo), "--out", str(tmp_path / "out")],
+                 CASE[:3] + ["--gains", str(fifo), "--out", str(tmp_path / "out")]):
+        start = time.perf_counter()
+        rc, _, err = cli(argv, capsys)
+        assert_refused(rc, err, "pipe.toml: not a regular file")
+        assert time.perf_counter() - start < 5
 
 
 def test_enough_cases():

@@ -175,6 +175,22 @@ def test_entry_point_error_has_no_traceback(tmp_path):
     assert "scenario.faults.B_after" in proc.stderr and "Traceback" not in proc.stderr
 
 
+def test_version_is_the_package_metadata_and_python_m_tuning_runs(capsys):
+    """``elppc --version`` prints the installed version, which is pyproject.toml's; ``python -m tuning`` is the
+    same command line."""
+    import tomllib
+    from importlib.metadata import version
+
+    declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    assert version("elppc-jax") == declared
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0 and capsys.readouterr().out.strip() == f"elppc {declared}"
+    proc = subprocess.run([sys.executable, "-m", "tuning", "--version"], capture_output=True, text=True, timeout=120,
+                          env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    assert proc.returncode == 0 and proc.stdout.strip() == f"elppc {declared}", proc.stderr
+
+
 def test_compilation_cache_folder_choices(tmp_path):
     assert compilation_cache_dir({"ELPPC_CACHE_DIR": "off"}) is None
     assert compilation_cache_dir({"ELPPC_CACHE_DIR": " "}) is None

@@ -39,13 +39,14 @@ def _memory_flag(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser of every command (imports jax: call it after ``set_host_xla_flags``)."""
-    from elppc_jax import INTEGRATORS, SimConfig
+    from elppc_jax import INTEGRATORS, SimConfig, __version__
     from elppc_jax.integrators import options, time_models
 
     parser = _Parser(prog="elppc", description="Simulate the adaptive fault-tolerant "
                                      "prescribed-performance controller of a 2-link arm (JAX).",
                      epilog=f"Compiled programs are kept between runs in ${CACHE_DIR_ENV} (default "
                             f"$XDG_CACHE_HOME/elppc-jax/xla or ~/.cache/elppc-jax/xla; {CACHE_DIR_ENV}=off: none).")
+    parser.add_argument("--version", action="version", version=f"elppc {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     sim = commands.add_parser("simulate", help="simulate one built-in case or one TOML config",
@@ -216,6 +217,18 @@ def _config(args: argparse.Namespace) -> int:
     return 0
 
 
+MAX_ERROR_CHARS = 400
+"""An error line longer than this (a huge value echoed back) is cut, saying how much was left out."""
+
+
+def error_line(err: BaseException) -> str:
+    """The error's text on one line, at most about ``MAX_ERROR_CHARS`` characters."""
+    text = " ".join(str(err).split())
+    if len(text) <= MAX_ERROR_CHARS:
+        return text
+    return f"{text[:MAX_ERROR_CHARS]} ... ({len(text) - MAX_ERROR_CHARS:,} characters left out)"
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of the ``elppc`` console script. Exit status 0 on success, 2 on bad input."""
     set_host_xla_flags()
@@ -232,7 +245,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         result = {"simulate": _simulate, "reproduce": _reproduce, "tune": _tune, "sweep": _sweep,
                   "falsify": _falsify}[args.command](args)
     except (ValueError, OSError, TimeLimitReached) as err:   # bad input, an unwritable output folder, a time limit
-        print(f"error: {' '.join(str(err).split())}", file=sys.stderr)
+        print(f"error: {error_line(err)}", file=sys.stderr)
         return 2
     for line in result.warnings:
         print(line, file=sys.stderr)

@@ -21,6 +21,8 @@ and the field.
 
 from __future__ import annotations
 
+import os
+import stat
 import tomllib
 from pathlib import Path
 from typing import Any, Mapping, NamedTuple, Optional
@@ -144,17 +146,30 @@ def experiment_from_dict(data: Mapping[str, Any], source: str = "config",
         raise ValueError(f"{source}: {err}") from None
 
 
+MAX_TOML_BYTES = 1 << 20
+"""The largest config or gains file read (1 MiB; the built-in configs are under 10 kB)."""
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; a missing file or a syntax error is a ValueError (with the line number)."""
+    """Parse a TOML file; a missing file, one that is not a regular file (a FIFO, a device or a folder, which
+    would be waited on or read without end), one over ``MAX_TOML_BYTES``, a syntax error or nesting too deep
+    for the parser is a ValueError naming the file (and the line of a syntax error)."""
     try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            raise ValueError(f"{path}: not a regular file; give a TOML file")
         with open(path, "rb") as f:
-            return tomllib.load(f)
+            data = f.read(MAX_TOML_BYTES + 1)
+        if len(data) > MAX_TOML_BYTES:
+            raise ValueError(f"{path}: larger than {MAX_TOML_BYTES >> 20} MiB; a config or gains file is a few kB")
+        return tomllib.loads(data.decode("utf-8"))
     except OSError as err:
         raise ValueError(f"{path}: cannot read the file ({err.strerror})") from None
     except UnicodeDecodeError as err:
         raise ValueError(f"{path}: not a text file (byte {err.start} is not UTF-8); give a TOML file") from None
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"{path}: not valid TOML: {err}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: arrays or tables nested too deeply to read") from None
 
 
 def load_config(path: str | Path, simulation: Optional[Mapping[str, Any]] = None) -> Experiment:

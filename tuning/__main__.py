@@ -1,0 +1,7 @@
+"""``python -m tuning``: the ``elppc`` command line (``tuning.cli.main``)."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())
