@@ -6,11 +6,12 @@ steps (``resolve_mode``; either on request). Each iteration searches along Adam'
 (``tuning.line_search``): several step lengths are simulated in one vmapped forward program and the acceptable one with
 the lowest loss is taken (without a line search the step is halved on each rejection). A candidate is acceptable
 (``tuning.acceptance``) only if its loss is finite and within ``ascent_tolerance`` of the best, it is feasible
-(hard margin > 0, the controller's barrier never crossed, fuel within the budget), RK4 is no less trusted than at
-the start on every training and trust-probe scenario, the requirement still holds on every probe scenario where it
-held at the start, and its own gradient is not chaotic. A current gradient that is not finite, or whose norm jumps
-by more than ``explode_factor`` over the running median, is reported as not trusted and only its clipped direction
-used.
+(hard margin > 0, the controller's barrier never crossed, fuel within the budget when one is set), the
+integrator is no less trusted than at the start on every training and trust-probe scenario, the requirement
+envelope still holds on every probe scenario where it held at the start, and its own gradient is not chaotic.
+The requirements (``tuning.requirements``) enter as penalties in the loss, not as a rejection rule. A current
+gradient that is not finite, or whose norm jumps by more than ``explode_factor`` over the running median, is
+reported as not trusted and only its clipped direction used.
 
 The loop is ``init(tuner, saved) -> TunerState`` and ``step(tuner, state) -> (TunerState, row)``: the state is
 immutable, and the jitted programs (``tuning.programs``) take the scenarios and base gains as arguments.
