@@ -38,6 +38,7 @@ def main() -> None:
     jax.config.update("jax_enable_x64", True)
     from tuning.tune_config import tune_run_from_table
     from tuning.tune_run import run_tune
+    from signoff_row import ise_cell, outcome_cells, row
 
     if args.heldout_seed in args.seeds:
         sys.exit(f"--heldout-seed {args.heldout_seed} is one of the training seeds")
@@ -57,14 +58,10 @@ def main() -> None:
     for name, run in runs:
         with tempfile.TemporaryDirectory() as folder:
             summary = run_tune(run, Path(folder), progress=lambda text: print(text, file=sys.stderr, flush=True))
-        h, rows = summary["heldout"], summary["requirements"]
-        failing = [r["name"] for r in rows if not r["pass"]]
+        failing = [r["name"] for r in summary["requirements"] if not r["pass"]]
         if name.startswith("seed"):
-            changes.append(h["ise_change"])
-        line = (f"| {name} | {100 * h['ise_change']:+.1f} % [{100 * h['ise_change_ci'][0]:+.1f}, "
-                f"{100 * h['ise_change_ci'][1]:+.1f}] | {100 * h['fuel_change']:+.1f} % | {h['violations']} | "
-                f"{len(rows) - len(failing)} / {len(rows)} | {', '.join(failing) or '-'} | {summary['validated']} | "
-                f"{summary['seconds']:.0f} |")
+            changes.append(summary["heldout"]["ise_change"])
+        line = row([name, ise_cell(summary)] + outcome_cells(summary, failing))
         lines.append(line)
         print(line, flush=True)
     spread = 100 * (max(changes) - min(changes))
