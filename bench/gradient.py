@@ -93,7 +93,7 @@ def main() -> None:
                 first, t, (grad, _) = first_and_steady(vg, theta)
                 grads[mode] = np.asarray(grad)
                 label = "jacfwd" if mode == "forward" else "reverse, checkpointed"
-                if mode == resolve_mode(config, n, batch):
+                if mode == resolve_mode(config, n):
                     label += " (the tuner's choice)"
                 emit(f"| {n} | {batch} | {label} | {t:.2f} | {t / t_fwd:.1f} | {batch * steps / t:.3g} | "
                      f"{first - t:.1f} |")

@@ -121,7 +121,7 @@ def main() -> None:
         jax.block_until_ready(fn(x))
         return time.perf_counter() - t0
 
-    mode = resolve_mode(config, n_params, batch)
+    mode = resolve_mode(config, n_params)
     vg = make_value_and_grad(config, base, train, scale, mode)
     trust0 = np.asarray(loss_fn(jnp.asarray(theta0))[1])
     t_fwd, t_grad = timed(loss_fn, jnp.asarray(theta0)), timed(vg, jnp.asarray(theta0))

@@ -134,11 +134,11 @@ def test_auto_gradient_mode():
     """"auto": forward mode for at most 12 tunable numbers at any batch size, reverse otherwise
     (bench/gradient.py measures the crossover); an explicit mode is kept."""
     auto = TuneConfig()
-    assert resolve_mode(auto, 7, 12) == "forward"
-    assert resolve_mode(auto, 12, 512) == "forward"
-    assert resolve_mode(auto, 20, 12) == "reverse"
-    assert resolve_mode(replace(auto, gradient_mode="reverse"), 7, 12) == "reverse"
-    assert resolve_mode(replace(auto, gradient_mode="forward"), 20, 512) == "forward"
+    assert resolve_mode(auto, 7) == "forward"
+    assert resolve_mode(auto, 12) == "forward"
+    assert resolve_mode(auto, 20) == "reverse"
+    assert resolve_mode(replace(auto, gradient_mode="reverse"), 7) == "reverse"
+    assert resolve_mode(replace(auto, gradient_mode="forward"), 20) == "forward"
 
 
 @pytest.mark.slow

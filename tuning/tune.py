@@ -63,13 +63,13 @@ Progress = Callable[[dict], None]
 FORWARD_MODE_MAX_PARAMS = 12
 
 
-def resolve_mode(config: TuneConfig, n_params: int, n_scenarios: int) -> str:
+def resolve_mode(config: TuneConfig, n_params: int) -> str:
     """"auto": forward mode (jacfwd, one tangent per tunable number) for at most ``FORWARD_MODE_MAX_PARAMS``
     tunable numbers, else reverse mode over checkpointed blocks: each tangent adds to forward mode's cost,
     reverse mode's does not depend on the count. Measured (bench/gradient.py, docs/benchmarks.md): with
     implicit-kick forward mode is the cheaper one for 7 numbers at every batch size from 12 to 256 and for 12
     numbers up to 64, equal at 256 (10.4 s against 10.0 s), and it compiles in about half the time; so the batch
-    size does not enter (``n_scenarios`` is kept for the callers). An explicit mode is kept."""
+    size does not enter. An explicit mode is kept."""
     if config.gradient_mode != "auto":
         return config.gradient_mode
     return "forward" if n_params <= FORWARD_MODE_MAX_PARAMS else "reverse"
@@ -91,7 +91,7 @@ def make_tuner(config: TuneConfig, scenarios: Scenario, base: Gains, trust_probe
     scenarios, cost_count = with_constraints(scenarios, constraints)
     scale = cost_scale(base, scenarios, config.sim, config.objective)
     theta0 = config.spec.flatten(base)
-    mode = resolve_mode(config, theta0.size, int(np.shape(scenarios.p0)[0]))
+    mode = resolve_mode(config, theta0.size)
     value_and_grad = make_value_and_grad(config, base, scenarios, scale, mode, cost_count)
     candidate_losses = (make_candidate_losses(config, base, scenarios, scale, cost_count) if config.line_search
                         else None)
