@@ -6,12 +6,16 @@ simulate | sweep | tune``), each run through the CLI in a worker process with a 
 A case mutates one to three keys of a command's file (a hostile value: NaN, inf, huge, negative, zero, a wrong
 type or shape, a table; the default scaled or negated; a key removed or misspelt; a sub-table replaced by a
 number; or, in ``PLAUSIBLE`` of the cases, numbers scaled by 0.5 to 2 only, so that most of those run), or damages
-the file's text (cut off, binary bytes). Runs are kept tiny by flags
+the file's text (cut off, binary bytes); or (``FAMILY_SHARE`` of the cases) comes from a hostile family: the
+config a FIFO, nesting 50 to 10^5 deep, a value of 10^4 to 2 x 10^5 numbers or characters, a count of 10^9 to
+10^19 scenarios, an --out holding the user's own file, malformed or unreachable distributed flags. Runs are kept
+tiny by flags
 (simulate: --horizon 0.05; sweep: --n 4 --chunk 4 --horizon 0.05; tune: validated, then stopped by the memory
 guard with --max-memory 1e-9, since one tuning run takes minutes). A case fails on: an exit status other than 0
 or 2, a traceback, an error that is not one line ``error: ...``, a run past the time limit (the worker is killed
-and restarted), a run folder left without its metrics (metrics.json, summary.json), or a diverged simulation
-without a warning.
+and restarted), a run folder left without its metrics (metrics.json, summary.json), a refused run that left
+anything in --out or touched a file already there, an error line longer than ``MAX_ERROR_LINE``, or a diverged
+simulation without a warning.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ FLAGS = {"simulate": ["--horizon", "0.05"], "sweep": ["--n", "4", "--chunk", "4"
          "tune": ["--max-memory", "1e-9"]}
 PLAUSIBLE = 0.3     # share of the cases whose mutations only scale numbers (most of them run)
 METRICS = {"simulate": "metrics.json", "sweep": "summary.json", "tune": "report.md"}
+MAX_ERROR_LINE = 600    # characters: a value is quoted short (tuning.cli.error_line cuts at 400)
 
 
 def _literal(value: Any) -> str:
@@ -95,12 +100,58 @@ def _mutate(doc: dict, key: tuple, rng: np.random.Generator, plausible: bool) ->
         parent[key[-1]] = HOSTILE[int(rng.integers(len(HOSTILE)))]
 
 
+def _family_case(family: str, command: str, rng: np.random.Generator) -> dict:
+    """The parts of a case of one of the hostile families (besides the mutated configs) that differ from a plain
+    run: the config text, extra flags, files already in --out, a FIFO as the config."""
+    if family == "fifo":
+        return {"fifo": True}
+    if family == "deep":
+        depth = int(10 ** rng.uniform(1.7, 5))
+        inner = "[" * depth + "]" * depth if rng.random() < 0.5 else "{a = " * depth + "1" + "}" * depth
+        return {"config": f"a = {inner}\n"}
+    if family == "huge-value":
+        count = int(10 ** rng.uniform(4, 5.3))
+        value = "[" + ", ".join(["1.5"] * count) + "]" if rng.random() < 0.5 else json.dumps("x" * count)
+        table, key = ("gains", "K1") if command == "simulate" else (command, "dt")
+        return {"config": f"[{table}]\n{key} = {value}\n"}
+    if family == "huge-count":
+        count = str(int(10 ** rng.uniform(9, 19)))
+        key = {"simulate": None, "sweep": "n", "tune": str(rng.choice(["n_heldout", "n_trust_probe",
+                                                                     "n_train_random"]))}[command]
+        if key is None:
+            return {"flags": ["--horizon", str(10 ** rng.uniform(7, 300))]}
+        return {"config": f"[{command}]\n{key} = {count}\n"}
+    if family == "foreign-out":
+        name = str(rng.choice(["results.csv", "summary.md", "metrics.json", "gains.toml", "notes.txt"]))
+        return {"prefill": {name: f"the user's own {name}\n"}}
+    if family == "distributed":
+        coordinator = str(rng.choice(["garbage", "localhost:0", "localhost:99999", "127.0.0.1:9", ":80", "a:b"]))
+        n, k = int(rng.integers(-1, 4)), int(rng.choice([-1, 1, 2, 3, 4]))   # never 0: process 0 would serve
+        flags = ["--coordinator", coordinator, "--num-processes", str(n), "--process-id", str(k),
+                 "--coordinator-timeout", "1"]
+        keep = rng.random(len(flags) // 2) < 0.8
+        return {"flags": [f for i, f in enumerate(flags) if keep[i // 2]]}
+    raise ValueError(family)
+
+
+FAMILIES = ("fifo", "deep", "huge-value", "huge-count", "foreign-out", "distributed")
+FAMILY_SHARE = 0.3      # share of the cases drawn from FAMILIES (the rest mutate the annotated defaults)
+
+
 def make_case(seed: int, index: int) -> dict:
     """Case ``index`` of the fuzz run ``seed``: the command, the config text (or bytes) and the flags."""
     from tuning.documents import show
 
     rng = np.random.default_rng([seed, index])
     command = COMMANDS[int(rng.integers(len(COMMANDS)))]
+    if rng.random() < FAMILY_SHARE:
+        family = str(rng.choice(FAMILIES))
+        if family == "distributed":
+            command = "sweep"
+        case = {"index": index, "command": command, "family": family, "config": "", "flags": FLAGS[command]}
+        extra = _family_case(family, command, rng)
+        case["flags"] = case["flags"] + extra.pop("flags", [])
+        return {**case, **extra}
     doc = tomllib.loads(show(command))
     keys = [k for k in _leaves(doc) if k[-1] != "horizon"]       # the horizon comes from the flags
     plausible = rng.random() < PLAUSIBLE
@@ -114,7 +165,7 @@ def make_case(seed: int, index: int) -> dict:
         text = text[:int(rng.integers(len(text)))]
     elif damage < 0.08:
         text = text.encode()[:200] + bytes(rng.integers(0, 256, 16).astype(np.uint8))
-    return {"index": index, "command": command, "config": text, "flags": FLAGS[command]}
+    return {"index": index, "command": command, "family": "mutated", "config": text, "flags": FLAGS[command]}
 
 
 def run_case(case: dict, folder: Path) -> dict:
@@ -123,8 +174,15 @@ def run_case(case: dict, folder: Path) -> dict:
 
     folder.mkdir(parents=True, exist_ok=True)
     config = folder / "config.toml"
-    (config.write_bytes if isinstance(case["config"], bytes) else config.write_text)(case["config"])
+    if case.get("fifo"):
+        os.mkfifo(config)
+    else:
+        (config.write_bytes if isinstance(case["config"], bytes) else config.write_text)(case["config"])
     out = folder / "out"
+    for name, text in case.get("prefill", {}).items():
+        out.mkdir(exist_ok=True)
+        (out / name).write_text(text)
+    before = {p.name: p.read_bytes() for p in out.iterdir()} if out.exists() else None
     argv = [case["command"], "--config", str(config), "--out", str(out), *case["flags"]]
     err, printed = io.StringIO(), io.StringIO()
     start = time.perf_counter()
@@ -138,20 +196,30 @@ def run_case(case: dict, folder: Path) -> dict:
 
             rc, err = "exception", io.StringIO(traceback.format_exc())
     stderr = err.getvalue()
+    errors = [line for line in stderr.splitlines() if line.startswith("error:")]   # beside the progress lines
     problems = []
     if rc not in (0, 2):
         problems.append(f"exit status {rc}")
     if "Traceback" in stderr:
         problems.append("traceback: " + stderr.strip().splitlines()[-1])
-    if rc == 2 and not (len(stderr.strip().splitlines()) == 1 and stderr.startswith("error: ")):
-        problems.append(f"not a one-line error: {stderr.strip()[:300]!r}")
-    if out.exists() and not (out / METRICS[case["command"]]).exists():
+    if rc == 2 and not (len(errors) == 1 and stderr.strip().splitlines()[-1] == errors[0]):
+        problems.append(f"not a one-line error: {stderr.strip()[-300:]!r}")
+    if errors and len(errors[0]) > MAX_ERROR_LINE:
+        problems.append(f"an error line of {len(errors[0])} characters")
+    if before is not None:         # the user's own files: never touched, the folder refused
+        after = {p.name: p.read_bytes() for p in out.iterdir()}
+        if after != before or rc != 2:
+            problems.append(f"the user's files in --out were touched (exit {rc})")
+    elif rc == 2 and out.exists():
+        problems.append(f"a refused run left {sorted(p.name for p in out.iterdir())} in --out")
+    elif out.exists() and not (out / METRICS[case["command"]]).exists():
         problems.append(f"folder without {METRICS[case['command']]}: {sorted(p.name for p in out.iterdir())}")
     if rc == 0 and case["command"] == "simulate":
         rows = json.loads((out / "metrics.json").read_text())["scenarios"]
         if any(not row["finite"] for row in rows.values()) and "diverged" not in stderr:
             problems.append("diverged without a warning")
-    return {"index": case["index"], "command": case["command"], "rc": rc, "seconds": time.perf_counter() - start,
+    return {"index": case["index"], "command": case["command"], "family": case["family"], "rc": rc,
+            "seconds": time.perf_counter() - start,
             "problems": problems, "message": stderr.strip().splitlines()[-1][:200] if stderr.strip() else ""}
 
 
@@ -205,7 +273,9 @@ def run_fuzz(cases: int, seed: int = 0, limit: float = 300.0) -> dict:
         worker.wait()
     shutil.rmtree(folder, ignore_errors=True)
     failures = [r for r in results if r["problems"]]
+    families = sorted({r.get("family", "?") for r in results})
     return {"cases": len(results), "failures": failures, "refused": sum(r["rc"] == 2 for r in results),
+            "by_family": {f: sum(r.get("family") == f for r in results) for f in families},
             "ran": sum(r["rc"] == 0 for r in results), "seconds": time.perf_counter() - start,
             "slowest": max((r["seconds"] for r in results), default=0.0)}
 
@@ -227,7 +297,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"FAILED case {failure['index']} ({failure.get('command', '?')}): {'; '.join(failure['problems'])}")
     print(f"{figures['cases']} cases (seed {args.seed}): {len(figures['failures'])} failures, {figures['refused']} "
           f"refused with exit 2, {figures['ran']} ran; {figures['seconds']:.0f} s, slowest case "
-          f"{figures['slowest']:.1f} s (limit {args.limit:g} s)")
+          f"{figures['slowest']:.1f} s (limit {args.limit:g} s); by family: "
+          + ", ".join(f"{k} {v}" for k, v in figures["by_family"].items()))
     return 1 if figures["failures"] else 0
 
 

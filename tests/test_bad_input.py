@@ -4,6 +4,7 @@ simulation); the lock of a run folder (two processes); the memory guard (refuses
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import signal
@@ -12,10 +13,12 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from elppc_jax import paper_gains
 from tuning.cli import main
+from tuning.rundir import RunFolder
 from tuning.toml_dump import gains_toml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,7 +40,14 @@ def cli(argv: list[str], capsys) -> tuple[int, str, str]:
     except SystemExit as exit_:
         rc = exit_.code
     captured = capsys.readouterr()
-    return rc, captured.out, captured.err
+    said = [line for line in captured.err.splitlines() if not _is_progress(line)]
+    return rc, captured.out, "\n".join(said) + ("\n" if said else "")
+
+
+def _is_progress(line: str) -> bool:
+    """A progress line (on standard error, beside the warnings and errors): not ``warning:``/``error:``, no
+    traceback."""
+    return not line.startswith(("warning:", "error:", "Traceback", "  File")) and "Error" not in line
 
 
 def assert_refused(rc: int, err: str, needle: str) -> None:
@@ -49,22 +59,30 @@ def assert_refused(rc: int, err: str, needle: str) -> None:
     assert needle in lines[0], f"{needle!r} not in {lines[0]!r}"
 
 
+def begun(folder: Path, command: str, settings: list[str]) -> None:
+    """The manifest a run writes when it begins (``tuning.rundir.RunFolder.begin``) over ``settings``."""
+    RunFolder(folder, "--out", command).begin(settings)
+
+
 def sweep_folder(folder: Path) -> None:
     """The files a resumed sweep reads first (its saved settings and gains), as a sweep writes them."""
     folder.mkdir(parents=True)
     (folder / "sweep_table.json").write_text(json.dumps(SWEEP_TABLE))
     (folder / "gains.toml").write_text(gains_toml(paper_gains(), "Gains of this sweep"))
+    begun(folder, "elppc sweep", ["sweep_table.json", "gains.toml"])
 
 
 def tune_folder(folder: Path) -> None:
     folder.mkdir(parents=True)
     (folder / "tune_table.json").write_text(json.dumps(TUNE_TABLE))
+    begun(folder, "elppc tune", ["tune_table.json"])
 
 
 def falsify_folder(folder: Path) -> None:
     folder.mkdir(parents=True)
     (folder / "falsify_table.json").write_text(json.dumps(FALSIFY_TABLE))
     (folder / "gains.toml").write_text(gains_toml(paper_gains(), "Gains of this search"))
+    begun(folder, "elppc falsify", ["falsify_table.json", "gains.toml"])
 
 
 def make_files(d: Path, files: dict) -> None:
@@ -117,7 +135,7 @@ CASES = [
     ("deep-config", SIM, S("a = " + "[" * 20000 + "]" * 20000 + "\n"), "c.toml: arrays or tables nested too deeply"),
     ("deep-inline-tables", SIM, S("a = " + "{b = " * 20000 + "1" + "}" * 20000 + "\n"), "nested too deeply"),
     ("folder-as-config", SIM, {"c.toml/inside": "x"}, "c.toml: not a regular file"),
-    ("huge-value-echoed-short", SIM, S("[gains]\nK1 = [" + "1.0, " * 100000 + "1.0]\n"), "characters left out"),
+    ("huge-value-echoed-short", SIM, S("[gains]\nK1 = [" + "1.0, " * 100000 + "1.0]\n"), "... (100001 values)]"),
     ("sweep-dt-fast", SWEEP, S("[sweep]\ndt = \"fast\"\n"), "sweep.dt = 'fast'"),
     ("sweep-dt-nan", SWEEP, S("[sweep]\ndt = nan\n"), "sweep.dt = nan"),
     ("tune-dt-fast", TUNE, S("[tune]\ndt = \"fast\"\n"), "tune.dt = 'fast'"),
@@ -243,7 +261,7 @@ CASES = [
     ("sweep-gains-binary", ["sweep", "--n", "4", "--gains", "{d}/g.toml", "--out", "{d}/out"], {"g.toml": b"\xff"},
      "g.toml"),
     ("sweep-resume-missing", ["sweep", "--resume", "{d}/none"], {}, "--resume = "),
-    ("sweep-resume-not-sweep", ["sweep", "--resume", "{d}/r"], {"r/x.txt": "x"}, "sweep_table.json"),
+    ("sweep-resume-not-sweep", ["sweep", "--resume", "{d}/r"], {"r/x.txt": "x"}, "not an elppc sweep run folder"),
     ("sweep-resume-with-gains", ["sweep", "--resume", "{d}/r", "--gains", "{d}/r/gains.toml"], {"@sweep": "r"},
      "--resume"),
     ("sweep-resume-other-n", ["sweep", "--resume", "{d}/r", "--n", "9"], {"@sweep": "r"}, "--n differs"),
@@ -260,11 +278,12 @@ CASES = [
     ("sweep-table-bad-candidates", ["sweep", "--resume", "{d}/r"],
      {"@sweep": "r", "r/sweep_table.json": '{"table": {}, "candidates": [3]}'}, "sweep_table.json"),
     ("sweep-table-bad-setting", ["sweep", "--resume", "{d}/r"],
-     {"@sweep": "r", "r/sweep_table.json": json.dumps({**SWEEP_TABLE, "table": {"n": "x"}})}, "sweep.n = 'x'"),
+     {"@sweep": "r", "r/sweep_table.json": json.dumps({**SWEEP_TABLE, "table": {"n": "x"}})},
+     "sweep_table.json changed since the run began (table.n: 8 -> \"x\";"),
     ("sweep-gains-toml-binary", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/gains.toml": b"\xff\xfe"},
      "gains.toml"),
     ("sweep-gains-toml-bad", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/gains.toml": "[gains]\nK1 = -1\n"},
-     "gains.toml: gains.K1 = -1"),
+     "gains.toml changed since the run began (gains.K1: [0.1, 0.1] -> -1"),
     ("sweep-gains-toml-missing", ["sweep", "--resume", "{d}/r"], {"@sweep": "r", "r/gains.toml": None}, "gains.toml"),
     # ---- elppc tune
     ("iterations-negative", TUNE, S("[tune]\niterations = -1\n"), "tune.iterations = -1"),
@@ -294,7 +313,7 @@ CASES = [
     ("tune-table-list", ["tune", "--resume", "{d}/r"], {"@tune": "r", "r/tune_table.json": "[1, 2]"},
      "tune_table.json"),
     ("tune-table-bad-setting", ["tune", "--resume", "{d}/r"],
-     {"@tune": "r", "r/tune_table.json": '{"iterations": "many"}'}, "tune.iterations = 'many'"),
+     {"@tune": "r", "r/tune_table.json": '{"iterations": "many"}'}, "tune_table.json changed since the run began"),
     ("checkpoints-both-damaged", ["tune", "--resume", "{d}/r"],
      {"@tune": "r", "r/checkpoint.npz": PK, "r/checkpoint.prev.npz": b""}, "checkpoint.npz = damaged"),
     ("tune-out-holds-run", ["tune", "--out", "{d}/r"], {"@tune": "r", "r/checkpoint.npz": PK}, "holds a run already"),
@@ -321,7 +340,7 @@ CASES = [
     ("falsify-gains-bad", ["falsify", "--gains", "{d}/g.toml", "--out", "{d}/out"], {"g.toml": "[gains]\nK2 = -5\n"},
      "gains.K2 = -5"),
     ("falsify-resume-missing", ["falsify", "--resume", "{d}/none"], {}, "--resume = "),
-    ("falsify-resume-not-run", FALS_RESUME, {"r/x.txt": "x"}, "falsify_table.json"),
+    ("falsify-resume-not-run", FALS_RESUME, {"r/x.txt": "x"}, "not an elppc falsify run folder"),
     ("falsify-resume-with-gains", FALS_RESUME + ["--gains", "{d}/r/gains.toml"], {"@falsify": "r"}, "--resume"),
     ("falsify-resume-other-starts", FALS_RESUME + ["--starts", "9"], {"@falsify": "r"}, "--starts differs"),
     ("falsify-resume-and-out", FALS_RESUME + ["--out", "{d}/other"], {"@falsify": "r"}, "name different folders"),
@@ -330,7 +349,7 @@ CASES = [
      "falsify_table.json"),
     ("falsify-table-bad-setting", FALS_RESUME,
      {"@falsify": "r", "r/falsify_table.json": json.dumps({**FALSIFY_TABLE, "table": {"starts": "x"}})},
-     "falsify.starts = 'x'"),
+     "falsify_table.json changed since the run began"),
     ("falsify-gains-toml-missing", FALS_RESUME, {"@falsify": "r", "r/gains.toml": None}, "gains.toml"),
     ("falsify-checkpoint-garbage", FALS_RESUME, {"@falsify": "r", "r/checkpoint.npz": PK}, "checkpoint.npz"),
     ("falsify-checkpoints-both-damaged", FALS_RESUME,
@@ -345,6 +364,79 @@ CASES = [
      "--chunk"),
     ("memory-sweep-worst", ["sweep", "--n", "64", "--horizon", "100000", "--out", "{d}/out"], {}, "sweep.worst"),
     ("memory-tune", ["tune", "--out", "{d}/out", "--horizon", "0.05", "--max-memory", "1e-6"], {}, "memory = "),
+    # ---- issue 31: refused up front, no debris, no internal message
+    ("free-empty", TUNE, S("[tune]\nfree = []\n"), "tune.free = []: name at least one of"),
+    ("free-twice", TUNE, S("[tune]\nfree = [\"K1\", \"K1\"]\n"), "each field at most once"),
+    ("bounds-exclude-start", TUNE, S("[tune.bounds]\nK2 = [200.0, 300.0]\n"),
+     "tune.bounds.K2 = [200, 300]: excludes the initial gains.K2 = [100.0, 100.0]"),
+    ("falsify-post-fault-no-fault", FALS, S("[falsify]\nobjective = \"post_fault\"\nhorizon = 2.0\n"),
+     "no fault begins inside the horizon (2 s)"),
+    ("sweep-alpha0-differs", ["sweep", "--n", "4", "--gains", "{d}/a.toml", "--gains", "{d}/b.toml", "--out",
+                              "{d}/out"], {"a.toml": "[gains]\n", "b.toml": "[gains]\nalpha0 = [3.0, 3.0]\n"},
+     "gains.alpha0 of 'b' = [3.0, 3.0] differs"),
+    ("float32-kvaerno5", CASE + ["--integrator", "kvaerno5", "--float32"], {},
+     "dtype = 'float32' with integrator = 'kvaerno5': not supported"),
+    ("dt-subnormal", SIM, S("[simulation]\ndt = 5e-324\n"), "simulation.dt = 4.94066e-324"),
+    ("dt-subnormal-tune", TUNE, S("[tune]\ndt = 5e-324\n"), "tune.dt = 4.94066e-324"),
+    ("sweep-n-1e12", ["sweep", "--n", "1000000000000", "--out", "{d}/out"], {}, "sweep.n = 1000000000000"),
+    ("sweep-n-2-63", SWEEP[:3] + ["--out", "{d}/out"], S("[sweep]\nn = 9223372036854775807\n"),
+     "sweep.n = 9223372036854775807"),
+    ("tune-trust-probe-1e9", TUNE, S("[tune]\nn_trust_probe = 1000000000\n"), "n_trust_probe"),
+    ("tune-heldout-1e9", TUNE, S("[tune]\nn_heldout = 1000000000\n"), "n_heldout"),
+    ("falsify-onset-grid-1e7", FALS, S("[falsify]\nonset_points = 10000000\n"), "onset_points"),
+    ("out-empty", ["simulate", "--case", "paper-a", "--out", ""], {}, "argument --out: '' names no run folder"),
+    ("sweep-out-empty", ["sweep", "--n", "4", "--out", ""], {}, "argument --out: '' names no run folder"),
+    ("out-name-too-long", ["simulate", "--case", "paper-a", "--out", "{d}/" + "x" * 300], {},
+     "cannot create the folder (File name too long)"),
+    ("coordinator-garbage", ["sweep", "--n", "4", "--coordinator", "garbage", "--num-processes", "2",
+                             "--process-id", "1", "--out", "{d}/out"], {},
+     "--coordinator = 'garbage': expected HOST:PORT"),
+    ("coordinator-port", ["sweep", "--n", "4", "--coordinator", "localhost:99999", "--num-processes", "2",
+                          "--process-id", "1", "--out", "{d}/out"], {}, "port in 1..65535"),
+    ("process-id-out-of-range", ["sweep", "--n", "4", "--coordinator", "localhost:1234", "--num-processes", "2",
+                                 "--process-id", "2", "--out", "{d}/out"], {},
+     "--process-id = 2: allowed range is 0..1"),
+    ("num-processes-0", ["sweep", "--n", "4", "--coordinator", "localhost:1234", "--num-processes", "0",
+                         "--process-id", "0", "--out", "{d}/out"], {}, "--num-processes = 0"),
+    ("process-id-alone", ["sweep", "--n", "4", "--process-id", "1", "--distributed", "--out", "{d}/out"], {},
+     "--num-processes and --process-id need --coordinator"),
+    ("coordinator-missing-id", ["sweep", "--n", "4", "--coordinator", "localhost:1234", "--out", "{d}/out"], {},
+     "--coordinator needs --num-processes and --process-id"),
+    ("coordinator-unreachable", ["sweep", "--n", "4", "--coordinator", "127.0.0.1:9", "--num-processes", "2",
+                                 "--process-id", "1", "--coordinator-timeout", "1", "--out", "{d}/out"], {},
+     "no answer within --coordinator-timeout = 1 s"),
+    ("coordinator-timeout-0", ["sweep", "--n", "4", "--coordinator", "127.0.0.1:9", "--num-processes", "2",
+                               "--process-id", "1", "--coordinator-timeout", "0", "--out", "{d}/out"], {},
+     "--coordinator-timeout = 0"),
+    # ---- issue 31: a folder that is not this command's run folder is refused, its files untouched
+    ("sweep-into-tune-folder", ["sweep", "--n", "4", "--out", "{d}/r"], {"@tune": "r", "r/gains.toml": "mine"},
+     "holds an elppc tune run, not an elppc sweep run folder"),
+    ("tune-into-sweep-folder", ["tune", "--out", "{d}/r"], {"@sweep": "r"}, "holds an elppc sweep run"),
+    ("sweep-into-falsify-folder", ["sweep", "--n", "4", "--out", "{d}/r"], {"@falsify": "r"}, "holds an elppc falsify"),
+    ("simulate-into-sweep-folder", CASE[:3] + ["--out", "{d}/r"], {"@sweep": "r"}, "holds an elppc sweep run"),
+    ("sweep-into-user-files", ["sweep", "--n", "4", "--out", "{d}/mine"],
+     {"mine/results.csv": "a,b\n1,2\n", "mine/summary.md": "# mine\n"},
+     "holds files that are not an elppc sweep run folder (results.csv, summary.md)"),
+    ("simulate-into-user-files", CASE[:3] + ["--out", "{d}/mine"], {"mine/metrics.json": "{}"},
+     "holds files that are not an elppc simulate run folder (metrics.json)"),
+    ("resume-legacy-folder", ["sweep", "--resume", "{d}/old"], {"old/sweep_table.json": json.dumps(SWEEP_TABLE)},
+     "a run folder of an elppc older than 0.3.0"),
+    ("tune-resume-other-horizon-flag", ["tune", "--resume", "{d}/r", "--horizon", "1.0"], {"@tune": "r"},
+     "--horizon differs from the run's horizon = 0.05"),
+    ("tune-resume-free-edited", ["tune", "--resume", "{d}/r"],
+     {"@tune": "r", "r/tune_table.json": json.dumps({**TUNE_TABLE, "free": ["K1"]})},
+     "tune_table.json changed since the run began (free: \"(absent)\" -> [\"K1\"]"),
+    ("tune-resume-horizon-edited", ["tune", "--resume", "{d}/r"],
+     {"@tune": "r", "r/tune_table.json": json.dumps({**TUNE_TABLE, "horizon": 1.0})},
+     "tune_table.json changed since the run began (horizon: 0.05 -> 1.0)"),
+    ("sweep-resume-seed-edited", ["sweep", "--resume", "{d}/r"],
+     {"@sweep": "r", "r/sweep_table.json": json.dumps({**SWEEP_TABLE, "table": {**SWEEP_TABLE["table"], "seed": 7}})},
+     "sweep_table.json changed since the run began (table.seed: \"(absent)\" -> 7)"),
+    ("sweep-resume-gains-edited", ["sweep", "--resume", "{d}/r"],
+     {"@sweep": "r", "r/gains.toml": gains_toml(paper_gains()._replace(K1=np.full(2, 0.5)), "edited")},
+     "gains.toml changed since the run began (gains.K1: [0.1, 0.1] -> [0.5, 0.5])"),
+    ("falsify-resume-gains-replaced", FALS_RESUME, {"@falsify": "r", "r/gains.toml": "[gains]\nK1 = 0.2\n"},
+     "gains.toml changed since the run began"),
 ]
 
 
@@ -357,13 +449,26 @@ def test_bad_input_is_one_line_naming_the_field(argv, files, needle, tmp_path, c
     make_files(tmp_path, {k: v for k, v in files.items() if v is not None})
     for name in [k for k, v in files.items() if v is None]:
         (tmp_path / name).unlink()
-    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    before = contents(tmp_path)
     start = time.perf_counter()
     rc, _, err = cli(_argv(argv, tmp_path), capsys)
     assert_refused(rc, err, needle.replace("{d}", str(tmp_path)))
     assert time.perf_counter() - start < 5, "refused only after work"
-    after = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if not p.name.endswith(".tmp"))
-    assert after == before, "a refused run left files behind"
+    assert contents(tmp_path) == before, "a refused run left files behind or changed one"
+
+
+def contents(folder: Path) -> dict[str, str]:
+    """Every entry under ``folder``: its SHA-256 (a file), 'folder' or 'link -> target'."""
+    out = {}
+    for path in sorted(folder.rglob("*")):
+        key = str(path.relative_to(folder))
+        if path.is_symlink():
+            out[key] = f"link -> {os.readlink(path)}"
+        elif path.is_dir():
+            out[key] = "folder"
+        else:
+            out[key] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return out
 
 
 def test_a_fifo_as_config_or_gains_is_refused_at_once(tmp_path, capsys):
@@ -489,7 +594,8 @@ def test_a_failing_figure_keeps_the_metrics_and_fs_below_fc_is_warned(tmp_path, 
     assert "metrics.json is complete" in err and "Traceback" not in err
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert metrics["scenarios"]["c"]["finite"] is True
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["config.toml", "metrics.json", "trajectories.npz"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["config.toml", "metrics.json", "run.json",
+                                                                        "trajectories.npz"]
 
 
 # ----------------------------------------------------------------------------------------- the memory guard
@@ -511,7 +617,7 @@ def test_memory_guard_refuses_before_allocating(tmp_path, capsys):
     assert SweepConfig(n=64, chunk=10_000_000).chunk == 64
     memory.check_simulation(SimConfig(horizon=1e6), 1, 1e3)          # the override lets it through
     with pytest.raises(ValueError, match=r"memory = .* GB .*allowed range is <= 0.001 GB \(--max-memory\)"):
-        memory.check_sweep(10_000, 1e-3)
+        memory.check_sweep(10_000, 10_000, 1e-3)
 
 
 # ----------------------------------------------------------------------------------------------- the fuzz run
@@ -519,10 +625,13 @@ def test_memory_guard_refuses_before_allocating(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_fuzzed_configs_never_crash_hang_or_leave_a_folder_without_metrics():
-    """300 seeded mutations of the annotated configs (tests/fuzz_configs.py), each under a time limit."""
-    from tests.fuzz_configs import run_fuzz
+    """300 seeded cases (tests/fuzz_configs.py), each under a time limit: mutations of the annotated configs and
+    the hostile families (FIFOs, deep nesting, huge values and counts, foreign --out folders, distributed flags);
+    a refused run must leave --out as it was."""
+    from tests.fuzz_configs import FAMILIES, run_fuzz
 
     figures = run_fuzz(300, seed=0, limit=300.0)
     assert figures["cases"] == 300
     assert figures["failures"] == [], figures["failures"][:5]
-    assert figures["ran"] >= 30      # the plausible share runs through simulate and sweep
+    assert figures["ran"] >= 20      # the plausible share runs through simulate and sweep
+    assert all(figures["by_family"].get(family, 0) >= 5 for family in FAMILIES), figures["by_family"]

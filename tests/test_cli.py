@@ -89,8 +89,8 @@ def test_simulate_case_writes_npz_metrics_and_figures(tmp_path, monkeypatch, cap
     resolved = load_config(out / "config.toml")
     assert resolved.sim == SimConfig(horizon=0.5)
     printed = capsys.readouterr()
-    assert "simulating paper-c" in printed.out and "done in" in printed.out
-    assert printed.err == ""
+    assert "simulating paper-c" in printed.err and "done in" in printed.err     # progress: standard error
+    assert printed.out.startswith("outputs in ") and "warning" not in printed.err
 
 
 def test_simulate_config_with_gains_file_and_fault_zoom(tmp_path, capsys):
@@ -111,7 +111,7 @@ def test_violation_is_warned_with_a_smaller_dt(tmp_path, capsys):
     out = tmp_path / "near"
     assert main(["simulate", "--config", str(ROOT / "configs" / "example-near-envelope.toml"), "--dt", "5e-4",
                  "--out", str(out), "--no-step-check", *SHORT]) == 0
-    err = capsys.readouterr().err.strip().splitlines()
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning:")]
     assert len(err) == 1
     assert "example-near-envelope" in err[0] and "violation_time" in err[0] and "--dt 0.0002" in err[0]
     assert json.loads((out / "metrics.json").read_text())["scenarios"]["example-near-envelope"]["violated"]
@@ -236,7 +236,7 @@ def test_reproduce_short_run(tmp_path, capsys):
     report = (out / "report.md").read_text()
     assert "| paper's claim |" in report and "dt = 0.0005 s" in report
     assert report.count("not met") + report.count("| met |") == len(PAPER_CLAIMS)
-    assert "simulating paper-a, paper-b, paper-c" in capsys.readouterr().out
+    assert "simulating paper-a, paper-b, paper-c" in capsys.readouterr().err
     # the comparison controllers on the same cases: figures, metrics and a report section per case
     compared = json.loads((out / "comparison" / "metrics.json").read_text())["scenarios"]
     assert set(compared) == {f"{c}/{n}" for c in ("paper-a", "paper-b", "paper-c") for n in ("paper", "log-ppc", "pd")}
@@ -261,7 +261,7 @@ def test_sweep_cli_compares_gains_and_controllers(tmp_path, capsys):
                  "--horizon", "0.5", "--out", str(out)]) == 0
     assert (out / "paper" / "results.csv").exists() and (out / "fast" / "summary.md").exists()
     assert "## paper vs fast (4 scenarios)" in (out / "comparison.md").read_text()
-    printed = capsys.readouterr().out
+    printed = capsys.readouterr().err
     assert "4/4 (100 %)" in printed and "scenarios/s" in printed and "ETA" in printed
     assert main(["sweep", "--resume", str(out), "--controller", "pd"]) == 2
     assert main(["sweep", "--resume", str(out), "--n", "5"]) == 2

@@ -15,7 +15,7 @@ import elppc_jax as ej
 from tests.killing import Killed, kill_at
 from tuning.commands import falsify_command, simulate_command
 from tuning.config import load_config
-from tuning.falsify import initial_state, load_state
+from tuning.falsify import start_state
 from tuning.falsify_config import falsify_run_from_table
 from tuning.sampling import scenarios_from_unit
 
@@ -51,7 +51,7 @@ def test_worst_scenarios_rerun_from_their_toml_to_the_same_margin(run_dir, tmp_p
 
 def test_no_point_leaves_the_box(run_dir):
     run = falsify_run_from_table(SMALL)
-    fresh = load_state(run_dir / "checkpoint.npz", initial_state(run.search, 2))
+    _, fresh, _ = start_state(ej.paper_gains(), run.distribution, run.search, run_dir / "checkpoint.npz")
     points = np.asarray([p["u"] for p in json.loads((run_dir / "worst.json").read_text())["points"]])
     for u in (fresh.u, fresh.best_u, points):
         assert np.all((u >= 0) & (u <= 1))

@@ -66,7 +66,7 @@ def test_a_damaged_chunk_is_named_and_redone_to_identical_outputs(kind, undamage
     name, damage = DAMAGE[kind]
     damage(run / name)
     assert main(["sweep", "--resume", str(run)]) == 0
-    out = capsys.readouterr().out
+    out = capsys.readouterr().err
     assert f"{CHUNK}.csv: damaged" in out and "simulating its 4 scenarios again" in out
     assert "chunk_000000000.csv: damaged" not in out
     assert (run / "results.csv").read_bytes() == (undamaged / "results.csv").read_bytes()
@@ -84,7 +84,7 @@ def test_damaged_outputs_of_a_finished_sweep_are_rewritten_from_the_chunks(name,
     shutil.copytree(undamaged, run)
     _cut(run / name)
     assert main(["sweep", "--resume", str(run)]) == 0
-    assert ".csv: damaged" not in capsys.readouterr().out           # no chunk simulated again
+    assert ".csv: damaged" not in capsys.readouterr().err           # no chunk simulated again
     assert (run / name).read_bytes() == (undamaged / name).read_bytes()
 
 
@@ -162,7 +162,7 @@ def test_tune_resumed_from_a_damaged_checkpoint_equals_an_undamaged_run(tmp_path
     _cut(run / "checkpoint.npz")
     capsys.readouterr()
     assert main(["tune", "--resume", str(run)]) == 0
-    assert "resuming from the previous checkpoint checkpoint.prev.npz" in capsys.readouterr().out
+    assert "resuming from the previous checkpoint checkpoint.prev.npz" in capsys.readouterr().err
     assert (run / "gains.toml").read_bytes() == gains
     with open(run / "history.csv") as fh:
         assert drop(csv.DictReader(fh)) == history

@@ -35,9 +35,11 @@ def _keep_environment(monkeypatch):
 
 
 def _run(argv, capsys) -> tuple[int, str, str]:
+    """(exit status, the progress lines, the warning and error lines): all of them on standard error."""
     rc = main(argv)
-    printed = capsys.readouterr()
-    return rc, printed.out, printed.err
+    lines = capsys.readouterr().err.splitlines()
+    said = [line for line in lines if line.startswith(("warning:", "error:"))]
+    return rc, "\n".join(line for line in lines if line not in said), "\n".join(said)
 
 
 def test_paper_c_at_dt_1e3_is_measured_and_not_converged(tmp_path, capsys):

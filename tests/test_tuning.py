@@ -275,5 +275,5 @@ def test_config_errors():
         ParameterSpec(bounds={"K2": (10.0, 1.0)})
     with pytest.raises(ValueError, match="tune.free"):
         ParameterSpec(free=("K3",))
-    with pytest.raises(ValueError, match="gains.K2.*tune.bounds.K2"):
+    with pytest.raises(ValueError, match="tune.bounds.K2 = .1, 50.: excludes the initial gains.K2"):
         ParameterSpec(bounds={"K2": (1.0, 50.0)}).flatten(ej.paper_gains())

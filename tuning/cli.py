@@ -10,12 +10,15 @@ come from ``elppc_jax.INTEGRATORS``) and turns on JAX's persistent compilation c
 from __future__ import annotations
 
 import argparse
+import os
 import re
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Optional, Sequence
 
-from .host import CACHE_DIR_ENV, enable_compilation_cache, set_host_xla_flags
+from .host import CACHE_DIR_ENV, enable_compilation_cache, set_host_xla_flags, start_backend
 from .progress import KVAERNO5_TIME_LIMIT_S, TimeLimitReached
 from .step_check import TOLERANCES as STEP_TOLERANCES
 
@@ -29,6 +32,14 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def _folder_path(text: str) -> Path:
+    """A run folder flag's value (--out, --resume): an empty one would name the current folder."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} names no run folder (the current folder is not one); name a new "
+                                         f"or empty folder, or a run folder of this command")
+    return Path(text)
 
 
 def _memory_flag(parser: argparse.ArgumentParser) -> None:
@@ -68,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
         + f" (default {SimConfig().integrator.option})")
     sim.add_argument("--time-model", choices=time_models(), dest="time_model",
                      help="the paper's continuous loop (default) or a sampled-data controller with ZOH")
-    sim.add_argument("--out", type=Path, metavar="DIR", help="output folder (default runs/simulate-<name>)")
+    sim.add_argument("--out", type=_folder_path, metavar="DIR", help="output folder (default runs/simulate-<name>)")
     sim.add_argument("--no-step-check", action="store_false", dest="step_check",
                      help="do not check a flagged run at half the step. By default a fixed-step run that its trust "
                           "metrics flag (x2 chatter, fuel quadrature gap) or that leaves the envelope is simulated "
@@ -87,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep = commands.add_parser("reproduce", help="the paper's three cases, figures and report.md",
                               description="Run paper-a, paper-b and paper-c with the paper's gains in one batch; "
                                           "writes figures, trajectories, metrics.json and report.md.")
-    rep.add_argument("--out", type=Path, metavar="DIR", default=Path("runs/reproduce"),
+    rep.add_argument("--out", type=_folder_path, metavar="DIR", default=Path("runs/reproduce"),
                      help="output folder (default runs/reproduce)")
     rep.add_argument("--horizon", type=float, default=20.0, help=argparse.SUPPRESS)   # for quick tests
 
@@ -96,8 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
                                           "faults), validate on a held-out set; writes report.md, gains.toml, "
                                           "history.csv, a checkpoint and figures into --out.")
     tun.add_argument("--config", type=Path, metavar="FILE", help="a TOML file with a [tune] table (optional)")
-    tun.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR from its checkpoint")
-    tun.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/tune)")
+    tun.add_argument("--resume", type=_folder_path, metavar="RUN_DIR",
+                     help="continue the run in RUN_DIR from its checkpoint (only --iterations may change)")
+    tun.add_argument("--out", type=_folder_path, metavar="DIR", help="run folder (default runs/tune)")
     tun.add_argument("--iterations", type=int, help="maximum iterations (default 30; per round with --adversarial)")
     tun.add_argument("--adversarial", type=int, metavar="K", help="robust tuning: rounds (default 2, "
                      "[tune.adversarial] rounds) alternated with a worst-case search against the current gains, each "
@@ -120,8 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="simulate in float32 (default float64; accuracy in docs/numerics.md)")
     swp.add_argument("--n", type=int, help="number of scenarios (default 1000)")
     swp.add_argument("--chunk", type=int, help="scenarios per chunk (default 256)")
-    swp.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the sweep in RUN_DIR")
-    swp.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/sweep)")
+    swp.add_argument("--resume", type=_folder_path, metavar="RUN_DIR", help="continue the sweep in RUN_DIR")
+    swp.add_argument("--out", type=_folder_path, metavar="DIR", help="run folder (default runs/sweep)")
     swp.add_argument("--horizon", type=float, help=argparse.SUPPRESS)
     _memory_flag(swp)
     multi = swp.add_argument_group("several hosts (jax.distributed; run the same command on every host)")
@@ -130,6 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
     multi.add_argument("--coordinator", metavar="HOST:PORT", help="address of process 0 (implies --distributed)")
     multi.add_argument("--num-processes", type=int, metavar="N", help="number of processes (with --coordinator)")
     multi.add_argument("--process-id", type=int, metavar="K", help="this process, 0..N-1 (with --coordinator)")
+    multi.add_argument("--coordinator-timeout", type=float, metavar="SECONDS", default=300.0,
+                       help="how long a process waits for the coordinator to answer (default 300); then exit 2")
 
     fal = commands.add_parser("falsify", help="worst-case fault search by gradient, confirmed by Kvaerno5",
                               description="Search the scenario distribution for the fault that brings the error "
@@ -146,8 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
     fal.add_argument("--objective", metavar="NAME", help="margin (default), ise, torque or post_fault")
     fal.add_argument("--starts", type=int, help="starts of the search (default 256)")
     fal.add_argument("--iterations", type=int, help="gradient steps of every start (default 30)")
-    fal.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the search in RUN_DIR")
-    fal.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/falsify)")
+    fal.add_argument("--resume", type=_folder_path, metavar="RUN_DIR", help="continue the search in RUN_DIR")
+    fal.add_argument("--out", type=_folder_path, metavar="DIR", help="run folder (default runs/falsify)")
     fal.add_argument("--horizon", type=float, help=argparse.SUPPRESS)
     _memory_flag(fal)
 
@@ -161,7 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _progress(message: str) -> None:
-    print(message, flush=True)
+    """Progress lines go to standard error (standard output carries only the result line)."""
+    _emit(sys.stderr, message)
 
 
 def _simulate(args: argparse.Namespace):
@@ -192,10 +207,8 @@ def _sweep(args: argparse.Namespace):
     from .hosts import initialize
 
     if args.distributed or args.coordinator:
-        given = [args.coordinator, args.num_processes, args.process_id]
-        if args.coordinator and None in given:
-            raise ValueError("--coordinator needs --num-processes and --process-id")
-        initialize(*given)
+        initialize(args.coordinator, args.num_processes, args.process_id, args.coordinator_timeout, _progress)
+    start_backend()
     flags = {"n": args.n, "chunk": args.chunk, "horizon": args.horizon, "dtype": args.dtype}
     return sweep_command(args.config, args.resume, args.out, args.gains, args.controller, flags, _progress,
                          args.max_memory)
@@ -214,6 +227,7 @@ def _config(args: argparse.Namespace) -> int:
     from .documents import show
 
     sys.stdout.write(show(args.show))
+    sys.stdout.flush()
     return 0
 
 
@@ -229,28 +243,107 @@ def error_line(err: BaseException) -> str:
     return f"{text[:MAX_ERROR_CHARS]} ... ({len(text) - MAX_ERROR_CHARS:,} characters left out)"
 
 
+class Stopped(BaseException):
+    """A termination signal (SIGTERM, SIGHUP) received while a command ran: raised in the main thread at the next
+    Python instruction (after the XLA call in progress returns), so the run stops between atomic writes."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _on_signal(signum: int, frame) -> None:
+    signal.signal(signum, signal.SIG_DFL)          # a second signal ends the process at once
+    raise Stopped(signum)
+
+
+def _stopped_line(args: argparse.Namespace, signum: int) -> str:
+    """What the user is told after a signal: what is kept and how to go on."""
+    from .rundir import read_manifest
+
+    name = signal.Signals(signum).name
+    folder = getattr(args, "resume", None) or getattr(args, "out", None) or \
+        {"tune": Path("runs/tune"), "sweep": Path("runs/sweep"), "falsify": Path("runs/falsify")}.get(args.command)
+    if args.command in ("tune", "sweep", "falsify") and folder is not None and read_manifest(Path(folder)):
+        return (f"stopped by {name}: every completed step is kept in {folder}; resume with elppc {args.command} "
+                f"--resume {folder}")
+    return f"stopped by {name}: nothing was kept; run the command again"
+
+
+EXIT_SIGNAL_BASE = 128
+"""A run stopped by signal N exits 128 + N (130 for SIGINT, 143 for SIGTERM), as a shell reports it."""
+
+
+def _emit(stream, text: str) -> None:
+    """Write a line; an unwritable stream (a full disk, a closed pipe) is sent to /dev/null instead of ending in a
+    traceback, here or when Python flushes it at exit."""
+    try:
+        stream.write(text + "\n")
+        stream.flush()
+    except OSError:
+        _silence(stream)
+
+
+def _silence(stream) -> None:
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), stream.fileno())
+    except (OSError, ValueError):
+        pass
+
+
+def _run(args: argparse.Namespace) -> int:
+    """The command of ``args``: its exit status, its warnings and result line printed."""
+    if args.command == "config":
+        try:
+            return _config(args)
+        except OSError as err:
+            _silence(sys.stdout)
+            _emit(sys.stderr, f"error: cannot write to standard output ({err.strerror or err})")
+            return 2
+    _, cache_warning = enable_compilation_cache()
+    if cache_warning:
+        _emit(sys.stderr, cache_warning)
+    if args.command != "sweep" or not (args.distributed or args.coordinator):
+        start_backend()        # a distributed sweep starts it after jax.distributed.initialize
+    result = {"simulate": _simulate, "reproduce": _reproduce, "tune": _tune, "sweep": _sweep,
+              "falsify": _falsify}[args.command](args)
+    for line in result.warnings:
+        _emit(sys.stderr, line)
+    _emit(sys.stdout, f"outputs in {result.out_dir}/")
+    return 0
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Entry point of the ``elppc`` console script. Exit status 0 on success, 2 on bad input."""
-    set_host_xla_flags()
+    """Entry point of the ``elppc`` console script. Exit status 0 on success, 2 on bad input (a flag, a config, the
+    environment), 128 + N when stopped by signal N (130: Ctrl-C, 143: SIGTERM)."""
+    for stream in (sys.stdout, sys.stderr):     # a name the terminal cannot encode is escaped, never fatal
+        if hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
+    try:
+        set_host_xla_flags()
+    except ValueError as err:
+        _emit(sys.stderr, f"error: {error_line(err)}")
+        return 2
     args = build_parser().parse_args(argv)
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    if args.command == "config":
-        return _config(args)
-    _, cache_warning = enable_compilation_cache()
-    if cache_warning:
-        print(cache_warning, file=sys.stderr)
+    handlers = {signum: signal.signal(signum, _on_signal) for signum in (signal.SIGTERM, signal.SIGHUP)} \
+        if threading.current_thread() is threading.main_thread() else {}
     try:
-        result = {"simulate": _simulate, "reproduce": _reproduce, "tune": _tune, "sweep": _sweep,
-                  "falsify": _falsify}[args.command](args)
+        return _run(args)
     except (ValueError, OSError, TimeLimitReached) as err:   # bad input, an unwritable output folder, a time limit
-        print(f"error: {error_line(err)}", file=sys.stderr)
+        _emit(sys.stderr, f"error: {error_line(err)}")
         return 2
-    for line in result.warnings:
-        print(line, file=sys.stderr)
-    print(f"outputs in {result.out_dir}/")
-    return 0
+    except KeyboardInterrupt:
+        _emit(sys.stderr, _stopped_line(args, signal.SIGINT))
+        return EXIT_SIGNAL_BASE + signal.SIGINT
+    except Stopped as stop:
+        _emit(sys.stderr, _stopped_line(args, stop.signum))
+        return EXIT_SIGNAL_BASE + stop.signum
+    finally:
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
 
 
 if __name__ == "__main__":

@@ -10,9 +10,12 @@ from pathlib import Path
 from typing import Callable, Mapping, Optional, Sequence
 
 from .progress import KVAERNO5_TIME_LIMIT_S
+from .rundir import RunFolder
 from .runs import RunResult
 
 Progress = Callable[[str], None]
+RESUME_MAY_CHANGE = ("iterations",)
+"""The flags a resumed tuning run may change: more iterations continue the same run."""
 
 
 def simulate_command(case: Optional[str], config: Optional[Path], gains: Optional[Path],
@@ -40,7 +43,8 @@ def simulate_command(case: Optional[str], config: Optional[Path], gains: Optiona
         exp = validate_experiment(exp._replace(gains=load_gains(gains, exp.gains)))
     check_simulation(exp.sim, 1, max_memory)
     out_dir = out or Path("runs") / f"simulate-{name}"
-    with run_folder(out_dir, "--out", "elppc simulate"):
+    with run_folder(out_dir, "--out", "elppc simulate") as folder:
+        folder.begin(replace_previous=True)
         result = run_simulate(exp, name, out_dir, progress, step_check, max_memory, time_limit)
     return result._replace(warnings=friction_warnings(exp.scenario) + result.warnings)
 
@@ -54,7 +58,8 @@ def reproduce_command(out: Path, horizon: float, progress: Progress) -> RunResul
     from .runs import run_reproduce
 
     check_simulation(SimConfig(horizon=horizon), 3 * len(PAPER_CASES), None)
-    with run_folder(out, "--out", "elppc reproduce"):
+    with run_folder(out, "--out", "elppc reproduce") as folder:
+        folder.begin(replace_previous=True)
         return run_reproduce(out, horizon, progress)
 
 
@@ -86,14 +91,14 @@ def _saved_table(path: Path, keys: Sequence[str] = ()) -> dict:
     return saved
 
 
-def _resume_folder(resume: Path, out: Optional[Path], marker: str, what: str) -> None:
-    """ValueError unless ``resume`` is a folder holding ``marker`` and ``out`` (given) names the same folder: a
-    run is resumed where it is, never copied into another one."""
+def _resume_folder(resume: Path, out: Optional[Path]) -> None:
+    """ValueError unless ``resume`` is a folder and ``out`` (given) names the same folder: a run is resumed where
+    it is, never copied into another one (``tuning.rundir`` checks that it holds a run of the command)."""
     if out is not None and out.resolve() != resume.resolve():
         raise ValueError(f"--resume = {resume} and --out = {out} name different folders; a run resumes in its own "
                          f"folder: give --resume alone")
-    if not resume.is_dir() or not (resume / marker).exists():
-        raise ValueError(f"--resume = {resume}: not {what} (no {marker} there)")
+    if not resume.is_dir():
+        raise ValueError(f"--resume = {resume}: not a folder; name the run folder to resume")
 
 
 def _verified_checkpoint(folder: Path, progress: Progress) -> None:
@@ -136,20 +141,24 @@ def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[P
     from .outputs import write_atomic
     from .rundir import run_folder
     from .tune_config import tune_run_from_table
-    from .tune_run import run_tune
+    from .tune_run import check_start, run_tune
 
     if resume is not None:
-        _resume_folder(resume, out, "tune_table.json", "a tuning run folder")
+        _resume_folder(resume, out)
         out_dir, flag = resume, "--resume"
     else:
         table, out_dir, flag = _command_table(config, "tune"), out or Path("runs/tune"), "--out"
-    with run_folder(out_dir, flag, "elppc tune"):
+    with run_folder(out_dir, flag, "elppc tune", resume=resume is not None) as folder:
         if resume is not None:
+            folder.verify_settings()
             table = _saved_table(resume / "tune_table.json")
-            adversarial = table.get("adversarial")
-            if not (isinstance(adversarial, dict) and adversarial.get("rounds")):   # robust runs: round_<r>/
-                _verified_checkpoint(resume, progress)
-        elif any((out_dir / name).exists() for name in ("checkpoint.npz", "checkpoint.prev.npz", "round_0")):
+            changed = [k for k, v in flags.items() if v is not None and k not in RESUME_MAY_CHANGE and
+                       table.get(k) != v]
+            if changed:
+                raise ValueError(f"--resume: --{changed[0].replace('_', '-')} differs from the run's {changed[0]} = "
+                                 f"{table.get(changed[0])!r}; a resumed tuning run keeps its settings (only "
+                                 f"--iterations may grow)")
+        elif folder.begun:
             raise ValueError(f"--out = {out_dir}: holds a run already; use --resume {out_dir} or another --out")
         flags = dict(flags)
         add = flags.pop("adversarial", None)
@@ -159,10 +168,17 @@ def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[P
             table = {**table, "adversarial": {**given, "add": add, "rounds": given.get("rounds") or 2}}
         run = tune_run_from_table(table, flags)
         check_tune(run, max_memory)
-        table = {**table, **{k: v for k, v in flags.items() if v is not None}}
-        write_atomic(out_dir / "tune_table.json", json.dumps(table))
+        check_start(run)
+        given = {k: v for k, v in flags.items() if v is not None}
+        if resume is None or any(table.get(k) != v for k, v in given.items()):    # new, or more iterations
+            table = {**table, **given}
+            write_atomic(out_dir / "tune_table.json", json.dumps(table))
+            folder.begin(["tune_table.json"])
+        if resume is not None and not run.adversarial.rounds:    # robust runs keep a checkpoint per round/
+            _verified_checkpoint(resume, progress)
         summary = run_tune(run, out_dir, progress)
-    warnings = [] if summary["validated"] else ["warning: tuned gains not validated by the accurate integrator"]
+    warnings = [] if summary["validated"] else [f"warning: tuned gains not validated by the accurate integrator "
+                                                f"(accurate check: {summary['accurate_check']})"]
     failed = [r["name"] for r in summary["requirements"] if not r["pass"]]
     if failed:
         warnings.append(f"warning: {len(failed)} requirements not met on the held-out set ({', '.join(failed)}); "
@@ -209,27 +225,25 @@ def sweep_command(config: Optional[Path], resume: Optional[Path], out: Optional[
     """``elppc sweep``: a new sweep in ``out`` (default runs/sweep) of every gains file under every controller,
     or the sweep in ``resume`` continued with its saved settings (flags that differ from them are refused). The
     run folder is locked for the run (by the writing process)."""
-    from contextlib import nullcontext
-
     from .hosts import is_writer
     from .rundir import run_folder
 
     if resume is not None:
-        _resume_folder(resume, out, "sweep_table.json", "a sweep folder")
-    folder = resume if resume is not None else out or Path("runs/sweep")
+        _resume_folder(resume, out)
+    path = resume if resume is not None else out or Path("runs/sweep")
     flag = "--resume" if resume is not None else "--out"
-    with run_folder(folder, flag, "elppc sweep") if is_writer() else nullcontext():
+    with run_folder(path, flag, "elppc sweep", resume=resume is not None, writer=is_writer()) as folder:
         return _sweep_in(folder, config, resume, gains, controllers, flags, progress, max_memory)
 
 
-def _sweep_in(folder: Path, config: Optional[Path], resume: Optional[Path], gains: Optional[Sequence[Path]],
+def _sweep_in(folder: RunFolder, config: Optional[Path], resume: Optional[Path], gains: Optional[Sequence[Path]],
               controllers: Optional[Sequence[str]], flags: Mapping[str, object], progress: Progress,
               max_memory: Optional[float]) -> RunResult:
     """The body of ``sweep_command`` in its locked folder."""
     from elppc_jax import paper_gains
     from elppc_jax.validation import validate_config
 
-    from .compare import Candidate, sweep_candidates
+    from .compare import Candidate, candidate_gains_toml, check_candidates, sweep_candidates
     from .config import load_gains
     from .hosts import is_writer
     from .memory import check_simulation, check_sweep
@@ -241,6 +255,8 @@ def _sweep_in(folder: Path, config: Optional[Path], resume: Optional[Path], gain
         if gains or controllers:
             raise ValueError("--resume: the gains and controllers are those of the run; do not give --gains or "
                              "--controller")
+        if is_writer():
+            folder.verify_settings()
         out_dir = resume
         saved = _saved_table(out_dir / "sweep_table.json", ("table", "candidates"))
         table, candidates = saved["table"], saved["candidates"]
@@ -251,10 +267,10 @@ def _sweep_in(folder: Path, config: Optional[Path], resume: Optional[Path], gain
         gains_files = {c["label"]: out_dir / "gains.toml" if len(candidates) == 1 else out_dir / c["label"] /
                        "gains.toml" for c in candidates}
     else:
-        out_dir, table = folder, _command_table(config, "sweep")
+        out_dir, table = folder.path, _command_table(config, "sweep")
         # only the writing process decides (it alone writes): another process of the same run may look after
-        # process 0 has written its sweep_table.json
-        if is_writer() and (out_dir / "sweep_table.json").exists():
+        # process 0 has begun the run
+        if is_writer() and folder.begun:
             raise ValueError(f"--out = {out_dir}: holds a sweep already; use --resume {out_dir} or another --out")
         candidates = sweep_candidates_of(gains, controllers, table)
         gains_files = {c["label"]: None if c["gains"] is None else Path(c["gains"]) for c in candidates}
@@ -267,17 +283,23 @@ def _sweep_in(folder: Path, config: Optional[Path], resume: Optional[Path], gain
     config_ = sweep_config_from_table(table)
     for c in candidates:
         validate_config(replace(config_.sim, controller=c["controller"]))
-    check_sweep(config_.chunk, max_memory)
+    check_sweep(config_.n, config_.chunk, max_memory)
     if config_.worst:
         check_simulation(config_.sim, config_.worst, max_memory, "use a smaller sweep.worst (the worst scenarios "
                          "are re-run with their trajectories) or a shorter horizon")
     loaded = [Candidate(c["label"], load_gains(gains_files[c["label"]]) if gains_files[c["label"]] else paper_gains(),
                         c["controller"]) for c in candidates]
-    if is_writer():
-        out_dir.mkdir(parents=True, exist_ok=True)
+    check_candidates(loaded)
+    if is_writer() and resume is None:
         write_atomic(out_dir / "sweep_table.json", json.dumps({"table": table, "candidates": candidates}))
-        if len(loaded) == 1:
-            write_atomic(out_dir / "gains.toml", gains_toml(loaded[0].gains, "Gains of this sweep"))
+        saved = ["sweep_table.json"]
+        for c in loaded:
+            name = "gains.toml" if len(loaded) == 1 else f"{c.label}/gains.toml"
+            (out_dir / name).parent.mkdir(exist_ok=True)
+            write_atomic(out_dir / name, gains_toml(c.gains, "Gains of this sweep") if len(loaded) == 1 else
+                         candidate_gains_toml(c))
+            saved.append(name)
+        folder.begin(saved)
     report = progress if is_writer() else (lambda _: None)     # one process reports
     if len(loaded) == 1:
         summaries = {"sweep": sweep(replace(config_, sim=replace(config_.sim, controller=loaded[0].controller)),
@@ -309,12 +331,13 @@ def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optiona
     if resume is not None:
         if gains is not None:
             raise ValueError("--resume: the gains are those of the run; do not give --gains")
-        _resume_folder(resume, out, "falsify_table.json", "a falsify run folder")
+        _resume_folder(resume, out)
         folder, flag = resume, "--resume"
     else:
         folder, flag = out or Path("runs/falsify"), "--out"
-    with run_folder(folder, flag, "elppc falsify"):
+    with run_folder(folder, flag, "elppc falsify", resume=resume is not None) as taken:
         if resume is not None:
+            taken.verify_settings()
             saved = _saved_table(folder / "falsify_table.json", ("table", "label"))
             table, label = saved["table"], saved["label"]
             if not isinstance(table, dict) or not isinstance(label, str):
@@ -326,18 +349,24 @@ def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optiona
                                  f"{table.get(changed[0])!r}; a resumed search keeps its settings")
             gains_ = load_gains(folder / "gains.toml")
         else:
-            if (folder / "falsify_table.json").exists():
+            if taken.begun:
                 raise ValueError(f"--out = {folder}: holds a search already; use --resume {folder} or another --out")
             table = {**_command_table(config, "falsify"), **flags}
             gains_ = load_gains(gains) if gains is not None else paper_gains()
             label = _candidate_label(gains)
         run = falsify_run_from_table(table)
         search = run.search
-        check_simulation(search.sim, max(search.starts, run.chunk), max_memory,
-                         "use fewer falsify.starts, a smaller falsify.chunk or a shorter horizon")
+        top = min(search.top, search.starts)
+        check_simulation(search.sim, max(search.starts, run.chunk, top * (search.onset_points + 1)), max_memory,
+                         "use fewer falsify.starts, a smaller falsify.chunk, fewer falsify.top x onset_points or a "
+                         "shorter horizon")
+        check_simulation(replace(search.sim, sample_interval=search.sim.dt), top, max_memory,
+                         "use a smaller falsify.top (its closest approaches are sampled at every step) or a shorter "
+                         "horizon")
         if resume is None:
             write_atomic(folder / "gains.toml", gains_toml(gains_, f"Gains of this search ({label})"))
             write_atomic(folder / "falsify_table.json", json.dumps({"table": table, "label": label}))
+            taken.begin(["falsify_table.json", "gains.toml"])
         results = run_falsify(run, gains_, label, folder, progress)
     warnings = [f"warning: {label}: worst point {k} crosses the envelope with Kvaerno5 too (a real violation), "
                 f"see worst_{k}.toml" for k, p in enumerate(results["points"], start=1) if p["verdict"] == "violation"]

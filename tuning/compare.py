@@ -41,6 +41,12 @@ class Candidate(NamedTuple):
     controller: str = "paper"
 
 
+def candidate_gains_toml(candidate: Candidate) -> str:
+    """The ``gains.toml`` of a candidate's folder (what a resumed sweep of the candidates reads back)."""
+    return gains_toml(candidate.gains, f"Gains of sweep candidate {candidate.label} (controller "
+                                       f"{candidate.controller})")
+
+
 def check_candidates(candidates: Sequence[Candidate]) -> None:
     """Distinct labels, and one alpha0 for all (so that every candidate sees the same scenarios)."""
     labels = [c.label for c in candidates]
@@ -126,8 +132,7 @@ def sweep_candidates(config: SweepConfig, candidates: Sequence[Candidate], out_d
         folder = out_dir / c.label
         if writer:
             folder.mkdir(parents=True, exist_ok=True)
-            write_atomic(folder / "gains.toml", gains_toml(c.gains, f"Gains of sweep candidate {c.label} "
-                                                                    f"(controller {c.controller})"))
+            write_atomic(folder / "gains.toml", candidate_gains_toml(c))
         progress(f"candidate {c.label} (controller {c.controller}):")
         summaries[c.label] = sweep(replace(config, sim=replace(config.sim, controller=c.controller)), c.gains,
                                    folder, progress)

@@ -32,7 +32,7 @@ import numpy as np
 from elppc_jax import TWO_LINK, Gains, Scenario, SimConfig, paper_case, paper_gains, \
     stack_scenarios, validate_inputs
 from elppc_jax.integrators import integrator_for
-from elppc_jax.validation import validate_gains
+from elppc_jax.validation import MAX_COUNT, validate_gains
 
 from .schema import DEFAULT_CASE, check_keys, defaults, read
 from .tables import GAINS, SIMULATE, SIMULATION
@@ -66,6 +66,9 @@ def sample_steps(interval: float, dt: float, where: str = "simulation") -> int:
         if not 0 < value < np.inf:
             raise ValueError(f"{where}.{name} = {value:g}: allowed range is > 0 and finite")
     ratio = interval / dt
+    if not ratio <= MAX_COUNT:
+        raise ValueError(f"{where}.dt = {dt:g}: {ratio:.3g} steps per output interval of {interval:g} s; allowed "
+                         f"range is dt >= sample_interval / {MAX_COUNT}")
     steps = round(ratio)
     if steps < 1 or abs(ratio - steps) > 1e-6 * steps:
         raise ValueError(f"{where}.sample_interval = {interval:g} s: must be a whole multiple of "

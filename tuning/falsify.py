@@ -41,6 +41,7 @@ from elppc_jax import (Execution, Gains, ImplicitKick, Metrics, SimConfig, Traje
 from elppc_jax.simulate import cast_tree
 
 from .checks import is_count, require
+from .digests import OtherSettings, settings_digest
 from .outputs import atomic_open, previous_generation, usable_generation
 from .objective import ObjectiveConfig, requirement_margins
 from .sampling import ScenarioDistribution, draw_columns, n_draws, scenarios_from_unit, unit_draws
@@ -193,18 +194,20 @@ def initial_state(config: FalsifyConfig, n_joints: int) -> SearchState:
                        np.full(len(u0), np.inf), np.full(len(u0), np.inf), [])
 
 
-def save_state(path: Path, state: SearchState) -> None:
-    """The search state, written atomically (a kill loses at most the iteration in progress)."""
+def save_state(path: Path, state: SearchState, settings: str = "") -> None:
+    """The search state, written atomically (a kill loses at most the iteration in progress), with ``settings``
+    (the digest of the gains, distribution and search it was computed under)."""
     arrays = {f"opt_{i}": np.asarray(leaf) for i, leaf in enumerate(jax.tree.leaves(state.opt_state))}
-    meta = json.dumps(dict(iteration=state.iteration, history=state.history))
+    meta = json.dumps(dict(iteration=state.iteration, history=state.history, settings=settings))
     with atomic_open(path, "wb") as fh:
         np.savez(fh, u=state.u, best_u=state.best_u, best_hard=state.best_hard, start_hard=state.start_hard,
                  meta=meta, **arrays)
 
 
-def load_state(path: Path, like: SearchState) -> SearchState:
+def load_state(path: Path, like: SearchState, settings: str = "") -> SearchState:
     """``save_state``'s state; ``like`` (a fresh state of the same search) gives Adam's tree and the shapes.
-    ValueError naming the file if it is damaged or belongs to another search."""
+    ValueError naming the file if it is damaged or belongs to another search (its shapes, or its ``settings``
+    digest, differ)."""
     try:
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
@@ -215,6 +218,10 @@ def load_state(path: Path, like: SearchState) -> SearchState:
     except Exception as err:   # any failure to read the file means it is damaged
         raise ValueError(f"{path}: cannot read the search's checkpoint ({type(err).__name__}); start afresh with "
                          f"another --out") from None
+    if meta.get("settings") != settings:
+        raise OtherSettings(f"{path}: the checkpoint was computed under other settings than this search's (gains, "
+                         f"distribution or search settings differ); a resume never continues a search under new "
+                         f"settings: start afresh with another --out")
     if any(arrays[k].shape != np.shape(getattr(like, k)) for k in arrays) or len(history) != iteration + 1:
         raise ValueError(f"{path}: the checkpoint belongs to another search (shapes or history differ); start "
                          f"afresh with another --out")
@@ -222,15 +229,25 @@ def load_state(path: Path, like: SearchState) -> SearchState:
                        arrays["best_hard"], arrays["start_hard"], history)
 
 
-def resume_state(path: Path, fresh: SearchState) -> SearchState:
+def resume_state(path: Path, fresh: SearchState, settings: str = "") -> SearchState:
     """The state saved in ``path`` (``fresh`` if there is none yet); a damaged file falls back to the previous
     generation that ``atomic_open`` keeps beside it (the last iteration is then computed again). ValueError naming
     the files if neither loads."""
     previous = previous_generation(path)
     if not path.exists() and not (previous and previous.exists()):
         return fresh
-    usable, _ = usable_generation(path, lambda p: load_state(p, fresh))
-    return load_state(usable, fresh)
+    usable, _ = usable_generation(path, lambda p: load_state(p, fresh, settings))
+    return load_state(usable, fresh, settings)
+
+
+def start_state(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig,
+                checkpoint: Optional[Path]) -> tuple[SearchState, SearchState, str]:
+    """(the fresh state, the state a search starts from: the one in ``checkpoint`` if there is one, the digest of
+    its settings). ValueError naming the file if the checkpoint is damaged beyond its previous generation, or
+    ``OtherSettings`` if it belongs to other settings: call it before a run's first output to refuse early."""
+    fresh = initial_state(config, len(paper_case(dist.base_case).p0))
+    settings = settings_digest(gains, dist, config)
+    return fresh, fresh if checkpoint is None else resume_state(checkpoint, fresh, settings), settings
 
 
 def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = FalsifyConfig(),
@@ -240,8 +257,7 @@ def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = Fa
     iteration's history row (with ``eta`` in seconds). With ``checkpoint``, the state is saved atomically after
     every iteration and a search whose checkpoint exists continues from it (to the same result)."""
     n = len(paper_case(dist.base_case).p0)
-    fresh = initial_state(config, n)
-    state = fresh if checkpoint is None else resume_state(checkpoint, fresh)
+    fresh, state, settings = start_state(gains, dist, config, checkpoint)
     u0 = fresh.u
     held = np.asarray(held_columns(n))
     program_key = replace(config, iterations=0, seed=0, top=0, onset_points=2, learning_rate=1.0)
@@ -267,7 +283,7 @@ def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = Fa
             u = np.where(held, u0, np.clip(np.asarray(optax.apply_updates(jnp.asarray(u), updates)), 0.0, 1.0))
         state = SearchState(len(state.history), u, opt_state, best_u, best_hard, start_hard, [*state.history, row])
         if checkpoint is not None:
-            save_state(checkpoint, state)
+            save_state(checkpoint, state, settings)
         if progress is not None:
             per_iteration = (time.perf_counter() - begun) / (len(state.history) - done_before)
             progress(dict(row, eta=per_iteration * (config.iterations + 1 - len(state.history))))

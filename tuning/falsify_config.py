@@ -109,5 +109,9 @@ def falsify_run_from_table(table: Mapping[str, Any], overrides: Mapping[str, Any
     requirement = ObjectiveConfig(**objective_values(values.get("requirement", {}), "falsify.requirement"))
     search = FalsifyConfig(sim=sim, requirement=requirement, **{k: values[k] for k in _SEARCH_NOTES if k in values})
     dist = distribution_from_values({k: v for k, v in values.items() if k in DISTRIBUTION_TABLE.names}, "falsify")
+    if search.objective == "post_fault" and not dist.onset[0] < sim.horizon:
+        raise ValueError(f"falsify.onset = [{dist.onset[0]:g}, {dist.onset[1]:g}]: no fault begins inside the "
+                         f"horizon ({sim.horizon:g} s), so objective = 'post_fault' has nothing to measure; allowed: "
+                         f"an onset range starting below the horizon (or another objective)")
     return FalsifyRunConfig(search, dist, **{k: values[k] for k in _RUN_NOTES if k in values})
 

@@ -31,7 +31,8 @@ from elppc_jax import Gains, SimConfig, paper_case, simulate
 from .plots import fault_zoom_figure, mark_violation, save_figure
 
 from .config import Experiment
-from .falsify import FalsifyConfig, FalsifyResult, confirm, evaluate_points, falsify, refine_onset
+from .falsify import FalsifyConfig, FalsifyResult, confirm, evaluate_points, falsify, refine_onset, \
+    start_state
 from .falsify_config import FalsifyRunConfig
 from .outputs import write_atomic
 from .progress import duration, progress_bar
@@ -225,6 +226,7 @@ def run_falsify(run: FalsifyRunConfig, gains: Gains, label: str, out_dir: Path,
         progress(f"iteration {row['iteration']:3d}/{search.iterations}  worst {row['best']:.6g}  improved "
                  f"{row['improved']:4d}  {row['seconds']:.1f} s  ETA {duration(row['eta'])}")
 
+    start_state(gains, run.distribution, search, out_dir / "checkpoint.npz")    # a damaged one: refused here
     progress(f"search: {search.starts} starts x {search.iterations} iterations, {describe(search.sim)} "
              f"({search.starts * steps:,} scenario-steps per iteration)")
     result = falsify(gains, run.distribution, search, report_iteration, out_dir / "checkpoint.npz")

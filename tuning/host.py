@@ -6,6 +6,7 @@ effect."""
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Optional
 
@@ -26,10 +27,45 @@ MULTI_OUTPUT_FUSION = "xla_cpu_use_multi_output_fusion"
 producers into every kernel. Results equal to rounding, not bitwise."""
 
 
+_FLAG = re.compile(r"--(xla_[a-z0-9_]+)(=\S*)?")
+
+
+def check_xla_flags(flags: str) -> None:
+    """ValueError naming XLA_FLAGS unless every word of ``flags`` is an XLA flag ``--xla_<name>[=value]``, and the
+    device count, if given, an integer >= 1 (XLA itself ends the process with a usage dump or an abort on a
+    malformed flag; a misspelled ``--xla_`` name still reaches XLA, which names it)."""
+    for word in flags.split():
+        match = _FLAG.fullmatch(word)
+        if match is None:
+            raise ValueError(f"XLA_FLAGS: {word[:100]!r} is not an XLA flag; allowed are words --xla_<name>[=value] "
+                             f"(unset XLA_FLAGS for the defaults)")
+        if word.startswith(DEVICE_COUNT_FLAG + "="):
+            value = word.split("=", 1)[1]
+            if not (value.isdigit() and int(value) >= 1):
+                raise ValueError(f"XLA_FLAGS: {DEVICE_COUNT_FLAG} = {value[:100]!r}: allowed range is an integer "
+                                 f">= 1 (host devices)")
+
+
+def start_backend() -> None:
+    """Start JAX's backend now, so that a broken environment (JAX_PLATFORMS naming a platform that is not there,
+    XLA_FLAGS it refuses) is one ValueError naming the variable, not a traceback in the middle of a command."""
+    import jax
+
+    try:
+        jax.devices()
+    except (RuntimeError, AssertionError, ValueError) as err:
+        platforms = os.environ.get("JAX_PLATFORMS")
+        where = f"JAX_PLATFORMS = {platforms!r}" if platforms else "the JAX backend"
+        raise ValueError(f"{where}: cannot start ({' '.join(str(err).split())[:200] or type(err).__name__}); "
+                         f"unset JAX_PLATFORMS or name a platform this machine has (cpu)") from None
+
+
 def set_host_xla_flags(environ=os.environ, count: Optional[int] = None) -> None:
     """Append to XLA_FLAGS the device count (``count`` or one per core), the vector width, the collective
-    timeout, the Eigen pool off and multi-output fusion, each unless the user set that flag."""
+    timeout, the Eigen pool off and multi-output fusion, each unless the user set that flag. ValueError naming
+    XLA_FLAGS if what the user set is malformed (``check_xla_flags``)."""
     flags = environ.get("XLA_FLAGS", "")
+    check_xla_flags(flags)
     for flag, value in ((DEVICE_COUNT_FLAG, count or os.cpu_count() or 1), (VECTOR_WIDTH_FLAG, VECTOR_WIDTH),
                         (COLLECTIVE_TIMEOUT_FLAG, COLLECTIVE_TIMEOUT), (MULTI_THREAD_EIGEN_FLAG, MULTI_THREAD_EIGEN),
                         (BACKEND_OPTIONS_FLAG, MULTI_OUTPUT_FUSION)):

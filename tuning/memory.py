@@ -27,6 +27,8 @@ from elppc_jax import METRIC_NAMES, SimConfig, Trajectory, paper_case
 
 GB = 1e9
 TRAJECTORY_COPIES, CHUNK_COPIES = 3, 4
+SWEEP_COLUMNS = 4            # columns of one summary held at once (index, violated, a metric, its sort order)
+CHUNK_RECORD_BYTES = 1000    # the host's bookkeeping of one chunk (file names, manifest, flags)
 LOOP_STATE_NUMBERS = 16      # p, p', w, z1, z2 (2 each), mu_hat (2), three cost integrals, slack: per scenario
 
 
@@ -80,16 +82,26 @@ def check_simulation(sim: SimConfig, n_scenarios: int, max_memory_gb: Optional[f
                     f"bytes x {TRAJECTORY_COPIES} copies", max_memory_gb, advice)
 
 
-def check_sweep(chunk: int, max_memory_gb: Optional[float]) -> None:
-    """One chunk of a sweep (metrics only; the chunk is padded to its size)."""
-    per = _numbers(paper_case("paper-a")) + len(METRIC_NAMES)
+def scenario_numbers() -> int:
+    """Numbers of one sampled ``Scenario`` (its arrays on the host, before it is simulated)."""
+    return _numbers(paper_case("paper-a"))
+
+
+def check_sweep(n: int, chunk: int, max_memory_gb: Optional[float]) -> None:
+    """One chunk of a sweep (metrics only; the chunk is padded to its size), and what the whole sweep holds on
+    the host: ``SWEEP_COLUMNS`` columns of 8 bytes per scenario while it is summarised, and its chunks' lists."""
+    per = scenario_numbers() + len(METRIC_NAMES)
     estimate = CHUNK_COPIES * chunk * per * 8
     check(estimate, f"chunk of {chunk} scenarios x {per} numbers x 8 bytes x {CHUNK_COPIES} copies", max_memory_gb,
           "use a smaller --chunk (results do not depend on it)")
+    whole = float(n) * SWEEP_COLUMNS * 8 + float(n) / chunk * CHUNK_RECORD_BYTES
+    check(whole, f"sweep.n = {n} scenarios x {SWEEP_COLUMNS} summary columns x 8 bytes + {float(n) / chunk:.3g} "
+                 f"chunk records", max_memory_gb, "use a smaller sweep.n (--n), or several sweeps with other seeds")
 
 
 def check_tune(run, max_memory_gb: Optional[float]) -> None:
-    """A tuning run (``TuneRunConfig``): gradient residuals of the training set and the validation's trajectories."""
+    """A tuning run (``TuneRunConfig``): gradient residuals of the training set and the validation's trajectories;
+    the drawn scenarios of every set on the host."""
     sim = run.tune.sim
     samples = _samples(sim)
     n_train = 3 + run.n_train_random
@@ -100,3 +112,7 @@ def check_tune(run, max_memory_gb: Optional[float]) -> None:
                             f"x {candidates} candidates + 2 x {n_train + run.n_heldout} recorded scenarios x "
                             f"{sample_numbers()} numbers) x 8 bytes", max_memory_gb,
           "use a shorter tune.horizon or fewer scenarios (n_heldout, n_train_random)")
+    drawn = float(n_train) + run.n_heldout + run.n_trust_probe
+    check(CHUNK_COPIES * drawn * scenario_numbers() * 8,
+          f"{drawn:.3g} drawn scenarios (training, held-out, trust probe) x {scenario_numbers()} numbers x 8 bytes x "
+          f"{CHUNK_COPIES} copies", max_memory_gb, "use fewer scenarios (n_train_random, n_heldout, n_trust_probe)")

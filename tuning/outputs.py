@@ -15,6 +15,7 @@ import numpy as np
 from elppc_jax import Metrics, SimConfig, Trajectory
 
 from .config import simulation_settings
+from .digests import OtherSettings
 
 METRICS_NOTE = ("null stands for a value that is not a finite number: for violation_time it means the envelope "
                 "was never crossed; for settling and recovery times that the error did not settle within the "
@@ -104,6 +105,8 @@ def why_unloadable(path: Path, load: Callable[[Path], object]) -> Optional[str]:
         return "empty"
     try:
         load(path)
+    except OtherSettings:      # intact, but another run's: refused, never replaced by the previous generation
+        raise
     except Exception as err:   # any failure to parse the file means it is damaged
         return f"unreadable: {type(err).__name__}"
     return None
@@ -141,10 +144,16 @@ def atomic_open(path: Path, mode: str = "w") -> Iterator[IO]:
     """Open ``path`` for writing so that a reader (or a run resumed after a kill) sees the old file or the whole
     new one, never a part: the writes go to a temporary file, flushed to disk and renamed over ``path`` when
     the block ends without an exception (a failed block removes it). The replaced version of a file named in
-    ``PREVIOUS_GENERATION`` is kept."""
+    ``PREVIOUS_GENERATION`` is kept. Never through a link: ``path`` being a symbolic link is a ValueError, and
+    the temporary file is created afresh (``O_EXCL | O_NOFOLLOW``)."""
+    if path.is_symlink():
+        raise ValueError(f"{path}: a symbolic link; the files of a run folder are never written through links: "
+                         f"remove it")
     tmp = path.with_name(path.name + ".tmp")
+    tmp.unlink(missing_ok=True)          # a stale one (or a link: the link goes, never its target)
     try:
-        with open(tmp, mode, **({} if "b" in mode else {"newline": ""})) as fh:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+        with open(fd, mode, **({} if "b" in mode else {"newline": ""})) as fh:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())

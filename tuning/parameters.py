@@ -33,6 +33,10 @@ class ParameterSpec:
 
     def __post_init__(self):
         object.__setattr__(self, "bounds", {**DEFAULT_BOUNDS, **self.bounds})
+        if not self.free:
+            raise ValueError(f"tune.free = []: name at least one of {', '.join(TUNABLE_FIELDS)}")
+        if len(set(self.free)) != len(self.free):
+            raise ValueError(f"tune.free = {list(self.free)}: each field at most once")
         for name in self.free:
             if name not in TUNABLE_FIELDS:
                 raise ValueError(f"tune.free: unknown field {name!r}; allowed: {', '.join(TUNABLE_FIELDS)}")
@@ -51,7 +55,8 @@ class ParameterSpec:
             lo, hi = self.bounds[name]
             value = np.asarray(getattr(gains, name), dtype=np.float64)
             if np.any(value < lo) or np.any(value > hi):
-                raise ValueError(f"gains.{name} = {value.tolist()}: outside tune.bounds.{name} = [{lo}, {hi}]")
+                raise ValueError(f"tune.bounds.{name} = [{lo:g}, {hi:g}]: excludes the initial gains.{name} = "
+                                 f"{value.tolist()}; the tuning starts there, so the box must hold it")
         return np.concatenate([np.log(np.ravel(getattr(gains, name))) for name in self.free])
 
     def unflatten(self, theta: Array, base: Gains) -> Gains:

@@ -9,7 +9,6 @@ left the envelope are NaN and show as gaps.
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 from typing import Sequence
 
@@ -18,6 +17,8 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
+
+from .outputs import atomic_open
 
 BAND_COLOUR = "tab:green"
 SIGNAL_COLOUR = "tab:blue"
@@ -203,14 +204,11 @@ def mark_violation(fig: Figure, violation_time: float, diverged: bool = False) -
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 130) -> Path:
     """Write ``fig`` to ``path`` (the format from its suffix, PNG by default) and return the path. The file is
-    written under a temporary name and renamed, so that ``path`` is never a partial image."""
+    written under a temporary name and renamed (``tuning.outputs.atomic_open``: never through a link), so that
+    ``path`` is never a partial image."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, dpi=dpi, format=path.suffix.lstrip(".") or "png")
     return path
 
 

@@ -175,19 +175,32 @@ def check_keys(table: Mapping[str, Any], allowed: Sequence[str], path: str) -> N
         raise ValueError(f"unknown key {key!r} in {where}; {hint}")
 
 
-def shown(value: Any) -> str:
-    """A value as error messages show it: numbers with %g, strings quoted, lists bracketed."""
+SHOWN_CHARS = 100
+"""An error message quotes at most about this many characters of a value (then says how long it is)."""
+
+
+def shown(value: Any, limit: int = SHOWN_CHARS) -> str:
+    """A value as error messages show it: numbers with %g, strings quoted, lists bracketed; a longer text is cut
+    at ``limit`` characters, saying how many there were (a huge array or string is never echoed whole)."""
     if isinstance(value, (bool, np.bool_)):
         return "true" if value else "false"
     if isinstance(value, numbers.Integral):
-        return str(int(value))
+        text = str(int(value)) if abs(int(value)) < 10 ** limit else f"an integer of {len(str(int(value)))} digits"
+        return text
     if isinstance(value, numbers.Real):
         return f"{float(value):g}"
     if isinstance(value, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(shown(v) for v in value) + "]"
+        parts, size = [], 0
+        for v in value:
+            parts.append(shown(v, limit))
+            size += len(parts[-1]) + 2
+            if size > limit:
+                return "[" + ", ".join(parts) + f", ... ({len(value)} values)]"
+        return "[" + ", ".join(parts) + "]"
     if isinstance(value, Mapping):
         return "a table"
-    return repr(value)
+    text = repr(value)
+    return text if len(text) <= limit + 2 else f"{text[:limit]}... ({len(text) - 2} characters)"
 
 
 def _is_number(value: Any) -> bool:

@@ -12,7 +12,6 @@ the worst scenarios by margin re-simulated at full resolution and plotted.
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import json
 import math
@@ -30,6 +29,7 @@ from elppc_jax.validation import validate_config
 
 from .checks import is_count, require
 from .config import simulation_config
+from .digests import OtherSettings, file_sha256, settings_digest
 from .hosts import from_writer, is_writer
 from .outputs import atomic_open, failure_warning, metrics_row, write_atomic
 from .progress import progress_bar
@@ -233,38 +233,37 @@ def _dispatch(config: SweepConfig, gains: Gains, indices: range):
     return indices, batch, simulate(gains, padded, config.sim, record=False).metrics
 
 
-def _write_chunk(path: Path, pending, writer: bool = True) -> int:
+def _write_chunk(path: Path, pending, settings: str, writer: bool = True) -> int:
     """Wait for a dispatched chunk, write its rows atomically (on the writing process); returns its count.
     The metrics also go to a binary file beside the CSV, from which the summary reads one column at a time; the
-    chunk's manifest (``chunk_manifest``), written last, marks it complete."""
+    chunk's manifest (``chunk_manifest``, with the ``settings`` digest), written last, marks it complete."""
     indices, batch, metrics = pending
     metrics = jax.tree.map(lambda x: np.asarray(x)[:len(indices)], metrics)
     if writer:
         with atomic_open(path.with_suffix(".npz"), "wb") as fh:
             np.savez(fh, index=np.asarray(indices, dtype=np.int64), **metrics._asdict())
         write_atomic(path, _chunk_csv(indices, batch, metrics))
-        write_atomic(path.with_suffix(".json"), json.dumps(chunk_manifest(path, indices)))
+        write_atomic(path.with_suffix(".json"), json.dumps(chunk_manifest(path, indices, settings)))
     return len(indices)
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+def sweep_settings(config: SweepConfig, gains: Gains) -> str:
+    """The digest of what a chunk's results depend on: the distribution, the seed, the simulation and the gains
+    (``tuning.digests.settings_digest``)."""
+    return settings_digest(config.distribution, config.seed, config.sim, gains)
 
 
-def chunk_manifest(path: Path, indices: range) -> dict:
-    """What a resume verifies of the chunk whose CSV is ``path``: its first index, row count and the SHA-256 of
-    its CSV and binary file."""
-    return {"first": indices.start, "rows": len(indices), "csv_sha256": _sha256(path),
-            "npz_sha256": _sha256(path.with_suffix(".npz"))}
+def chunk_manifest(path: Path, indices: range, settings: str) -> dict:
+    """What a resume verifies of the chunk whose CSV is ``path``: its first index, row count, the SHA-256 of its
+    CSV and binary file, and the digest of the settings it was simulated under (``sweep_settings``)."""
+    return {"first": indices.start, "rows": len(indices), "csv_sha256": file_sha256(path),
+            "npz_sha256": file_sha256(path.with_suffix(".npz")), "settings": settings}
 
 
-def chunk_damage(path: Path, indices: range) -> str | None:
+def chunk_damage(path: Path, indices: range, settings: str) -> str | None:
     """None if the chunk ``indices`` in ``path`` (CSV, binary file, manifest) is complete and intact; else what is
-    wrong, in a few words ('missing' for a chunk never written)."""
+    wrong, in a few words ('missing' for a chunk never written). ``OtherSettings`` if it is intact but was
+    simulated under other settings than ``settings`` (a resume never mixes two)."""
     manifest_path = path.with_suffix(".json")
     if not any(p.exists() for p in (path, path.with_suffix(".npz"), manifest_path)):
         return "missing"
@@ -278,11 +277,15 @@ def chunk_damage(path: Path, indices: range) -> str | None:
         return f"{manifest_path.name} is for another chunk (first {manifest.get('first')}, rows {manifest.get('rows')})"
     for key, file in (("csv_sha256", path), ("npz_sha256", path.with_suffix(".npz"))):
         try:
-            digest = _sha256(file)
+            digest = file_sha256(file)
         except OSError:
             return f"{file.name} missing"
         if digest != manifest.get(key):
             return f"{file.name} differs from its checksum"
+    if manifest.get("settings") != settings:
+        raise OtherSettings(f"{path}: simulated under other settings than this sweep's (seed, distribution, "
+                            f"simulation or gains differ); a resume never mixes two settings: start afresh with "
+                            f"another --out")
     return None
 
 
@@ -297,12 +300,12 @@ def chunk_files(out_dir: Path, config: SweepConfig) -> list[Path]:
     return [chunk_file(out_dir, start) for start in range(0, config.n, config.chunk)]
 
 
-def _chunks_to_do(config: SweepConfig, out_dir: Path, progress: Progress) -> list[int]:
+def _chunks_to_do(config: SweepConfig, out_dir: Path, settings: str, progress: Progress) -> list[int]:
     """The first indices of the chunks still to simulate: missing or damaged (a line for each damaged one)."""
     todo = []
     for start in range(0, config.n, config.chunk):
         indices = range(start, min(start + config.chunk, config.n))
-        damage = chunk_damage(chunk_file(out_dir, start), indices)
+        damage = chunk_damage(chunk_file(out_dir, start), indices, settings)
         if damage is not None:
             todo.append(start)
         if damage not in (None, "missing"):
@@ -330,7 +333,8 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
     if writer:
         chunks_dir.mkdir(parents=True, exist_ok=True)
     starts = list(range(0, config.n, config.chunk))
-    todo_here = set(_chunks_to_do(config, out_dir, progress)) if writer else set()
+    settings = sweep_settings(config, gains)
+    todo_here = set(_chunks_to_do(config, out_dir, settings, progress)) if writer else set()
     missing = from_writer(np.array([s in todo_here for s in starts]))
     todo = [s for s, m in zip(starts, missing) if m]
     done = config.n - sum(len(range(s, min(s + config.chunk, config.n))) for s in todo)
@@ -340,7 +344,7 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
     for start in todo + [None]:
         nxt = None if start is None else _dispatch(config, gains, range(start, min(start + config.chunk, config.n)))
         if pending is not None:
-            count = _write_chunk(chunk_file(out_dir, pending[0].start), pending, writer)
+            count = _write_chunk(chunk_file(out_dir, pending[0].start), pending, settings, writer)
             simulated, done = simulated + count, done + count
             progress("  " + progress_bar(done, config.n, time.perf_counter() - t0, counted=simulated))
         pending = nxt

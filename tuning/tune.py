@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable, NamedTuple, Optional
 
@@ -35,6 +36,7 @@ from elppc_jax.scenario import batch_size, concatenate_batches
 from elppc_jax.simulate import cast_tree
 
 from .acceptance import rejection_reason
+from .digests import OtherSettings, settings_digest
 from .line_search import halving_search, line_search
 from .objective import Evaluation
 from .outputs import atomic_open
@@ -53,7 +55,7 @@ class TuneResult(NamedTuple):
     gains: Gains
     initial_gains: Gains
     history: list[dict]
-    status: str             # "converged", "max_iterations", "stalled", "interrupted"
+    status: str             # "converged", "max_iterations", "stalled"
     final: dict
 
 
@@ -186,13 +188,14 @@ def step(tuner: Tuner, state: TunerState) -> tuple[TunerState, dict]:
     return new, row
 
 
-def save_checkpoint(path: Path, state: TunerState, history: list[dict]) -> None:
-    """Write atomically (``atomic_open``): a kill loses at most the iteration in progress."""
+def save_checkpoint(path: Path, state: TunerState, history: list[dict], settings: str = "") -> None:
+    """Write atomically (``atomic_open``): a kill loses at most the iteration in progress. ``settings``: the
+    digest of what the state was computed under (``tuning.digests.settings_digest``), checked on resume."""
     arrays = {f"opt_{i}": np.asarray(leaf) for i, leaf in enumerate(jax.tree.leaves(state.opt_state))}
     meta = dict(iteration=state.iteration, step_scale=state.step_scale, history=history, status=state.status,
                 stable=state.stable, grad_norms=list(state.grad_norms),
                 best_theta=np.asarray(state.best_theta).tolist(),
-                best_loss=state.best_loss, phase=state.phase)
+                best_loss=state.best_loss, phase=state.phase, settings=settings)
     if state.pairs:
         arrays["pairs_s"] = np.stack([s for s, _ in state.pairs])
         arrays["pairs_y"] = np.stack([y for _, y in state.pairs])
@@ -225,25 +228,25 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
     base = base if base is not None else paper_gains()
     start = time.perf_counter()
     tuner = make_tuner(config, scenarios, base, trust_probe, constraints)
+    settings = settings_digest(replace(config, iterations=0), scenarios, base, trust_probe, constraints)
     saved = load_checkpoint(checkpoint) if checkpoint is not None and checkpoint.exists() else None
+    if saved is not None and saved.get("settings") != settings:
+        raise OtherSettings(f"{checkpoint}: computed under other settings than this run's (optimiser, objective, "
+                         f"simulation, scenarios or gains differ); a resume never continues a run under new "
+                         f"settings: start afresh with another --out")
     state = init(tuner, saved)
     history = list(saved["history"]) if saved is not None else []
-    try:
-        while state.iteration < config.iterations and state.status == "running":
-            t0 = time.perf_counter()
-            new, row = step(tuner, state)
-            row["seconds"] = time.perf_counter() - t0
-            state, history = new, [*history, row]
-            if checkpoint is not None:
-                save_checkpoint(checkpoint, state, history)
-            if progress is not None:
-                per_it = (time.perf_counter() - start) / max(1, len(history))
-                progress(dict(row, eta=per_it * (config.iterations - state.iteration)))
-        status = state.status if state.status != "running" else "max_iterations"
-    except KeyboardInterrupt:
-        status = "interrupted"
+    while state.iteration < config.iterations and state.status == "running":   # a signal: the checkpoint
+        t0 = time.perf_counter()                                             # holds the last iteration
+        new, row = step(tuner, state)
+        row["seconds"] = time.perf_counter() - t0
+        state, history = new, [*history, row]
         if checkpoint is not None:
-            save_checkpoint(checkpoint, state, history)
+            save_checkpoint(checkpoint, state, history, settings)
+        if progress is not None:
+            per_it = (time.perf_counter() - start) / max(1, len(history))
+            progress(dict(row, eta=per_it * (config.iterations - state.iteration)))
+    status = state.status if state.status != "running" else "max_iterations"
     final = _row(state.iteration, state.phase, state.evaluation, math.nan, True, state.step_scale, 0, 0.0)
     best = jnp.asarray(state.best_theta)
     gains = jax.tree.map(np.asarray, config.spec.unflatten(best, cast_tree(base, jnp.float64)))

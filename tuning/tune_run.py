@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import re
 import time
 from dataclasses import asdict, replace
@@ -118,10 +117,9 @@ def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunCon
     replaced by Kvaerno5's) - what the tuning result claims; validated when all three are within
     ``validation_tolerance``. Also reported, not decisive: the largest change of ISE + fuel on one scenario
     (single scenarios move far more than the set's means; docs/tuning.md)."""
-    empty = dict(checked=0, sampled=0, change_ise=math.nan, change_fuel=math.nan, change_margin=math.nan,
-                 max_change_scenario=math.nan, validated=False)
     if run.n_accurate == 0 and run.n_accurate_sample == 0:
-        return empty
+        return dict(checked=0, sampled=0, validated=False,
+                    not_done="switched off (n_accurate = n_accurate_sample = 0)")
     trust = after["per_trust"]
     suspect = (trust > 0) | (after["per_gap"] > run.tune.sim.integrator.gap_threshold)
     order = np.lexsort((-after["per_gap"], -trust))       # most chattering first, then the largest gaps
@@ -130,6 +128,9 @@ def accurate_check(gains: Gains, heldout: Scenario, after: dict, run: TuneRunCon
     rng = np.random.default_rng(run.heldout_seed)
     sample = np.sort(rng.choice(rest, min(run.n_accurate_sample, rest.size), replace=False)) if rest.size else rest
     chosen = np.concatenate([checked, sample]).astype(int)
+    if chosen.size == 0:
+        return dict(checked=0, sampled=0, untrusted=int(np.sum(suspect)), validated=False,
+                    not_done="no held-out scenario to check (none is flagged and n_accurate_sample = 0)")
     accurate = set_summary(gains, jax.tree.map(lambda x: np.asarray(x)[chosen], heldout), run, accurate=True)
     weight = np.concatenate([np.ones(checked.size), np.full(sample.size, rest.size / max(sample.size, 1))])
 
@@ -270,18 +271,7 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
               f"{100 * (after['ise'] / before['ise'] - 1):+.1f} % "
               f"and fuel by {100 * (after['fuel'] / before['fuel'] - 1):+.1f} %, with {after['violations']} violations "
               f"({violation_bound(after['violations'], run.n_heldout)}).",
-              "", "Accurate-integrator check (Kvaerno5) of the tuned gains on the held-out set: "
-              f"{check['checked']} of the {check.get('untrusted', 0)} scenarios on which "
-              f"{run.tune.sim.integrator.name} "
-              f"is not trusted (x2 chatters, or fuel quadrature gap > {run.tune.sim.integrator.gap_threshold:g}) and "
-              f"a random "
-              f"sample of {check['sampled']} of the others, standing for the rest. Estimated relative change of the "
-              f"set's mean ISE {check['change_ise']:+.2e}, mean fuel {check['change_fuel']:+.2e}, hard margin "
-              f"{check['change_margin']:.2e}; largest change of ISE + fuel on one scenario "
-              f"{check['max_change_scenario']:.2e} (held-out scenario {check.get('worst_scenario', '-')}): "
-              + ("**validated**" if check["validated"] else
-                 f"**NOT validated** (tolerance {run.validation_tolerance:g}): the fast path may be exploiting "
-                 f"discretisation artefacts; do not use these gains without checking them"), "",
+              "", accurate_sentence(run, check), "",
               "Figures: `history.png` (loss and margin per iteration), `worst_heldout.png` (errors of the worst "
               "held-out scenario before and after, against the requirement)."]
     if statement is not None:
@@ -289,6 +279,30 @@ def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, ela
     if adversarial is not None:
         lines += _adversarial_lines(run, adversarial)
     return "\n".join(lines) + "\n"
+
+
+def accurate_verdict(check: dict) -> str:
+    """'validated', 'NOT validated' or 'not done: <why>' (``accurate_check``'s outcome in a few words)."""
+    if "not_done" in check:
+        return f"not done: {check['not_done']}"
+    return "validated" if check["validated"] else "NOT validated"
+
+
+def accurate_sentence(run: TuneRunConfig, check: dict) -> str:
+    """The report's paragraph on the accurate-integrator check (what was checked, the changes, the verdict)."""
+    if "not_done" in check:
+        return (f"Accurate-integrator check (Kvaerno5) of the tuned gains on the held-out set: **not done**, "
+                f"{check['not_done']}; the result is therefore **not validated**.")
+    return ("Accurate-integrator check (Kvaerno5) of the tuned gains on the held-out set: "
+            f"{check['checked']} of the {check.get('untrusted', 0)} scenarios on which {run.tune.sim.integrator.name} "
+            f"is not trusted (x2 chatters, or fuel quadrature gap > {run.tune.sim.integrator.gap_threshold:g}) and a "
+            f"random sample of {check['sampled']} of the others, standing for the rest. Estimated relative change "
+            f"of the set's mean ISE {check['change_ise']:+.2e}, mean fuel {check['change_fuel']:+.2e}, hard margin "
+            f"{check['change_margin']:.2e}; largest change of ISE + fuel on one scenario "
+            f"{check['max_change_scenario']:.2e} (held-out scenario {check.get('worst_scenario', '-')}): "
+            + ("**validated**" if check["validated"] else
+               f"**NOT validated** (tolerance {run.validation_tolerance:g}): the fast path may be exploiting "
+               f"discretisation artefacts; do not use these gains without checking them"))
 
 
 def violation_bound(k: int, n: int) -> str:
@@ -309,6 +323,15 @@ def envelope_warning(tune: TuneConfig) -> str:
                 "controller's envelope may end up looser than the requirement, which then holds only where "
                 f"scenarios were sampled; set tune.bounds.gamma = [{rate:g}, ...] to keep it inside")
     return ""
+
+
+def check_start(run: TuneRunConfig) -> None:
+    """What ``run_tune`` would refuse only after the run folder is written, refused before: initial gains outside
+    the bounds, held-out scenarios shared with the training or trust-probe set (ValueErrors naming the field)."""
+    base = paper_gains()
+    run.tune.spec.flatten(base)
+    _, heldout = scenario_sets(run, base)
+    trust_probe_set(run, base, heldout)
 
 
 def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> dict:
@@ -351,7 +374,7 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
     check = accurate_check(result.gains, heldout, rows[("held-out", "tuned")], run)
     elapsed = time.perf_counter() - start
     statement = sign_off(run, rows, check, elapsed)
-    summary = dict(status=result.status, iterations=len(result.history),
+    summary = dict(status=result.status, iterations=len(result.history), accurate_check=accurate_verdict(check),
                    **{k: v for k, v in statement.items() if k != "table"})
     write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
     write_atomic(out_dir / "report.md", _report(run, result, rows, check, elapsed, adversarial, statement))
@@ -368,8 +391,8 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
              f"({violation_bound(h['violations'], run.n_heldout)}); requirements: "
              + (f"all {len(summary['requirements'])} pass" if not failed
                 else f"{len(failed)} fail: {', '.join(failed)}")
-             + f"; accurate check: {'validated' if check['validated'] else 'NOT validated'}")
-    if not check["validated"]:
+             + f"; accurate check: {accurate_verdict(check)}")
+    if not check["validated"] and "not_done" not in check:
         progress(f"warning: the accurate integrator disagrees with {run.tune.sim.integrator.name} on the tuned gains "
                  "beyond the tolerance; "
                  "the result may be a discretisation artefact (see report.md)")

@@ -76,6 +76,10 @@ class Kvaerno5(AbstractIntegrator):
         return f"rtol = {self.rtol:g}"
 
     def validate(self, config) -> None:
+        if getattr(config, "dtype", "float64") != "float64":
+            raise ValueError(f"dtype = {config.dtype!r} with integrator = 'kvaerno5': not supported (the accurate "
+                             f"path is float64 only: its time grid and tolerances are float64); use float64 (no "
+                             f"--float32) or a fixed-step integrator")
         if not 0 < self.rtol < 1:
             raise ValueError(f"rtol = {self.rtol!r}: allowed range is 0 < rtol < 1")
         if not (self.atol > 0 and math.isfinite(self.atol)):
