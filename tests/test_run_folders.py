@@ -274,6 +274,18 @@ def test_ctrl_c_stops_a_tuning_run_with_exit_130(tmp_path):
     assert (out / "checkpoint.npz").exists() and not (out / "report.md").exists()
 
 
+@pytest.mark.slow
+def test_ctrl_c_stops_a_falsify_search_with_exit_130_and_it_resumes(tmp_path):
+    out = tmp_path / "f"
+    args = ["falsify", "--out", str(out), "--horizon", "0.5", "--starts", "4", "--iterations", "30"]
+    rc, err = _stop_after_progress(args, signal.SIGINT, "iteration   1/")
+    assert rc == 130 and "Traceback" not in err, err
+    assert f"resume with elppc falsify --resume {out}" in err.splitlines()[-1]
+    done = _elppc(["falsify", "--resume", str(out)], {"XLA_FLAGS": ""}, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert json.loads((out / "results.json").read_text())["search_worst"] <= 1
+
+
 def test_a_signal_before_the_run_began_leaves_nothing(tmp_path):
     """A run stopped before it began (here: while it waits for a distributed coordinator) keeps no folder and
     says so."""
@@ -283,3 +295,19 @@ def test_a_signal_before_the_run_began_leaves_nothing(tmp_path):
                                    signal.SIGTERM, "waiting for the coordinator")
     assert rc == 143 and "Traceback" not in err, err
     assert "nothing was kept" in err and not out.exists()
+
+
+# ------------------------------------------------------------------------------------------------- CI gates
+
+
+def test_fail_on_violation_gates_a_sweep_and_stdout_holds_only_the_result(tmp_path, capsys):
+    """--fail-on violation: exit 3 after every output is written when a scenario leaves the envelope (here without
+    the re-simulation that could call it numerical), 0 when none does; progress and warnings on standard error."""
+    (tmp_path / "c.toml").write_text("[sweep]\nconfirm = 0\nworst = 0\n")
+    (tmp_path / "weak.toml").write_text("[gains]\ngamma = [3.0, 3.0]\nK2 = [5.0, 5.0]\n")
+    common = ["sweep", "--config", str(tmp_path / "c.toml"), "--n", "4", "--chunk", "4", "--horizon", "2",
+              "--fail-on", "violation"]
+    rc, out, _ = cli([*common, "--gains", str(tmp_path / "weak.toml"), "--out", str(tmp_path / "w")], capsys)
+    assert rc == 3 and json.loads((tmp_path / "w" / "summary.json").read_text())["violations"] > 0
+    rc, out, _ = cli([*common, "--out", str(tmp_path / "p")], capsys)
+    assert rc == 0 and out == f"outputs in {tmp_path / 'p'}/\n"        # stdout: the result line only

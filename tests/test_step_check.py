@@ -159,13 +159,13 @@ def test_monitor_reports_and_stops_a_vmapped_jitted_solve():
 
 
 @pytest.mark.slow
-def test_kvaerno5_time_limit_stops_with_exit_2_and_keeps_its_metrics(tmp_path, capsys):
-    """A tiny --time-limit: one error line (exit 2) naming the time reached of the horizon, the steps, the
+def test_kvaerno5_time_limit_stops_with_exit_4_and_keeps_its_metrics(tmp_path, capsys):
+    """A tiny --time-limit: one error line (exit 4) naming the time reached of the horizon, the steps, the
     seconds and the estimated total; metrics.json holds the metrics of the samples reached and adaptive_solve."""
     out = tmp_path / "k"
     rc, printed, err = _run(["simulate", "--case", "paper-a", "--integrator", "kvaerno5", "--time-limit", "0.3",
                              "--out", str(out), *SHORT], capsys)
-    assert rc == 2 and "Traceback" not in err
+    assert rc == 4 and "Traceback" not in err      # EXIT_TIME_LIMIT
     (line,) = err.strip().splitlines()
     assert line.startswith("error: kvaerno5 stopped at --time-limit 0.3 s: it reached t = ")
     assert "of the 0.5 s horizon in " in line and " steps and " in line and "the whole horizon takes about" in line

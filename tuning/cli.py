@@ -22,6 +22,14 @@ from .host import CACHE_DIR_ENV, enable_compilation_cache, set_host_xla_flags, s
 from .progress import KVAERNO5_TIME_LIMIT_S, TimeLimitReached
 from .step_check import TOLERANCES as STEP_TOLERANCES
 
+EXIT_BAD_INPUT = 2
+"""Bad input (a flag, a config, a run folder, the environment): nothing was run."""
+EXIT_GATE = 3
+"""The run completed and wrote every output, but its result failed a check named by --fail-on."""
+EXIT_TIME_LIMIT = 4
+"""A Kvaerno5 solve reached --time-limit: metrics.json holds what it computed."""
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with usage errors as one line ``error: ...`` on stderr and exit status 2 (like bad input), and
     every number a value, not an option: ``--dt -5e-4`` and ``--horizon -inf`` reach the range checks."""
@@ -42,6 +50,12 @@ def _folder_path(text: str) -> Path:
     return Path(text)
 
 
+def _gate_flag(parser: argparse.ArgumentParser, gates: Sequence[str]) -> None:
+    parser.add_argument("--fail-on", action="append", choices=gates, dest="fail_on", metavar="CHECK",
+                        help=f"exit {EXIT_GATE} (after writing every output) if the result fails this check: "
+                             f"{', '.join(gates)}; repeat for several (tuning.runs.GATES)")
+
+
 def _memory_flag(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-memory", type=float, metavar="GB", dest="max_memory",
                         help="refuse a run whose memory estimate exceeds this (default half of this machine's "
@@ -52,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     """The parser of every command (imports jax: call it after ``set_host_xla_flags``)."""
     from elppc_jax import INTEGRATORS, SimConfig, __version__
     from elppc_jax.integrators import options, time_models
+
+    from .runs import GATES
 
     parser = _Parser(prog="elppc", description="Simulate the adaptive fault-tolerant "
                                      "prescribed-performance controller of a 2-link arm (JAX).",
@@ -90,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--time-limit", type=float, metavar="SECONDS", dest="time_limit",
                      default=KVAERNO5_TIME_LIMIT_S,
                      help="stop a kvaerno5 solve after this many seconds of solving (compilation not counted; "
-                          f"default {KVAERNO5_TIME_LIMIT_S:g}, inf: none) with a one-line error (exit 2) saying how "
+                          f"default {KVAERNO5_TIME_LIMIT_S:g}, inf: none) with a one-line error (exit 4) saying how "
                           "far it got and the estimated total; metrics.json keeps the metrics up to the time "
                           "reached. A progress line with the ETA is printed every 10 s")
     _memory_flag(sim)
@@ -117,6 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "do not count in the cost or fuel budget); the report gives the worst requirement "
                      "margin found against the initial and the tuned gains")
     _memory_flag(tun)
+    _gate_flag(tun, GATES["tune"])
     for name in ("n-train-random", "n-heldout", "n-trust-probe", "horizon"):   # small settings for tests, quick looks
         tun.add_argument(f"--{name}", type=float if name == "horizon" else int, help=argparse.SUPPRESS)
     swp = commands.add_parser("sweep", help="Monte Carlo fault sweep: violation rate with a confidence bound",
@@ -136,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--out", type=_folder_path, metavar="DIR", help="run folder (default runs/sweep)")
     swp.add_argument("--horizon", type=float, help=argparse.SUPPRESS)
     _memory_flag(swp)
+    _gate_flag(swp, GATES["sweep"])
     multi = swp.add_argument_group("several hosts (jax.distributed; run the same command on every host)")
     multi.add_argument("--distributed", action="store_true",
                        help="call jax.distributed.initialize() (auto-detects SLURM, Open MPI, TPU pods)")
@@ -164,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     fal.add_argument("--out", type=_folder_path, metavar="DIR", help="run folder (default runs/falsify)")
     fal.add_argument("--horizon", type=float, help=argparse.SUPPRESS)
     _memory_flag(fal)
+    _gate_flag(fal, GATES["falsify"])
 
     cfg = commands.add_parser("config", help="print the annotated defaults of a command's config file",
                               description="Print every key of the config file of elppc simulate, tune or sweep "
@@ -310,12 +329,16 @@ def _run(args: argparse.Namespace) -> int:
     for line in result.warnings:
         _emit(sys.stderr, line)
     _emit(sys.stdout, f"outputs in {result.out_dir}/")
-    return 0
+    failed = [gate for gate in dict.fromkeys(getattr(args, "fail_on", None) or []) if gate in result.failed_gates]
+    for gate in failed:
+        _emit(sys.stderr, f"failed: --fail-on {gate}: {result.failed_gates[gate]}")
+    return EXIT_GATE if failed else 0
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Entry point of the ``elppc`` console script. Exit status 0 on success, 2 on bad input (a flag, a config, the
-    environment), 128 + N when stopped by signal N (130: Ctrl-C, 143: SIGTERM)."""
+    """Entry point of the ``elppc`` console script. Exit status 0 on success, ``EXIT_BAD_INPUT`` (2) on bad input
+    (a flag, a config, the environment), ``EXIT_GATE`` (3) when a --fail-on check failed, ``EXIT_TIME_LIMIT`` (4)
+    when a Kvaerno5 solve reached its time limit, 128 + N when stopped by signal N (130: Ctrl-C, 143: SIGTERM)."""
     for stream in (sys.stdout, sys.stderr):     # a name the terminal cannot encode is escaped, never fatal
         if hasattr(stream, "reconfigure"):
             stream.reconfigure(errors="backslashreplace")
@@ -332,9 +355,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if threading.current_thread() is threading.main_thread() else {}
     try:
         return _run(args)
-    except (ValueError, OSError, TimeLimitReached) as err:   # bad input, an unwritable output folder, a time limit
+    except (ValueError, OSError) as err:       # bad input, an unwritable output folder
         _emit(sys.stderr, f"error: {error_line(err)}")
-        return 2
+        return EXIT_BAD_INPUT
+    except TimeLimitReached as err:
+        _emit(sys.stderr, f"error: {error_line(err)}")
+        return EXIT_TIME_LIMIT
     except KeyboardInterrupt:
         _emit(sys.stderr, _stopped_line(args, signal.SIGINT))
         return EXIT_SIGNAL_BASE + signal.SIGINT

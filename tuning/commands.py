@@ -183,7 +183,10 @@ def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[P
     if failed:
         warnings.append(f"warning: {len(failed)} requirements not met on the held-out set ({', '.join(failed)}); "
                         "see the sign-off table in report.md")
-    return RunResult(out_dir, {}, warnings, [])
+    gates = {"not-validated": f"accurate check: {summary['accurate_check']}"} if not summary["validated"] else {}
+    if failed:
+        gates["requirement"] = f"{len(failed)} of {len(summary['requirements'])} requirements fail"
+    return RunResult(out_dir, {}, warnings, [], gates)
 
 
 def _candidate_label(path: Optional[Path]) -> str:
@@ -309,7 +312,11 @@ def _sweep_in(folder: RunFolder, config: Optional[Path], resume: Optional[Path],
     warnings = [f"warning: {label}: {s['violations']} of {s['n']} scenarios left the envelope "
                 f"(indices {s['violating_indices'][:10]})" + _numerical_note(s)
                 for label, s in summaries.items() if s.get("violations")]
-    return RunResult(out_dir, {}, warnings, [])
+    real = {label: s["violations"] - len((s.get("confirmation") or {}).get("numerical_indices", []))
+            for label, s in summaries.items()}
+    gates = {"violation": ", ".join(f"{label}: {k} of {summaries[label]['n']} scenarios left the envelope"
+                                    for label, k in real.items() if k)} if any(real.values()) else {}
+    return RunResult(out_dir, {}, warnings, [], gates)
 
 
 def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optional[Path], gains: Optional[Path],
@@ -370,4 +377,5 @@ def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optiona
         results = run_falsify(run, gains_, label, folder, progress)
     warnings = [f"warning: {label}: worst point {k} crosses the envelope with Kvaerno5 too (a real violation), "
                 f"see worst_{k}.toml" for k, p in enumerate(results["points"], start=1) if p["verdict"] == "violation"]
-    return RunResult(folder, {}, warnings, [])
+    gates = {"violation": f"{len(warnings)} worst point(s) confirmed by Kvaerno5"} if warnings else {}
+    return RunResult(folder, {}, warnings, [], gates)

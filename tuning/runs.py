@@ -31,12 +31,21 @@ DAY_S = 86400.0
 
 
 class RunResult(NamedTuple):
-    """Where a run wrote its files, the metrics per scenario, and its warnings (one line each)."""
+    """Where a run wrote its files, the metrics per scenario, its warnings (one line each), and the gates its
+    result failed (``GATES`` of the command: name -> one line saying why; ``--fail-on`` turns them into an exit
+    status)."""
 
     out_dir: Path
     rows: dict[str, dict]
     warnings: list[str]
     files: list[Path]
+    failed_gates: dict[str, str] = {}
+
+
+GATES = {"tune": ("not-validated", "requirement"), "sweep": ("violation",), "falsify": ("violation",)}
+"""The result checks a command's ``--fail-on`` can name: not-validated (the accurate integrator did not validate
+the tuned gains), requirement (a requirement fails its sign-off on the held-out set), violation (a sweep scenario
+that left the envelope and was not shown to be numerical; a worst point that Kvaerno5 confirms)."""
 
 
 def describe(sim: SimConfig) -> str:
