@@ -12,9 +12,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-# A run killed part-way (or finished) in runs/tune is resumed from its checkpoint, never overwritten.
+# A run begun in runs/tune (its run.json) is resumed from its checkpoint, killed part-way or finished, never overwritten.
 tune: $(STAMP)
-	if [ -f runs/tune/checkpoint.npz ]; then $(BIN)/elppc tune --resume runs/tune; \
+	if [ -f runs/tune/run.json ]; then $(BIN)/elppc tune --resume runs/tune; \
 	else $(BIN)/elppc tune --out runs/tune; fi
 
 reproduce: $(STAMP)
