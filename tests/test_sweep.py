@@ -183,3 +183,24 @@ def test_numerical_violations_are_told_apart(tmp_path):
     assert sorted(c["numerical_indices"] + c["confirmed_indices"]) == s["violating_indices"]
     assert len(c["numerical_indices"]) > 0 and c["confirmed_rate"] < s["violation_rate"]
     assert "numerical (the finer step keeps the envelope)" in (tmp_path / "summary.md").read_text()
+
+
+def test_worst_scenarios_rerun_from_their_toml_to_the_same_margin(tmp_path):
+    """worst_<k>.toml (k = 1 the worst by margin) reruns with ``elppc simulate --config`` to the margin that
+    results.csv holds for that scenario; worst_<k>.png beside it."""
+    import csv
+    import json
+
+    from tuning.commands import simulate_command
+
+    summary = sweep(SweepConfig(n=6, chunk=3, seed=4, worst=2, sim=SIM), ej.paper_gains(), tmp_path / "s",
+                    progress=lambda _: None)
+    with open(tmp_path / "s" / "results.csv", newline="") as fh:
+        margin = {int(row["index"]): float(row["margin"]) for row in csv.DictReader(fh)}
+    for k, index in enumerate(summary["worst_by_margin"], start=1):
+        assert (tmp_path / "s" / f"worst_{k}.png").stat().st_size > 10_000
+        simulate_command(None, tmp_path / "s" / f"worst_{k}.toml", None, {}, tmp_path / f"r{k}", lambda _: None,
+                         step_check=False)
+        rerun = json.loads((tmp_path / f"r{k}" / "metrics.json").read_text())["scenarios"][f"worst_{k}"]["margin"]
+        assert rerun == pytest.approx(margin[index], rel=1e-9, abs=1e-12)
+    assert margin[summary["worst_by_margin"][0]] == min(margin.values())

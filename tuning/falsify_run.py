@@ -24,22 +24,20 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Optional
 
-import jax
 import numpy as np
 
 from elppc_jax import Gains, SimConfig, paper_case, simulate
-from .plots import fault_zoom_figure, mark_violation, save_figure
 
-from .config import Experiment
 from .falsify import FalsifyConfig, FalsifyResult, confirm, evaluate_points, falsify, refine_onset, \
     start_state
 from .falsify_config import FalsifyRunConfig
+from .objective import requirement_bound
 from .outputs import write_atomic
 from .progress import duration, progress_bar
 from .report import gains_summary
 from .runs import describe
 from .sampling import ScenarioDistribution, scenarios_from_unit, unit_draws
-from .toml_dump import dump_experiment
+from .worst_cases import write_worst
 
 Progress = Callable[[str], None]
 HISTORY_COLUMNS = ("iteration", "best", "mean_soft", "improved", "seconds")
@@ -149,31 +147,25 @@ def _random_comparison(run: FalsifyRunConfig, gains: Gains, result: FalsifyResul
 
 
 def _write_worst(run: FalsifyRunConfig, gains: Gains, points: list[dict], out_dir: Path, label: str) -> None:
-    """``worst_<k>.toml`` and ``worst_<k>.png`` of every confirmed point (k = 1 the worst)."""
+    """``worst_<k>.toml`` and ``worst_<k>.png`` of every confirmed point (k = 1 the worst; ``tuning.worst_cases``);
+    with ``envelope = "requirement"`` the figure draws the requirement bound the margin was measured against."""
     search, dist = run.search, run.distribution
     if not points:
         return
     u = np.asarray([p["u"] for p in points])
     scenarios = scenarios_from_unit(dist, u, gains)
     res = simulate(gains, scenarios, search.sim, record=True)
+    requirement = search.envelope == "requirement"
+    bounds = np.asarray(requirement_bound(res.trajectory, search.requirement)) if requirement else None
     for k, point in enumerate(points, start=1):
-        scenario = jax.tree.map(lambda x: np.asarray(x)[k - 1], scenarios)
         header = (f"Worst scenario {k} found by elppc falsify against {label} ({search.objective}, "
                   f"{search.envelope} envelope): value {point['fast']:.6g} with the search's integrator, "
-                  f"{point['accurate']:.6g} with Kvaerno5 ({point['verdict']}).\n"
-                  f"Rerun: elppc simulate --config worst_{k}.toml")
-        write_atomic(out_dir / f"worst_{k}.toml", dump_experiment(Experiment(gains, scenario, search.sim), header))
-        tr = res.trajectory
-        t, T = np.asarray(tr.t[k - 1]), search.sim.horizon
-        fig = fault_zoom_figure(t, np.asarray(tr.pe[k - 1]), np.asarray(tr.alpha[k - 1]), np.asarray(tr.u[k - 1]),
-                                np.asarray(tr.u_actual[k - 1]), float(np.asarray(scenario.faults.onset)), (0.0, T),
-                                title=f"worst {k}: {search.objective} {point['fast']:.4g} (Kvaerno5 "
-                                      f"{point['accurate']:.4g}, {point['verdict']}); closest at t = "
-                                      f"{point['time']:.3g} s, joint {point['joint']}")
-        if bool(np.asarray(res.metrics.violated)[k - 1]):
-            mark_violation(fig, float(np.asarray(res.metrics.violation_time)[k - 1]),
-                           not bool(np.asarray(res.metrics.finite)[k - 1]))
-        save_figure(fig, out_dir / f"worst_{k}.png")
+                  f"{point['accurate']:.6g} with Kvaerno5 ({point['verdict']}).")
+        title = (f"worst {k}: {search.objective} {point['fast']:.4g} (Kvaerno5 {point['accurate']:.4g}, "
+                 f"{point['verdict']}); closest at t = {point['time']:.3g} s, joint {point['joint']}")
+        write_worst(out_dir, k, gains, scenarios, search.sim, res, k - 1, header, title,
+                    band=None if bounds is None else bounds[k - 1],
+                    band_label=r"requirement $\pm(1 - m)\,\alpha_{req}$" if requirement else r"envelope $\pm\alpha$")
 
 
 def _value_name(config: FalsifyConfig) -> str:

@@ -170,8 +170,9 @@ def _fit_to_error(ax: Axes, pe: np.ndarray, alpha: np.ndarray) -> None:
 
 def fault_zoom_figure(t: np.ndarray, pe: np.ndarray, alpha: np.ndarray, u: np.ndarray, u_actual: np.ndarray,
                       onset: float, window: Sequence[float] = (9.5, 12.0),
-                      title: str = "Around the fault onset") -> Figure:
-    """Zoom on [window]: p_e,i inside the band +-alpha_i (top row) and the torques (bottom row), per joint."""
+                      title: str = "Around the fault onset", band_label: str = r"envelope $\pm\alpha$") -> Figure:
+    """Zoom on [window]: p_e,i inside the band +-alpha_i (top row; ``band_label``: what the band is, e.g. the
+    requirement bound) and the torques (bottom row), per joint."""
     n = pe.shape[1]
     inside = (t >= window[0]) & (t <= window[1])
     tz = t[inside]
@@ -179,7 +180,7 @@ def fault_zoom_figure(t: np.ndarray, pe: np.ndarray, alpha: np.ndarray, u: np.nd
     for i in range(n):
         ax = axes[0, i]
         ax.fill_between(tz, -alpha[inside, i], alpha[inside, i], color=BAND_COLOUR, alpha=0.18, linewidth=0,
-                        label=r"envelope $\pm\alpha$")
+                        label=band_label)
         ax.plot(tz, pe[inside, i], color=SIGNAL_COLOUR, linewidth=1.2, label=f"$p_{{e,{i + 1}}}$")
         ax.set_title(f"joint {i + 1}", fontsize="medium")
         _fit_to_error(ax, pe[inside, i], alpha[inside, i])

@@ -23,8 +23,7 @@ from typing import Callable, Sequence
 import jax
 import numpy as np
 
-from elppc_jax import CONTROLLER_NAMES, METRIC_NAMES, Gains, Scenario, SimConfig, simulate
-from .plots import errors_figure, mark_violation, save_figure
+from elppc_jax import CONTROLLER_NAMES, METRIC_NAMES, Gains, Scenario, SimConfig, SimResult, simulate
 from elppc_jax.validation import validate_config
 
 from .checks import is_count, require
@@ -39,6 +38,7 @@ from .sampling import DISTRIBUTION_TABLE, ScenarioDistribution, distribution_fro
 from .schema import AT_LEAST_ONE, COUNT, INTEGER, NUMBER, OPEN_UNIT, STRING, Field, Table, declare, from_dataclass, \
     read
 from .statistics import clopper_pearson_upper
+from .worst_cases import write_worst
 from .tables import SIMULATION
 
 Progress = Callable[[str], None]
@@ -352,12 +352,13 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
     worst = [int(k) for k in from_writer(np.array((summary.get("worst_by_margin", []) + [-1] * config.worst)
                                                   [:config.worst], dtype=np.int64)) if k >= 0]
     if worst:
-        res = simulate(gains, sample_scenarios(config.distribution, config.seed, worst, gains), config.sim)
+        scenarios = sample_scenarios(config.distribution, config.seed, worst, gains)
+        res = simulate(gains, scenarios, config.sim)           # every process takes part, process 0 writes
         if writer:
             try:
-                _plot_worst(res, worst, out_dir)
+                _write_worst(config, gains, worst, scenarios, res, out_dir)
             except Exception as err:   # matplotlib on extreme values: the summary below is written regardless
-                progress(failure_warning("the worst-case figures", err, "the summary"))
+                progress(failure_warning("the worst scenarios", err, "the summary"))
     confirmation = _confirm_violations(config, gains, summary.get("violating_indices", []), progress)
     if writer:
         if confirmation:
@@ -407,11 +408,13 @@ def _confirm_violations(config: SweepConfig, gains: Gains, violating: list[int],
                 confirmed_rate=k / config.n, confirmed_rate_upper=clopper_pearson_upper(k, config.n, config.confidence))
 
 
-def _plot_worst(res, worst: list[int], out_dir: Path) -> None:
-    for i, k in enumerate(worst):
-        t = np.asarray(res.trajectory.t[i])
-        fig = errors_figure(t, np.asarray(res.trajectory.pe[i]), np.asarray(res.trajectory.alpha[i]),
-                            title=f"sweep scenario {k}: margin {float(res.metrics.margin[i]):.3g}")
-        if bool(res.metrics.violated[i]):
-            mark_violation(fig, float(res.metrics.violation_time[i]), not bool(res.metrics.finite[i]))
-        save_figure(fig, out_dir / f"worst_{k}.png")
+def _write_worst(config: SweepConfig, gains: Gains, worst: list[int], scenarios: Scenario, res: SimResult,
+                 out_dir: Path) -> None:
+    """``worst_<k>.toml`` and ``worst_<k>.png`` of the ``worst`` scenarios by margin (k = 1 the worst; their batch
+    ``scenarios`` re-simulated with trajectories as ``res``; ``tuning.worst_cases``)."""
+    for k, index in enumerate(worst, start=1):
+        margin = float(np.asarray(res.metrics.margin)[k - 1])
+        write_worst(out_dir, k, gains, scenarios, config.sim, res, k - 1,
+                    f"Worst scenario {k} of elppc sweep by margin: scenario {index} of seed {config.seed} (margin "
+                    f"{margin:.6g}, controller {config.sim.controller}).",
+                    f"sweep scenario {index} (worst {k}): margin {margin:.4g}")
