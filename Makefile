@@ -4,12 +4,12 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: tune reproduce test test-slow lint bench bench-docs clean
+.PHONY: tune reproduce figures test test-slow lint bench bench-docs clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -e '.[dev]' -c constraints.txt
 	touch $(STAMP)
 
 # A run begun in runs/tune (its run.json) is resumed from its checkpoint, killed part-way or finished, never overwritten.
@@ -19,6 +19,10 @@ tune: $(STAMP)
 
 reproduce: $(STAMP)
 	$(BIN)/elppc reproduce --out runs/reproduce
+
+# The figures of the README and docs/ (docs/figures/) from today's code; the tuning ones from runs/tune.
+figures: $(STAMP)
+	$(BIN)/python docs/make_figures.py
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -204,3 +204,4 @@ def test_worst_scenarios_rerun_from_their_toml_to_the_same_margin(tmp_path):
         rerun = json.loads((tmp_path / f"r{k}" / "metrics.json").read_text())["scenarios"][f"worst_{k}"]["margin"]
         assert rerun == pytest.approx(margin[index], rel=1e-9, abs=1e-12)
     assert margin[summary["worst_by_margin"][0]] == min(margin.values())
+    assert (tmp_path / "s" / "margins.png").stat().st_size > 10_000

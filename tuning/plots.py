@@ -235,6 +235,30 @@ def tuning_history_figure(iterations: np.ndarray, loss: np.ndarray, hard_margin:
     return fig
 
 
+def margin_histogram_figure(margins: np.ndarray, title: str, bound: float | None = None,
+                            confidence: float = 0.95) -> Figure:
+    """Histogram of the per-scenario envelope margins of a sweep (min over time and joints of
+    1 - |p_e| / alpha; <= 0: the envelope was crossed), the crossing at 0 and the smallest margin marked;
+    ``bound``: the one-sided upper confidence bound of the violation rate, quoted in the legend."""
+    values = np.asarray(margins, float)
+    finite = values[np.isfinite(values)]
+    fig = Figure(figsize=(7.5, 3.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    fig.suptitle(title, fontsize="large")
+    if finite.size:
+        ax.hist(finite, bins=min(60, max(10, finite.size // 20)), color=SIGNAL_COLOUR, alpha=0.8)
+        ax.axvline(float(finite.min()), color="0.3", ls=":", lw=1.2, label=f"smallest {finite.min():.3g}")
+    crossed = int(np.sum(~np.isfinite(values) | (values <= 0)))
+    rate = "" if bound is None else f"; rate <= {bound:.2g} at {100 * confidence:g} %"
+    ax.axvline(0.0, color=VIOLATION_COLOUR, lw=1.5, label=f"envelope crossed: {crossed} of {values.size}{rate}")
+    ax.set_xlabel(r"envelope margin $\min_{t,i}\,(1 - |p_{e,i}| / \alpha_i)$")
+    ax.set_ylabel("scenarios")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    return fig
+
+
 COMPARISON_COLOURS = ("0.45", SIGNAL_COLOUR, "tab:orange", "tab:purple", "tab:brown")
 
 

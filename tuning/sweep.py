@@ -37,6 +37,7 @@ from .runs import describe
 from .sampling import DISTRIBUTION_TABLE, ScenarioDistribution, distribution_from_values, sample_scenarios
 from .schema import AT_LEAST_ONE, COUNT, INTEGER, NUMBER, OPEN_UNIT, STRING, Field, Table, declare, from_dataclass, \
     read
+from .plots import margin_histogram_figure, save_figure
 from .statistics import clopper_pearson_upper
 from .worst_cases import write_worst
 from .tables import SIMULATION
@@ -348,7 +349,7 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
             simulated, done = simulated + count, done + count
             progress("  " + progress_bar(done, config.n, time.perf_counter() - t0, counted=simulated))
         pending = nxt
-    summary = _summarise_run(config, gains, out_dir, chunk_files(out_dir, config)) if writer else {}
+    summary = _summarise_run(config, gains, out_dir, chunk_files(out_dir, config), progress) if writer else {}
     worst = [int(k) for k in from_writer(np.array((summary.get("worst_by_margin", []) + [-1] * config.worst)
                                                   [:config.worst], dtype=np.int64)) if k >= 0]
     if worst:
@@ -373,11 +374,21 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
     return summary
 
 
-def _summarise_run(config: SweepConfig, gains: Gains, out_dir: Path, files: list[Path]) -> dict:
-    """results.csv (the chunks in index order) and the summary (written by the caller once it is complete)."""
+def _summarise_run(config: SweepConfig, gains: Gains, out_dir: Path, files: list[Path],
+                   progress: Progress) -> dict:
+    """results.csv (the chunks in index order), margins.png (their histogram) and the summary (written by the
+    caller once it is complete)."""
     concatenate_chunks(files, out_dir / "results.csv")
-    return {**summarise(lambda name: metric_column(files, name), config), "controller": config.sim.controller,
-            "gains": gains_summary(gains), "simulation": describe(config.sim)}
+    summary = {**summarise(lambda name: metric_column(files, name), config), "controller": config.sim.controller,
+               "gains": gains_summary(gains), "simulation": describe(config.sim)}
+    try:
+        save_figure(margin_histogram_figure(metric_column(files, "margin"), f"Envelope margins of {config.n} "
+                                            f"scenarios (seed {config.seed}, controller {config.sim.controller})",
+                                            summary["violation_rate_upper"], config.confidence),
+                    out_dir / "margins.png")
+    except Exception as err:   # matplotlib on extreme values: the summary stands without its figure
+        progress(failure_warning("the margin histogram", err, "the summary"))
+    return summary
 
 
 CONFIRM_MAX = 4096
