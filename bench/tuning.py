@@ -31,6 +31,7 @@ CLI does.
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from dataclasses import replace
 
@@ -53,6 +54,13 @@ def budget_to_reach(curve: list[tuple[float, float]], target: float) -> float:
 def best_within(curve: list[tuple[float, float]], limit: float) -> float:
     """Lowest loss of ``curve`` at a budget <= limit."""
     return min([loss for budget, loss in curve if budget <= limit], default=float("inf"))
+
+
+def reach_sentence(who: str, target: str, steps: float, seconds: float, budget: str) -> str:
+    """'- WHO needs N scenario-steps and S s to reach TARGET', or that it does not within ``budget`` (never 'inf')."""
+    if not math.isfinite(steps):
+        return f"- {who} does not reach {target} within {budget}."
+    return f"- {who} needs {steps:.3g} scenario-steps and {seconds:.0f} s to reach {target}."
 
 
 def main() -> None:
@@ -230,12 +238,13 @@ def main() -> None:
               f"{cma_steps_best:.4f} ({'lower' if grad_best < cma_steps_best else 'NOT lower'}); at equal wall-clock "
               f"{grad_best:.4f} against {cma_clock_best:.4f} "
               f"({'lower' if grad_best < cma_clock_best else 'NOT lower'}).",
-              f"- CMA-ES needs {budget_to_reach(cma_curve, grad_best):.3g} scenario-steps and "
-              f"{budget_to_reach(cma_clock, grad_best):.0f} s to reach the gradient tuner's loss (inf: not within "
-              f"its {factor:g}x budget).",
-              f"- The gradient tuner reaches CMA-ES's final loss {cma_final:.4f} after {steps_to_cma:.3g} "
-              f"scenario-steps: {steps_to_cma / spent_cma:.3g} of CMA-ES's {spent_cma:.3g}; to within "
-              f"{REACH_RTOL:g} (relative) after {steps_within:.3g}: {steps_within / spent_cma:.3g} of them.",
+              reach_sentence("CMA-ES", "the gradient tuner's loss", budget_to_reach(cma_curve, grad_best),
+                             budget_to_reach(cma_clock, grad_best), f"its {factor:g}x budget"),
+              f"- The gradient tuner reaches CMA-ES's final loss {cma_final:.4f} "
+              + (f"after {steps_to_cma:.3g} scenario-steps: {steps_to_cma / spent_cma:.3g} of CMA-ES's "
+                 f"{spent_cma:.3g}" if math.isfinite(steps_to_cma) else "not at all within its run")
+              + (f"; to within {REACH_RTOL:g} (relative) after {steps_within:.3g}: {steps_within / spent_cma:.3g} of "
+                 f"them." if math.isfinite(steps_within) else f"; nor to within {REACH_RTOL:g} (relative)."),
               f"- Both finals re-simulated at dt / 2 and dt / 4 (the cost scale at the same step): gradient {g1:.6f} "
               f"-> {g2:.6f} -> {g4:.6f}, CMA-ES {c1:.6f} -> {c2:.6f} -> {c4:.6f}; their difference {g1 - c1:+.2e} at "
               f"dt, {g2 - c2:+.2e} and {g4 - c4:+.2e} refined, against the loss's own discretisation error "
