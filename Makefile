@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: tune reproduce figures test test-slow lint bench bench-docs clean
+.PHONY: tune reproduce figures notebook test test-slow lint bench bench-docs clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,10 @@ reproduce: $(STAMP)
 # The figures of the README and docs/ (docs/figures/) from today's code; the tuning ones from runs/tune.
 figures: $(STAMP)
 	$(BIN)/python docs/make_figures.py
+
+# Re-executes the notebook and writes it back with its outputs (committed, so that a code host shows the plots).
+notebook: $(STAMP)
+	$(BIN)/python notebooks/execute.py
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
