@@ -21,6 +21,25 @@ def test_clopper_pearson_against_scipy(k, n):
     assert clopper_pearson_upper(k, n, 0.95) == pytest.approx(expected, abs=1e-12)
 
 
+@pytest.mark.parametrize("n", [6, 10, 37, 200, 4001])
+def test_median_interval_is_the_sign_test_interval(n):
+    """The ranks k and n + 1 - k of the sign test: P(Bin(n, 1/2) <= k - 1) <= 2.5 % < P(Bin(n, 1/2) <= k); on a
+    heavy-tailed sample the interval brackets the median and is untouched by the tail."""
+    from scipy.stats import binom
+
+    from tuning.statistics import median_interval
+
+    lo, hi = median_interval(np.arange(n, dtype=float))
+    k = int(lo) + 1
+    assert binom.cdf(k - 1, n, 0.5) <= 0.025 < binom.cdf(k, n, 0.5) and hi == n - k
+    tail = np.random.default_rng(n).standard_cauchy(n)
+    lo, hi = median_interval(tail)
+    assert lo <= np.median(tail) <= hi
+    if n >= 10:                  # the extremes are not the interval's ends: a wilder tail leaves it as it is
+        assert median_interval(np.where(tail == tail.max(), 1e300, tail)) == (lo, hi)
+    assert np.isnan(median_interval(np.arange(5.0))[0])         # too few for 95 %
+
+
 def _run(tmp: Path, chunk: int, n: int = 5) -> str:
     sweep(SweepConfig(n=n, chunk=chunk, seed=3, worst=1, sim=SIM), ej.paper_gains(), tmp, progress=lambda _: None)
     return (tmp / "results.csv").read_text()

@@ -23,6 +23,7 @@ from .plots import paired_metrics_figure, save_figure
 
 from .hosts import is_writer
 from .outputs import failure_warning, write_atomic
+from .statistics import median_interval
 from .sweep import SweepConfig, chunk_files, metric_column, sweep
 from .toml_dump import gains_toml
 
@@ -75,7 +76,8 @@ def paired_comparison(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dic
         mean = float(np.mean(d)) if d.size else math.nan
         out["metrics"][name] = dict(
             mean_difference=mean, ci95=[mean - Z95 * se, mean + Z95 * se], median_difference=float(np.median(d))
-            if d.size else math.nan, wins_a=int(better_a.sum()), wins_b=int(better_b.sum()),
+            if d.size else math.nan, median_ci95=list(median_interval(d)),
+            wins_a=int(better_a.sum()), wins_b=int(better_b.sum()),
             ties=int(d.size - better_a.sum() - better_b.sum()), left_out=int((~ok).sum()),
             larger_is_better=larger_is_better)
     va, vb = a["violated"][ia].astype(bool), b["violated"][ib].astype(bool)
@@ -92,20 +94,23 @@ def _columns(folder: Path, config: SweepConfig) -> dict[str, np.ndarray]:
 def comparison_md(pairs: dict[str, dict]) -> str:
     lines = ["# Paired comparison of the candidates", "",
              "Each pair (A, B) on the same scenarios: mean paired difference A - B with a 95 % normal-approximation "
-             "interval, the median difference, and the scenarios each one wins (lower is better except for the "
-             "margin).", ""]
+             "interval, the median difference with a distribution-free 95 % interval (sign test: it holds for heavy "
+             "tails, as of fuel and peak torque, where the normal interval of the mean may not), and the scenarios "
+             "each one wins (lower is better except for the margin).", ""]
     for key, pair in pairs.items():
         a, b = pair["a"], pair["b"]
         v = pair["violations"]
         lines += [f"## {a} vs {b} ({pair['n']} scenarios)", "",
                   f"Envelope violations: {a} {v['a']}, {b} {v['b']} (only {a}: {v['only_a']}, only {b}: "
                   f"{v['only_b']}, both: {v['both']}).", "",
-                  f"| metric | mean {a} - {b} | 95 % interval | median | {a} wins | {b} wins | ties |",
-                  "|---|---|---|---|---|---|---|"]
+                  f"| metric | mean {a} - {b} | 95 % interval | median | its 95 % interval | {a} wins | {b} wins | "
+                  f"ties |", "|---|---|---|---|---|---|---|---|"]
         for name, m in pair["metrics"].items():
             lo, hi = m["ci95"]
+            mlo, mhi = m["median_ci95"]
+            median_ci = f"[{mlo:.4g}, {mhi:.4g}]" if math.isfinite(mlo) else "too few scenarios"
             lines.append(f"| {name} | {m['mean_difference']:.4g} | [{lo:.4g}, {hi:.4g}] | "
-                         f"{m['median_difference']:.4g} | {m['wins_a']} | {m['wins_b']} | {m['ties']} |")
+                         f"{m['median_difference']:.4g} | {median_ci} | {m['wins_a']} | {m['wins_b']} | {m['ties']} |")
         lines += ["", f"![{key}](compare_{a}_vs_{b}.png)", ""]
     return "\n".join(lines)
 
