@@ -120,7 +120,8 @@ class TuneRunConfig:
                 is_count, "an integer >= 0")
         if self.n_heldout < 1:
             raise ValueError("tune.n_heldout = 0: allowed range is >= 1")
-        require(self, "tune", ("accurate_rtol", "accurate_atol", "validation_tolerance"), lambda v: v > 0, "> 0")
+        require(self, "tune", ("accurate_rtol",), lambda v: 0 < v < 1, "(0, 1)")      # as the [tune] schema
+        require(self, "tune", ("accurate_atol", "validation_tolerance"), lambda v: v > 0, "> 0")
         if self.adversarial.rounds and self.adversarial.seed == self.heldout_seed:
             raise ValueError(f"tune.adversarial.seed = {self.adversarial.seed}: must differ from tune.heldout_seed "
                              f"(the search would start from the held-out scenarios)")
