@@ -22,7 +22,7 @@ from .execution import Execution
 from .integrators import INTEGRATORS, RK4, AbstractIntegrator, FixedStep, ImplicitKick, Integrator, Kvaerno5, Sampled, \
     rk4_step, rk4_step_inputs
 from .lagrangian import lagrangian_plant, planar_arm
-from .metrics import METRIC_NAMES, Metrics
+from .metrics import METRIC_NAMES, METRIC_UNITS, Metrics
 from .plant import TWO_LINK, Plant, PlantParams, acceleration
 from .reference import Reference, reference
 from .scenario import PAPER_CASES, Scenario, batch_size, paper_case, scenario_at, stack_scenarios
@@ -35,7 +35,8 @@ __all__ = [
     "AbstractIntegrator", "AdditiveFault", "CONTROLLERS", "CONTROLLER_NAMES", "ControllerLaw", "ControllerOutput",
     "ControllerState", "Execution", "Exogenous", "FaultSchedule", "FixedStep", "Gains", "INTEGRATORS", "ImplicitKick",
     "Integrator", "Kvaerno5",
-    "LoopState", "LuGreParams", "METRIC_NAMES", "Metrics", "PAPER_CASES", "Plant", "PlantParams", "PlantState",
+    "LoopState", "LuGreParams", "METRIC_NAMES", "METRIC_UNITS", "Metrics", "PAPER_CASES", "Plant", "PlantParams",
+    "PlantState",
     "RK4", "Reference", "Sampled", "Scenario", "Signals", "SimConfig", "SimResult", "TUNABLE_FIELDS", "TWO_LINK",
     "Trajectory", "acceleration", "actual_torque", "additive_fault", "batch_size", "closed_loop_rates",
     "controller_law", "envelope", "exogenous", "fault_regime", "initial_state", "lagrangian_plant", "log_ppc_law",

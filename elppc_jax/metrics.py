@@ -44,6 +44,12 @@ class Metrics(NamedTuple):
 
 
 METRIC_NAMES = Metrics._fields
+METRIC_UNITS = {"ise": "rad^2 s", "iae": "rad s", "fuel": "N^2 m^2 s", "tv_fault_window": "N m",
+                "tv_after_window": "N m", "tv_total": "N m", "peak_u": "N m", "margin": "1", "violation_time": "s",
+                "settling_time_005": "s", "settling_time_002": "s", "settling_pre_fault_005": "s",
+                "recovery_time_005": "s", "x2_sign_change_fraction": "1", "fuel_quadrature_gap": "1",
+                "finite": "true/false", "violated": "true/false"}
+"""The unit of each metric (``Metrics``' fields; "1": dimensionless)."""
 
 
 # The node observers below take per-joint vectors (an (n,) array or a tuple: ``joints``) and loop over the joints

@@ -224,3 +224,8 @@ def test_worst_scenarios_rerun_from_their_toml_to_the_same_margin(tmp_path):
         assert rerun == pytest.approx(margin[index], rel=1e-9, abs=1e-12)
     assert margin[summary["worst_by_margin"][0]] == min(margin.values())
     assert (tmp_path / "s" / "margins.png").stat().st_size > 10_000
+    units = json.loads((tmp_path / "s" / "results_units.json").read_text())       # every column has its unit
+    with open(tmp_path / "s" / "results.csv", newline="") as fh:
+        assert list(units) == next(csv.reader(fh))
+    assert "?" not in units.values() and set(ej.METRIC_UNITS) == set(ej.METRIC_NAMES)
+    assert units["faults.onset"] == "s" and units["fuel"] == "N^2 m^2 s" and units["friction.chi1.2"] == "N m s/rad"

@@ -23,7 +23,7 @@ from typing import Callable, Sequence
 import jax
 import numpy as np
 
-from elppc_jax import CONTROLLER_NAMES, METRIC_NAMES, Gains, Scenario, SimConfig, SimResult, simulate
+from elppc_jax import CONTROLLER_NAMES, METRIC_NAMES, METRIC_UNITS, Gains, Scenario, SimConfig, SimResult, simulate
 from elppc_jax.validation import validate_config
 
 from .checks import is_count, require
@@ -40,7 +40,7 @@ from .schema import AT_LEAST_ONE, COUNT, INTEGER, NUMBER, OPEN_UNIT, STRING, Fie
 from .plots import margin_histogram_figure, save_figure
 from .statistics import clopper_pearson_upper
 from .worst_cases import write_worst
-from .tables import SIMULATION
+from .tables import SCENARIO, SIMULATION
 
 Progress = Callable[[str], None]
 QUANTILES = (0.5, 0.9, 0.99, 1.0)
@@ -77,6 +77,24 @@ def scenario_columns(batch: Scenario) -> dict[str, np.ndarray]:
             for j in range(leaf.shape[1]):
                 columns[f"{name}.{j + 1}"] = leaf[:, j]
     return columns
+
+
+def column_units(columns: Sequence[str]) -> dict[str, str]:
+    """The unit of each column of results.csv: a metric's from ``METRIC_UNITS``, a sampled parameter's from the
+    [scenario] schema (``tables.SCENARIO``; "1": dimensionless), ``index`` none."""
+    units = {}
+    for column in columns:
+        if column in METRIC_UNITS:
+            units[column] = METRIC_UNITS[column]
+            continue
+        parts = column.split(".")
+        parts = parts[:-1] if parts[-1].isdigit() else parts          # the joint
+        table, field = SCENARIO, None
+        for part in parts:
+            field = table[part] if table is not None and part in table.names else None
+            table = field.table if field is not None else None
+        units[column] = "" if column == "index" else (field.unit or "1") if field is not None else "?"
+    return units
 
 
 def _chunk_csv(indices: range, batch: Scenario, metrics) -> str:
@@ -379,6 +397,9 @@ def _summarise_run(config: SweepConfig, gains: Gains, out_dir: Path, files: list
     """results.csv (the chunks in index order), margins.png (their histogram) and the summary (written by the
     caller once it is complete)."""
     concatenate_chunks(files, out_dir / "results.csv")
+    with open(out_dir / "results.csv", newline="") as fh:
+        header = fh.readline().strip().split(",")
+    write_atomic(out_dir / "results_units.json", json.dumps(column_units(header), indent=1))
     summary = {**summarise(lambda name: metric_column(files, name), config), "controller": config.sim.controller,
                "gains": gains_summary(gains), "simulation": describe(config.sim)}
     try:
