@@ -312,8 +312,8 @@ def _sweep_in(folder: RunFolder, config: Optional[Path], resume: Optional[Path],
     warnings = [f"warning: {label}: {s['violations']} of {s['n']} scenarios left the envelope "
                 f"(indices {s['violating_indices'][:10]})" + _numerical_note(s)
                 for label, s in summaries.items() if s.get("violations")]
-    real = {label: s["violations"] - len((s.get("confirmation") or {}).get("numerical_indices", []))
-            for label, s in summaries.items()}
+    real = {label: s.get("violations", 0) - len((s.get("confirmation") or {}).get("numerical_indices", []))
+            for label, s in summaries.items()}          # the other processes of a multi-host run hold no summary
     gates = {"violation": ", ".join(f"{label}: {k} of {summaries[label]['n']} scenarios left the envelope"
                                     for label, k in real.items() if k)} if any(real.values()) else {}
     return RunResult(out_dir, {}, warnings, [], gates)
