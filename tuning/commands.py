@@ -155,9 +155,10 @@ def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[P
             changed = [k for k, v in flags.items() if v is not None and k not in RESUME_MAY_CHANGE and
                        table.get(k) != v]
             if changed:
+                saved_value = repr(table[changed[0]]) if changed[0] in table else "its default"
                 raise ValueError(f"--resume: --{changed[0].replace('_', '-')} differs from the run's {changed[0]} = "
-                                 f"{table.get(changed[0])!r}; a resumed tuning run keeps its settings (only "
-                                 f"--iterations may grow)")
+                                 f"{saved_value}; a resumed tuning run keeps its settings (only --iterations may "
+                                 f"grow)")
         elif folder.begun:
             raise ValueError(f"--out = {out_dir}: holds a run already; use --resume {out_dir} or another --out")
         flags = dict(flags)
