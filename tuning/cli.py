@@ -227,7 +227,7 @@ def _sweep(args: argparse.Namespace):
 
     if args.distributed or args.coordinator:
         initialize(args.coordinator, args.num_processes, args.process_id, args.coordinator_timeout, _progress)
-    start_backend()
+        start_backend()          # after jax.distributed.initialize (_run starts it for a single process)
     flags = {"n": args.n, "chunk": args.chunk, "horizon": args.horizon, "dtype": args.dtype}
     return sweep_command(args.config, args.resume, args.out, args.gains, args.controller, flags, _progress,
                          args.max_memory)
@@ -278,12 +278,12 @@ def _on_signal(signum: int, frame) -> None:
 
 def _stopped_line(args: argparse.Namespace, signum: int) -> str:
     """What the user is told after a signal: what is kept and how to go on."""
+    from .commands import DEFAULT_FOLDERS
     from .rundir import read_manifest
 
     name = signal.Signals(signum).name
-    folder = getattr(args, "resume", None) or getattr(args, "out", None) or \
-        {"tune": Path("runs/tune"), "sweep": Path("runs/sweep"), "falsify": Path("runs/falsify")}.get(args.command)
-    if args.command in ("tune", "sweep", "falsify") and folder is not None and read_manifest(Path(folder)):
+    folder = getattr(args, "resume", None) or getattr(args, "out", None) or DEFAULT_FOLDERS.get(args.command)
+    if args.command in DEFAULT_FOLDERS and folder is not None and read_manifest(Path(folder)):
         return (f"stopped by {name}: every completed step is kept in {folder}; resume with elppc {args.command} "
                 f"--resume {folder}")
     return f"stopped by {name}: nothing was kept; run the command again"
@@ -318,7 +318,7 @@ def _run(args: argparse.Namespace) -> int:
         except OSError as err:
             _silence(sys.stdout)
             _emit(sys.stderr, f"error: cannot write to standard output ({err.strerror or err})")
-            return 2
+            return EXIT_BAD_INPUT
     _, cache_warning = enable_compilation_cache()
     if cache_warning:
         _emit(sys.stderr, cache_warning)
@@ -346,7 +346,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         set_host_xla_flags()
     except ValueError as err:
         _emit(sys.stderr, f"error: {error_line(err)}")
-        return 2
+        return EXIT_BAD_INPUT
     args = build_parser().parse_args(argv)
     import jax
 

@@ -14,6 +14,8 @@ from .rundir import RunFolder
 from .runs import RunResult
 
 Progress = Callable[[str], None]
+DEFAULT_FOLDERS = {"tune": Path("runs/tune"), "sweep": Path("runs/sweep"), "falsify": Path("runs/falsify")}
+"""The run folder of a resumable command without --out."""
 RESUME_MAY_CHANGE = ("iterations",)
 """The flags a resumed tuning run may change: more iterations continue the same run."""
 
@@ -91,6 +93,20 @@ def _saved_table(path: Path, keys: Sequence[str] = ()) -> dict:
     return saved
 
 
+def _refuse_changed_flags(flags: Mapping[str, object], saved: Mapping[str, object], what: str,
+                          may_change: Sequence[str] = ()) -> None:
+    """ValueError naming the first flag given (not None) with a resume whose value differs from the run's saved
+    setting (``may_change``: flags that may): a resumed ``what`` keeps its settings."""
+    changed = [k for k, v in flags.items() if v is not None and k not in may_change and saved.get(k) != v]
+    if changed:
+        name = changed[0]
+        value = repr(saved[name]) if name in saved else "its default"
+        allowed = f" (only {', '.join('--' + k.replace('_', '-') for k in may_change)} may change)" if may_change \
+            else ""
+        raise ValueError(f"--resume: --{name.replace('_', '-')} differs from the run's {name} = {value}; a resumed "
+                         f"{what} keeps its settings{allowed}")
+
+
 def _resume_folder(resume: Path, out: Optional[Path]) -> None:
     """ValueError unless ``resume`` is a folder and ``out`` (given) names the same folder: a run is resumed where
     it is, never copied into another one (``tuning.rundir`` checks that it holds a run of the command)."""
@@ -147,18 +163,12 @@ def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[P
         _resume_folder(resume, out)
         out_dir, flag = resume, "--resume"
     else:
-        table, out_dir, flag = _command_table(config, "tune"), out or Path("runs/tune"), "--out"
+        table, out_dir, flag = _command_table(config, "tune"), out or DEFAULT_FOLDERS["tune"], "--out"
     with run_folder(out_dir, flag, "elppc tune", resume=resume is not None) as folder:
         if resume is not None:
             folder.verify_settings()
             table = _saved_table(resume / "tune_table.json")
-            changed = [k for k, v in flags.items() if v is not None and k not in RESUME_MAY_CHANGE and
-                       table.get(k) != v]
-            if changed:
-                saved_value = repr(table[changed[0]]) if changed[0] in table else "its default"
-                raise ValueError(f"--resume: --{changed[0].replace('_', '-')} differs from the run's {changed[0]} = "
-                                 f"{saved_value}; a resumed tuning run keeps its settings (only --iterations may "
-                                 f"grow)")
+            _refuse_changed_flags(flags, table, "tuning run", RESUME_MAY_CHANGE)
         elif folder.begun:
             raise ValueError(f"--out = {out_dir}: holds a run already; use --resume {out_dir} or another --out")
         flags = dict(flags)
@@ -234,7 +244,7 @@ def sweep_command(config: Optional[Path], resume: Optional[Path], out: Optional[
 
     if resume is not None:
         _resume_folder(resume, out)
-    path = resume if resume is not None else out or Path("runs/sweep")
+    path = resume if resume is not None else out or DEFAULT_FOLDERS["sweep"]
     flag = "--resume" if resume is not None else "--out"
     with run_folder(path, flag, "elppc sweep", resume=resume is not None, writer=is_writer()) as folder:
         return _sweep_in(folder, config, resume, gains, controllers, flags, progress, max_memory)
@@ -279,10 +289,8 @@ def _sweep_in(folder: RunFolder, config: Optional[Path], resume: Optional[Path],
         candidates = sweep_candidates_of(gains, controllers, table)
         gains_files = {c["label"]: None if c["gains"] is None else Path(c["gains"]) for c in candidates}
     flags = {k: v for k, v in flags.items() if v is not None}
-    changed = [k for k, v in flags.items() if resume is not None and table.get(k) != v]
-    if changed:
-        raise ValueError(f"--resume: --{changed[0]} differs from the run's {changed[0]} = {table.get(changed[0])!r}; "
-                         f"a resumed sweep keeps its settings")
+    if resume is not None:
+        _refuse_changed_flags(flags, table, "sweep")
     table = {**table, **flags}
     config_ = sweep_config_from_table(table)
     for c in candidates:
@@ -342,7 +350,7 @@ def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optiona
         _resume_folder(resume, out)
         folder, flag = resume, "--resume"
     else:
-        folder, flag = out or Path("runs/falsify"), "--out"
+        folder, flag = out or DEFAULT_FOLDERS["falsify"], "--out"
     with run_folder(folder, flag, "elppc falsify", resume=resume is not None) as taken:
         if resume is not None:
             taken.verify_settings()
@@ -351,10 +359,7 @@ def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optiona
             if not isinstance(table, dict) or not isinstance(label, str):
                 raise ValueError(f"{folder / 'falsify_table.json'}: the run's saved settings are damaged; start "
                                  f"afresh with another --out")
-            changed = [k for k, v in flags.items() if table.get(k) != v]
-            if changed:
-                raise ValueError(f"--resume: --{changed[0]} differs from the run's {changed[0]} = "
-                                 f"{table.get(changed[0])!r}; a resumed search keeps its settings")
+            _refuse_changed_flags(flags, table, "search")
             gains_ = load_gains(folder / "gains.toml")
         else:
             if taken.begun:

@@ -220,8 +220,8 @@ def load_state(path: Path, like: SearchState, settings: str = "") -> SearchState
                          f"another --out") from None
     if meta.get("settings") != settings:
         raise OtherSettings(f"{path}: the checkpoint was computed under other settings than this search's (gains, "
-                         f"distribution or search settings differ); a resume never continues a search under new "
-                         f"settings: start afresh with another --out")
+                            f"distribution or search settings differ); a resume never continues a search under new "
+                            f"settings: start afresh with another --out")
     if any(arrays[k].shape != np.shape(getattr(like, k)) for k in arrays) or len(history) != iteration + 1:
         raise ValueError(f"{path}: the checkpoint belongs to another search (shapes or history differ); start "
                          f"afresh with another --out")

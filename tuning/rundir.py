@@ -264,8 +264,8 @@ class RunFolder:
         in its own folder): the previous run's files are removed first, so that the folder holds one run."""
         if not self.writer:
             return
-        if replace_previous and read_manifest(self.path) is not None:
-            _remove_new(self.path, {LOCK_NAME, *settings}, created=False)
+        if replace_previous and self.begun:
+            _remove_except(self.path, set(settings), created=False)
         from elppc_jax import __version__
 
         from .outputs import write_atomic
@@ -303,12 +303,13 @@ class RunFolder:
                                  f"with the new settings in another --out")
 
 
-def _remove_new(folder: Path, before: set[str], created: bool) -> None:
-    """Remove what a run that never began added to ``folder`` (and the folder itself if the run created it)."""
+def _remove_except(folder: Path, keep: set[str], created: bool) -> None:
+    """Remove every entry of ``folder`` but those named in ``keep`` and the lock (what a run that never began
+    added, or the previous run's files), and the folder itself if the run ``created`` it and it is empty."""
     if not folder.is_dir() or folder.is_symlink():
         return
     for entry in folder.iterdir():
-        if entry.name in before or entry.name == LOCK_NAME:
+        if entry.name in keep or entry.name == LOCK_NAME:
             continue
         if entry.is_dir() and not entry.is_symlink():
             shutil.rmtree(entry, ignore_errors=True)
@@ -333,19 +334,19 @@ def run_folder(path: Path, flag: str, command: str, resume: bool = False,
     except OSError as err:
         raise ValueError(f"{flag} = {_short(path)}: cannot read the folder ({err.strerror})") from None
     fd: Optional[int] = None
-    folder = RunFolder(path, flag, command)
+    folder: Optional[RunFolder] = None
     try:
         fd = acquire(path, flag, command)
         _ownership(path, flag, command, resume)
         refuse_links(path, flag)
-        folder = RunFolder(path, flag, command)
+        folder = RunFolder(path, flag, command)       # its manifest read under the lock
         yield folder
     except BaseException:
         if fd is not None:
             release(path, fd)
             fd = None
-        if not folder.begun:
-            _remove_new(path, before, created)
+        if folder is None or not folder.begun:
+            _remove_except(path, before, created)
         raise
     finally:
         if fd is not None:

@@ -227,13 +227,13 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
     """
     base = base if base is not None else paper_gains()
     start = time.perf_counter()
-    tuner = make_tuner(config, scenarios, base, trust_probe, constraints)
     settings = settings_digest(replace(config, iterations=0), scenarios, base, trust_probe, constraints)
     saved = load_checkpoint(checkpoint) if checkpoint is not None and checkpoint.exists() else None
-    if saved is not None and saved.get("settings") != settings:
+    if saved is not None and saved.get("settings") != settings:      # refused before anything is compiled
         raise OtherSettings(f"{checkpoint}: computed under other settings than this run's (optimiser, objective, "
-                         f"simulation, scenarios or gains differ); a resume never continues a run under new "
-                         f"settings: start afresh with another --out")
+                            f"simulation, scenarios or gains differ); a resume never continues a run under new "
+                            f"settings: start afresh with another --out")
+    tuner = make_tuner(config, scenarios, base, trust_probe, constraints)
     state = init(tuner, saved)
     history = list(saved["history"]) if saved is not None else []
     while state.iteration < config.iterations and state.status == "running":   # a signal: the checkpoint
