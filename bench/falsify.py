@@ -3,10 +3,11 @@ simulated scenario-steps, and its known answers.
 
     python bench/falsify.py [--starts 12] [--iterations 8] [--horizon 5] [--sweep 10000] [--markdown]
 
-Budget: one search iteration simulates every start once with its reverse-mode gradient, charged at its measured
-cost in forward runs (value-and-gradient time / forward time of the same batch, measured here); the search's
-budget is starts x (1 + iterations) x that cost, in scenarios of the same horizon and integrator. Compared at
-that budget: a random sample of the same distribution (the stream's scenarios after the starts) and CMA-ES
+Budget: the search's random screen (``--screen`` x starts forward runs, whose worst become the starts) and one
+gradient evaluation of every start per iteration, charged at its measured cost in forward runs (value-and-gradient
+time / forward time of the same batch, measured here): screen + starts x (1 + iterations) x that cost, in
+scenarios of the same horizon and integrator (``tuning.falsify_run.search_budget``). Compared at that budget: a
+random sample of the same distribution (the stream's first scenarios, the screen's included) and CMA-ES
 (the bench extra's ``cma``; every draw of the unit cube, the reference family and the onset included, popsize =
 starts, bounds [0, 1]); and a random sweep of ``--sweep`` scenarios, of which the search uses the stated fraction.
 Known answers, searched and confirmed by Kvaerno5 (violation, numerical or holds) with the iteration at which the
@@ -29,9 +30,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--starts", type=int, default=12)
     ap.add_argument("--iterations", type=int, default=8)
+    ap.add_argument("--screen", type=int, default=8, help="scenarios screened per start (1: no screen)")
     ap.add_argument("--horizon", type=float, default=5.0)
     ap.add_argument("--sweep", type=int, default=10000)
     ap.add_argument("--weak-k2", type=float, default=5.0, dest="weak_k2")
+    ap.add_argument("--objectives", nargs="+", default=["margin", "settling", "peak_torque"])
+    ap.add_argument("--tuned", default=None, help="a gains file (e.g. runs/tune/gains.toml) for a tuned row")
     ap.add_argument("--requirement-margin", type=float, default=0.3, dest="requirement_margin",
                     help="the weak-K2 known answer's requirement: |e| <= (1 - this) alpha(t)")
     args = parse_and_configure(ap)
@@ -45,15 +49,15 @@ def main() -> None:
     import elppc_jax as ej
     from elppc_jax.simulate import cast_tree
     from elppc_jax.sim_config import Execution
-    from tuning.falsify import FalsifyConfig, confirm, evaluate_points, falsify, held_columns, refine_onset, \
-        search_values, start_points
-    from tuning.falsify_run import gradient_cost
+    from tuning.falsify import FalsifyConfig, confirm, evaluate_points, falsify, held_columns, search_values, \
+        start_points
+    from tuning.falsify_run import gradient_cost, search_budget
     from tuning.objective import ObjectiveConfig
     from tuning.sampling import ScenarioDistribution, n_draws, unit_draws
 
     dist = ScenarioDistribution(onset=(0.25 * args.horizon, 0.75 * args.horizon))
     sim = ej.SimConfig(ej.ImplicitKick(2e-3), horizon=args.horizon)
-    config = FalsifyConfig(starts=args.starts, iterations=args.iterations, sim=sim)
+    config = FalsifyConfig(starts=args.starts, iterations=args.iterations, screen=args.screen, sim=sim)
     width = n_draws(2)
 
     def forward_seconds(gains, config_) -> float:
@@ -66,12 +70,12 @@ def main() -> None:
         jax.block_until_ready(program(u0))
         return time.perf_counter() - t0
 
-    def random_worst(gains, first: int, count: int, config_) -> float:
-        chunk, worst = 1024, np.inf
-        for i in range(first, first + count, chunk):
-            u = unit_draws(config_.seed, range(i, min(i + chunk, first + count)), 2)
-            worst = min(worst, float(np.min(evaluate_points(gains, dist, u, config_))))
-        return worst
+    def sweep_values_of(gains, count: int, config_) -> np.ndarray:
+        """The values of the stream's scenarios 0..count - 1 (the screen's first): a random sample of any
+        budget is a prefix."""
+        chunk = 1024
+        return np.concatenate([evaluate_points(gains, dist, unit_draws(config_.seed, range(i, min(i + chunk, count)),
+                                                                       2), config_) for i in range(0, count, chunk)])
 
     def cma_worst(gains, evaluations: int, config_) -> float:
         es = cma.CMAEvolutionStrategy(np.full(width, 0.5), 0.25, {"bounds": [0, 1], "popsize": config_.starts,
@@ -85,40 +89,43 @@ def main() -> None:
         return worst
 
     paper = ej.paper_gains()
-    lines = [f"{args.starts} starts x {args.iterations} iterations (projected Adam, learning rate "
-             f"{config.learning_rate:g}), {args.horizon:g} s scenarios, implicit-kick at dt 2e-3, the tuner's default "
-             f"distribution with the onset in [{dist.onset[0]:g}, {dist.onset[1]:g}] s; {len(jax.devices())} "
-             f"devices. Budgets in scenarios of this horizon and integrator.", "",
-             "| gains | search: worst margin (Kvaerno5; after onset grid) | gradient cost (forward runs) | budget "
-             "(scenarios) | random, same budget | CMA-ES, same budget | search's starts | search s |",
-             "|---|---|---|---|---|---|---|---|"]
     weak = paper._replace(K2=np.full(2, args.weak_k2))
-    for label, gains in (("paper", paper), (f"paper, K2 = {args.weak_k2:g}", weak)):
-        t0 = time.perf_counter()
-        result = falsify(gains, dist, config)
-        seconds = time.perf_counter() - t0
-        cost = gradient_cost(result.history, forward_seconds(gains, config))
-        budget = int(args.starts * (1 + args.iterations) * cost)
-        worst = result.u[result.order[:1]]
-        checked = confirm(gains, dist, worst, config)
-        _, onset_value = refine_onset(gains, dist, worst, config)
-        rand = min(float(result.start_hard.min()), random_worst(gains, args.starts, budget - args.starts, config))
-        cmaes = cma_worst(gains, budget, config)
-        lines.append(f"| {label} | {result.hard.min():.4f} ({checked.accurate[0]:.4f}, {checked.verdict[0]}; "
-                     f"{onset_value[0]:.4f}) | {cost:.1f} | {budget} | {rand:.4f} | {cmaes:.4f} | "
-                     f"{result.start_hard.min():.4f} | {seconds:.0f} |")
-        print(lines[-1], flush=True)
-        if label == "paper" and args.sweep:
-            t0 = time.perf_counter()
-            sweep = random_worst(paper, 0, args.sweep, config)
-            sweep_seconds = time.perf_counter() - t0
-            sweep_line = (f"Random sweep of {args.sweep} scenarios against the paper's gains: worst margin {sweep:.4f} "
-                          f"({sweep_seconds:.0f} s); the search used {budget} scenarios' worth "
-                          f"({100 * budget / args.sweep:.1f} % of its scenario-steps) and found {result.hard.min():.4f}"
-                          f" ({'lower' if result.hard.min() <= sweep else 'higher'}).")
-            print(sweep_line, flush=True)
-    lines += ["", sweep_line if args.sweep else "", "",
-              "| known answer | envelope | margin of the starts | iteration of the first crossing | worst margin | "
+    controllers = [("PD", paper, "pd"), ("paper", paper, "paper"), (f"paper, K2 = {args.weak_k2:g}", weak, "paper")]
+    if args.tuned:
+        from tuning.config import load_gains
+        controllers.append((f"tuned ({args.tuned})", load_gains(args.tuned), "paper"))
+    screened = f" (the worst of a screen of {args.screen * args.starts})" if args.screen > 1 else ""
+    lines = [f"{args.starts} starts{screened} x {args.iterations} iterations (projected Adam, learning rate "
+             f"{config.learning_rate:g}, soft-min sharpness annealed from {config.sharpness:g} to a gap of "
+             f"{config.gap_tolerance:g}), {args.horizon:g} s scenarios, implicit-kick at dt 2e-3, the tuner's default "
+             f"distribution with the onset in [{dist.onset[0]:g}, {dist.onset[1]:g}] s; {len(jax.devices())} "
+             f"devices. Budgets in scenarios of this horizon and integrator, the screen included. Values are "
+             f"minimised: the envelope margin, or minus a requirement metric (s for settling, N m for peak torque).",
+             "", "| controller | objective | search (Kvaerno5) | random, same budget | CMA-ES, same budget | "
+             f"sweep of {args.sweep} | budget (share of the sweep) | gradient cost (forward runs) | soft-hard gap at "
+             "the end | search wins |", "|---|---|---|---|---|---|---|---|---|---|"]
+    wins = []
+    for label, gains, controller in controllers:
+        for objective in args.objectives:
+            config_ = replace(config, objective=objective, sim=replace(sim, controller=controller))
+            result = falsify(gains, dist, config_)
+            cost = gradient_cost(result.history, forward_seconds(gains, config_))
+            budget = search_budget(config_, cost)
+            values = sweep_values_of(gains, max(args.sweep, budget), config_)
+            rand, sweep = float(values[:budget].min()), float(values[:args.sweep].min())
+            cmaes = cma_worst(gains, budget, config_)
+            checked = confirm(gains, dist, result.u[result.order[:1]], config_)
+            won = float(result.hard.min()) <= min(rand, cmaes, sweep) and budget <= args.sweep / 10
+            wins.append(won)
+            verdict = f", {checked.verdict[0]}" if objective == "margin" else ""
+            lines.append(f"| {label} | {objective} | {result.hard.min():.4f} ({checked.accurate[0]:.4f}{verdict}) | "
+                         f"{rand:.4f} | {cmaes:.4f} | {sweep:.4f} | {budget} ({100 * budget / args.sweep:.1f} %) | "
+                         f"{cost:.1f} | {result.history[-1]['soft_gap']:.2g} | {'yes' if won else '**no**'} |")
+            print(lines[-1], flush=True)
+    lines += ["", f"The search wins on {sum(wins)} of {len(wins)} rows: at or below random and CMA-ES at its budget "
+              f"and the sweep of {args.sweep} with at most a tenth of its scenario-steps, all on the search's "
+              "integrator; Kvaerno5 confirms the search's worst."]
+    lines += ["", "| known answer | envelope | margin of the starts | iteration of the first crossing | worst margin | "
               "Kvaerno5 | verdict |", "|---|---|---|---|---|---|---|"]
     pd_search = replace(config, sim=replace(sim, controller="pd"))
     fraction = 1 - args.requirement_margin

@@ -31,7 +31,8 @@ class Metrics(NamedTuple):
     tv_after_window: Array          # total variation of u on [t_f + 1, T]
     tv_total: Array                 # total variation of u on [0, T]
     peak_u: Array                   # max_{t,i} |u_i|
-    margin: Array                   # min_{t,i} (1 - |p_e,i| / alpha_i); <= 0: envelope crossed (clipped at -1)
+    margin: Array                   # min_{t,i} (1 - |p_e,i| / alpha_i) while the run lasts; <= 0: envelope
+                                    # crossed; -1 if a state turned non-finite
     violation_time: Array           # first time |p_e,i| >= alpha_i or a state turned non-finite
     settling_time_005: Array        # last time max_i |p_e,i| > 0.05 rad
     settling_time_002: Array        # same for 0.02 rad
@@ -40,7 +41,7 @@ class Metrics(NamedTuple):
     x2_sign_change_fraction: Array  # trust metric of the fixed-step path (0 = trusted)
     fuel_quadrature_gap: Array      # second trust metric: |fuel - Simpson's rule of ||u||^2 on the nodes| / fuel
     finite: Array                   # every state stayed finite
-    violated: Array                 # the envelope was crossed or the run diverged
+    violated: Array                 # the envelope was crossed (at any node) or the run diverged
 
 
 METRIC_NAMES = Metrics._fields
@@ -65,7 +66,9 @@ def _max_abs(values: PerJoint) -> Array:
 
 
 class MetricsCarry(NamedTuple):
-    alive: Array
+    alive: Array           # the run goes on (its state is integrated further)
+    ends_at_crossing: Array  # the law is undefined outside the envelope (a barrier): a crossing ends the run
+    crossed: Array         # the envelope was crossed at some node, or a state turned non-finite
     finite: Array
     violation_time: Array
     margin: Array
@@ -87,9 +90,11 @@ def node_margin(p_e: PerJoint, alpha: PerJoint) -> Array:
 
 
 def init_carry(t0: Array, p_e0: PerJoint, alpha0: PerJoint, u0: PerJoint, x2_0: PerJoint,
-               onset: Array, cost_dtype=None) -> MetricsCarry:
+               onset: Array, cost_dtype=None, ends_at_crossing: bool = True) -> MetricsCarry:
     """The carry at the first node t0 = 0 (see ``observe_control`` for u0 and x2_0 given as zeros);
-    ``cost_dtype``: that of the cost integrals (default the state's)."""
+    ``cost_dtype``: that of the cost integrals (default the state's). ``ends_at_crossing``: the control law is
+    undefined outside the envelope (the paper's and log-PPC's barriers), so the run ends at a crossing; else
+    (PD) the run goes on and the margin is the minimum over the whole horizon (``controllers.ends_at_crossing``)."""
     dtype = p_e0[0].dtype
     wide = cost_dtype or dtype
     inf = jnp.asarray(jnp.inf, dtype)
@@ -97,7 +102,8 @@ def init_carry(t0: Array, p_e0: PerJoint, alpha0: PerJoint, u0: PerJoint, x2_0: 
     err = _max_abs(p_e0)
     exceed = (err > SETTLING_TOLERANCES[0], err > SETTLING_TOLERANCES[1], err > SETTLING_TOLERANCES[0])
     return MetricsCarry(
-        alive=jnp.array(True), finite=jnp.array(True), violation_time=inf, margin=node_margin(p_e0, alpha0),
+        alive=jnp.array(True), ends_at_crossing=jnp.array(ends_at_crossing), crossed=jnp.array(False),
+        finite=jnp.array(True), violation_time=inf, margin=node_margin(p_e0, alpha0),
         peak_u=_max_abs(u0), tv=(zero, zero, zero), u_prev=_per_joint(u0), x2_prev=_per_joint(x2_0),
         flipped_prev=tuple(jnp.zeros(jnp.shape(x), bool) for x in _per_joint(x2_0)),
         sign_changes=zero, last_exceed=tuple(jnp.where(e, t0, zero) for e in exceed),
@@ -133,16 +139,18 @@ def observe_control(m: MetricsCarry, t: Array, u: PerJoint, x2: PerJoint, onset:
 
 def observe_state(m: MetricsCarry, t: Array, p_e: PerJoint, alpha: PerJoint, state_finite: Array,
                   onset: Array) -> MetricsCarry:
-    """Fold the tracking error at node t into the carry; a crossing or a non-finite state ends the run."""
+    """Fold the tracking error at node t into the carry; a non-finite state ends the run, and so does a crossing
+    if the law ends at one (``init_carry``); the first crossing sets the violation time."""
     margin = jnp.where(state_finite, node_margin(p_e, alpha), -jnp.inf)
-    bad = (margin <= 0) | ~state_finite
+    crossed = margin <= 0                                  # a non-finite state too (margin -inf)
+    bad = ~state_finite | (crossed & m.ends_at_crossing)
     alive = m.alive
     err = _max_abs(p_e)
     exceed = (err > SETTLING_TOLERANCES[0], err > SETTLING_TOLERANCES[1],
               (err > SETTLING_TOLERANCES[0]) & (t < onset))
     return m._replace(
-        alive=alive & ~bad, finite=m.finite & (~alive | state_finite),
-        violation_time=jnp.where(alive & bad, t, m.violation_time),
+        alive=alive & ~bad, crossed=m.crossed | (alive & crossed), finite=m.finite & (~alive | state_finite),
+        violation_time=jnp.where(alive & crossed & ~m.crossed, t, m.violation_time),
         margin=jnp.where(alive, jnp.minimum(m.margin, margin), m.margin),
         last_exceed=tuple(jnp.where(alive & e, t, last) for e, last in zip(exceed, m.last_exceed)),
         last_exceed_post=jnp.where(alive & (t >= onset) & (err > SETTLING_TOLERANCES[0]), t, m.last_exceed_post))
@@ -164,7 +172,7 @@ def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, t_
     return Metrics(
         ise=costs[0], iae=costs[1], fuel=costs[2],
         tv_fault_window=m.tv[0], tv_after_window=m.tv[1], tv_total=m.tv[2], peak_u=m.peak_u,
-        margin=jnp.maximum(m.margin, -1.0),
+        margin=jnp.where(jnp.isfinite(m.margin), m.margin, -1.0),
         violation_time=m.violation_time,
         settling_time_005=settling_005,
         settling_time_002=jnp.where(settled[1], m.last_exceed[1], inf),
@@ -173,7 +181,7 @@ def finalize(m: MetricsCarry, costs: Array, final_error: Array, onset: Array, t_
         x2_sign_change_fraction=m.sign_changes / n_steps,
         fuel_quadrature_gap=(quadrature_gap(costs[2], m.fuel_nodes, m.alive) if fuel_gap
                              else jnp.zeros_like(costs[2])),
-        finite=m.finite, violated=~m.alive)
+        finite=m.finite, violated=m.crossed)
 
 
 def quadrature_gap(fuel: Array, fuel_nodes: Array, alive: Array) -> Array:

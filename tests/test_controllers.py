@@ -32,12 +32,12 @@ def test_same_signature():
 @pytest.mark.parametrize("index,case", list(enumerate(ej.PAPER_CASES)))
 @pytest.mark.slow
 def test_baselines_match_independent_integration(runs, name, index, case):
-    """RK4 at the default dt against LSODA on the independent NumPy model, up to the end of the run (PD leaves
-    the envelope, after which the simulator stops the scenario)."""
+    """RK4 at the default dt against LSODA on the independent NumPy model over the whole horizon (PD leaves the
+    envelope and its run goes on: its law is defined there)."""
     res = runs[name]
     t = np.asarray(res.trajectory.t[index])
-    end = float(res.metrics.violation_time[index]) if bool(res.metrics.violated[index]) else t[-1]
-    keep = t < end - 1e-9
+    keep = np.isfinite(np.asarray(res.trajectory.p[index])).all(axis=-1)
+    assert keep.all()
     faults, tracking = CASE_FLAGS[case]
     ref = solve_reference(RefParams(faults=faults, tracking=tracking, controller=name), t[keep])
     assert keep.sum() > 10
@@ -54,15 +54,24 @@ def test_log_ppc_keeps_the_envelope(runs, index):
 def test_pd_leaves_the_envelope_and_is_flagged(runs):
     """PD need not keep the envelope: with the paper's K1 = 0.1 the closed-loop error decays at about
     K1 = 0.1 /s, slower than the envelope's gamma = 0.3 /s, so PD leaves it on every case. The simulator flags
-    it (violation time, margin <= 0) and the trajectory is NaN after the violation, never before."""
+    it (the first crossing's time, margin <= 0) and, since PD is defined outside the envelope, its run goes on
+    to the horizon: the margin is the minimum of 1 - |p_e| / alpha over the whole recorded run, the trajectory
+    finite throughout, and the first recorded sample outside the envelope is the first after the violation
+    time. The barrier laws' runs end at a crossing (``ends_at_crossing``)."""
     res = runs["pd"]
     m = res.metrics
+    assert not ej.ends_at_crossing(ej.pd_gravity_law) and ej.ends_at_crossing(ej.paper_law)
+    assert ej.ends_at_crossing(ej.log_ppc_law)
     assert np.all(np.asarray(m.violated)) and np.all(np.asarray(m.margin) <= 0)
     assert np.all(np.asarray(m.violation_time) > 1.0)
     for i in range(3):
         t = np.asarray(res.trajectory.t[i])
-        p = np.asarray(res.trajectory.p[i])
-        assert np.all(np.isfinite(p[t < float(m.violation_time[i]) - 1e-9]))
+        g = 1 - np.abs(np.asarray(res.trajectory.pe[i])) / np.asarray(res.trajectory.alpha[i])
+        assert np.all(np.isfinite(g))
+        # the node minimum is at most the recorded samples' minimum and close to it (0.01 s samples)
+        assert float(m.margin[i]) <= g.min() + 1e-12 and float(m.margin[i]) >= g.min() - 0.01 * abs(g.min())
+        first_outside = t[np.argmax(np.min(g, axis=-1) <= 0)]
+        assert float(m.violation_time[i]) <= first_outside < float(m.violation_time[i]) + 0.01 + 1e-9
 
 
 def test_pd_with_fast_gains_converges_to_the_set_point():
@@ -80,3 +89,20 @@ def test_pd_with_fast_gains_converges_to_the_set_point():
 def test_unknown_controller_is_an_error():
     with pytest.raises(ValueError, match=r"controller = 'lqr'.*paper, log-ppc, pd"):
         ej.simulate(ej.paper_gains(), ej.paper_case("paper-a"), ej.SimConfig(controller="lqr"))
+
+
+@pytest.mark.slow
+def test_pd_runs_on_after_the_crossing_under_every_integrator():
+    """The continued PD run is the same under RK4, implicit-kick and Kvaerno5: its deepest excursion (the
+    margin), the first crossing and the whole run's ISE agree (what falsify's confirmation relies on)."""
+    case = ej.paper_case("paper-c")
+    runs = {name: ej.simulate(ej.paper_gains(), case, ej.SimConfig(integrator, controller="pd")).metrics
+            for name, integrator in (("rk4", ej.RK4(5e-4)), ("implicit-kick", ej.ImplicitKick(1e-3)),
+                                     ("kvaerno5", ej.Kvaerno5(1e-8, 1e-10)))}
+    reference = runs["kvaerno5"]
+    assert bool(reference.violated) and float(reference.margin) < -1
+    for m in runs.values():
+        assert bool(m.violated) and bool(m.finite)
+        assert float(m.margin) == pytest.approx(float(reference.margin), rel=1e-3)
+        assert float(m.violation_time) == pytest.approx(float(reference.violation_time), abs=0.011)
+        assert float(m.ise) == pytest.approx(float(reference.ise), rel=1e-3)

@@ -120,7 +120,10 @@ def test_pd_leaves_the_envelope_and_kvaerno5_confirms_it(tmp_path):
     ("post_fault", "controller"),       # the one that once failed for every config: in the default run
     pytest.param("ise", "controller", marks=pytest.mark.slow),
     pytest.param("torque", "controller", marks=pytest.mark.slow),
-    pytest.param("margin", "requirement", marks=pytest.mark.slow)])
+    pytest.param("margin", "requirement", marks=pytest.mark.slow),
+    ("settling", "controller"),         # the tuner's requirement metrics: one in the default run
+    *(pytest.param(m, "controller", marks=pytest.mark.slow)
+      for m in ("recovery", "peak_torque", "torque_variation", "fuel", "late_envelope"))])
 def test_every_objective_and_envelope_runs_end_to_end(objective, envelope, tmp_path):
     """Each objective and envelope choice (besides the fixture's margin against the controller's envelope) runs
     from its TOML to results.json, with finite values at every stage and the worst no better than the search's."""

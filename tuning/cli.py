@@ -175,7 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     fal.add_argument("--gains", type=Path, metavar="FILE", help="gains.toml (e.g. from elppc tune); default the "
                      "paper's")
     fal.add_argument("--controller", metavar="NAME", help="paper (default), log-ppc or pd")
-    fal.add_argument("--objective", metavar="NAME", help="margin (default), ise, torque or post_fault")
+    fal.add_argument("--objective", metavar="NAME", help="margin (default), ise, torque, post_fault or a "
+                     "requirement metric: settling, recovery, peak_torque, torque_variation, fuel, late_envelope")
     fal.add_argument("--starts", type=int, help="starts of the search (default 256)")
     fal.add_argument("--iterations", type=int, help="gradient steps of every start (default 30)")
     fal.add_argument("--resume", type=_folder_path, metavar="RUN_DIR", help="continue the search in RUN_DIR")

@@ -5,13 +5,29 @@ and return a ``RunResult`` (the folder and the warnings to print)."""
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Mapping, Optional, Sequence
 
+from .compare import Candidate, candidate_gains_toml, check_candidates, sweep_candidates
+from .config import experiment_from_dict, load_config, load_gains, read_toml, validate_experiment
+from .diagnostics import friction_warnings
+from .falsify_config import falsify_run_from_table
+from .falsify_run import run_falsify
+from .hosts import is_writer
+from .memory import check_simulation, check_sweep, check_tune
+from .outputs import previous_generation, usable_generation, write_atomic
 from .progress import KVAERNO5_TIME_LIMIT_S
-from .rundir import RunFolder
-from .runs import RunResult
+from .rundir import RunFolder, run_folder
+from .runs import RunResult, run_reproduce, run_simulate
+from .schema import shown
+from .sweep import sweep, sweep_config_from_table
+from .toml_dump import gains_toml
+from .tune import load_checkpoint
+from .tune_config import tune_run_from_table
+from .tune_run import check_start, run_tune
 
 Progress = Callable[[str], None]
 DEFAULT_FOLDERS = {"tune": Path("runs/tune"), "sweep": Path("runs/sweep"), "falsify": Path("runs/falsify")}
@@ -28,11 +44,6 @@ def simulate_command(case: Optional[str], config: Optional[Path], gains: Optiona
     ``time_limit`` (wall seconds of a Kvaerno5 solve, > 0; inf: none) and the memory estimate are checked before
     the run folder is taken (``tuning.rundir``). ``step_check``: check a flagged fixed-step run at dt / 2
     (``tuning.runs.check_steps``)."""
-    from .config import experiment_from_dict, load_config, load_gains, validate_experiment
-    from .diagnostics import friction_warnings
-    from .memory import check_simulation
-    from .rundir import run_folder
-    from .runs import run_simulate
 
     if not time_limit > 0:
         raise ValueError(f"--time-limit = {time_limit:g}: allowed range is > 0 seconds (inf: no limit)")
@@ -55,9 +66,6 @@ def reproduce_command(out: Path, horizon: float, progress: Progress) -> RunResul
     """``elppc reproduce`` into the locked run folder ``out``."""
     from elppc_jax import PAPER_CASES, SimConfig
 
-    from .memory import check_simulation
-    from .rundir import run_folder
-    from .runs import run_reproduce
 
     check_simulation(SimConfig(horizon=horizon), 3 * len(PAPER_CASES), None)
     with run_folder(out, "--out", "elppc reproduce") as folder:
@@ -67,8 +75,6 @@ def reproduce_command(out: Path, horizon: float, progress: Progress) -> RunResul
 
 def _command_table(path: Optional[Path], command: str) -> dict:
     """The [command] table of a config file (empty without a file); other top-level keys are errors."""
-    from .config import read_toml
-    from .schema import shown
 
     data = read_toml(path) if path else {}
     unknown = [k for k in data if k != command]
@@ -121,11 +127,7 @@ def _verified_checkpoint(folder: Path, progress: Progress) -> None:
     """Make ``folder/checkpoint.npz`` loadable for the resume: if it is damaged (or missing) and the previous
     generation (``checkpoint.prev.npz``, see ``tuning.outputs.PREVIOUS_GENERATION``) loads, that one is copied
     over it and a line says so; if neither loads, a ValueError names the files and how to start afresh."""
-    import os
-    import shutil
 
-    from .outputs import previous_generation, usable_generation
-    from .tune import load_checkpoint
 
     def load(path: Path) -> None:
         saved = load_checkpoint(path)
@@ -153,11 +155,6 @@ def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[P
     """``elppc tune``: a new run in ``out`` (default runs/tune) from the [tune] table of ``config``, or the run in
     ``resume`` continued from its checkpoint (verified; a damaged one falls back to the previous generation)
     with its saved settings. The run folder is locked for the run."""
-    from .memory import check_tune
-    from .outputs import write_atomic
-    from .rundir import run_folder
-    from .tune_config import tune_run_from_table
-    from .tune_run import check_start, run_tune
 
     if resume is not None:
         _resume_folder(resume, out)
@@ -239,8 +236,6 @@ def sweep_command(config: Optional[Path], resume: Optional[Path], out: Optional[
     """``elppc sweep``: a new sweep in ``out`` (default runs/sweep) of every gains file under every controller,
     or the sweep in ``resume`` continued with its saved settings (flags that differ from them are refused). The
     run folder is locked for the run (by the writing process)."""
-    from .hosts import is_writer
-    from .rundir import run_folder
 
     if resume is not None:
         _resume_folder(resume, out)
@@ -257,13 +252,6 @@ def _sweep_in(folder: RunFolder, config: Optional[Path], resume: Optional[Path],
     from elppc_jax import paper_gains
     from elppc_jax.validation import validate_config
 
-    from .compare import Candidate, candidate_gains_toml, check_candidates, sweep_candidates
-    from .config import load_gains
-    from .hosts import is_writer
-    from .memory import check_simulation, check_sweep
-    from .outputs import write_atomic
-    from .sweep import sweep, sweep_config_from_table
-    from .toml_dump import gains_toml
 
     if resume is not None:
         if gains or controllers:
@@ -335,13 +323,6 @@ def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optiona
     settings and gains (flags that differ from them are refused). The run folder is locked for the run."""
     from elppc_jax import paper_gains
 
-    from .config import load_gains
-    from .falsify_config import falsify_run_from_table
-    from .falsify_run import run_falsify
-    from .memory import check_simulation
-    from .outputs import write_atomic
-    from .rundir import run_folder
-    from .toml_dump import gains_toml
 
     flags = {k: v for k, v in flags.items() if v is not None}
     if resume is not None:

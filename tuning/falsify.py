@@ -6,24 +6,39 @@ scenario of the distribution's support (p0 within its fraction of alpha0, the re
 additive faults, masses, lengths, LuGre parameters within their ranges). The search moves u itself by projected
 steps (clipped to [0, 1] after each), so it reaches the box's faces and corners, where the worst cases often lie
 (p0 at its +-fraction limit); a sigmoid parametrisation has a vanishing slope there. Two coordinates carry no
-gradient and are held at their start: the reference family (a discrete choice, so each start keeps its own) and
-the fault onset (a switch in time). The onset is searched afterwards by a 1-D grid on the batched simulator
-(``refine_onset``) for the best starts.
+gradient: the reference family (a discrete choice, so each start keeps its own) and the fault onset (a switch in
+time, whose derivative the simulation does not carry). The onset is searched beside the gradient by a compass
+step per iteration (each start's onset +- its step, two forward runs per start, kept where worse for the
+controller, the step halved where neither is), and afterwards by a 1-D grid on the batched simulator
+(``refine_onset``) for the worst points. A start that has not improved for ``patience`` iterations is restarted
+from the screen's next worst scenario (its best point so far is kept).
 
-Search: ``starts`` starts drawn from the distribution (the sweep's scenarios 0..starts-1 of ``seed``), all
-advanced at once by Adam on the soft objective (one reverse-mode pass over checkpointed blocks gives every start's
-gradient, since the starts are independent), projected onto the box, keeping the best hard value of every start.
-The soft objective of the margin is a soft-min over joints and output samples of 1 - |p_e| / alpha; the hard value
+Search: ``starts`` starts chosen by a random screen of the distribution (the worst ``starts`` of the stream's
+scenarios 0..screen x starts - 1 of ``seed``, by one forward simulation each; with ``screen = 1`` the stream's first
+``starts`` scenarios themselves), all advanced at once by Adam on the soft objective (one reverse-mode pass over
+checkpointed blocks gives every start's gradient, since the starts are independent), projected onto the box,
+keeping the best hard value of every start.
+The soft objective of the margin is a soft-min over joints and output samples of 1 - |p_e| / alpha, whose sharpness
+is annealed geometrically from ``sharpness`` to the value at which the soft-min lies within ``gap_tolerance`` of
+the samples' minimum (log N / k for N samples; ``final_sharpness``) at the last iteration: smooth at first, where
+it sees the whole trajectory, then tracking the hard worst (history.csv's ``soft_gap``). The hard value
 is the controller's own minimum over every integration node (``Metrics.margin``; <= 0: the envelope was crossed).
+A barrier law's run ends at a crossing, so its margin cannot go much below 0; a law defined outside the envelope
+(PD) runs on, so its margin is the deepest excursion over the horizon and its soft-min stays informative there.
 
 Objectives are minimised: ``margin`` (the envelope margin), ``ise`` (-ISE), ``torque`` (-peak |u|), ``post_fault``
-(-max |p_e| after the onset). ``envelope = "requirement"`` measures the margin against the tuner's requirement
-envelope (``tuning.objective.requirement_margins``) instead of the controller's alpha(t).
+(-max |p_e| after the onset), and each requirement metric of the tuner (``settling``, ``recovery``,
+``peak_torque``, ``torque_variation``, ``fuel``, ``late_envelope``: minus the metric, its surrogate for the gradient
+and its exact value for the verdict, from ``tuning.requirements``; the late envelope against
+``[falsify.requirement]``'s envelope after the tuner's initial window, where a fault, not the start, sets it).
+``envelope = "requirement"`` measures the margin against the tuner's requirement envelope
+(``tuning.objective.requirement_margins``) instead of the controller's alpha(t).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import time
 from functools import partial
 from dataclasses import dataclass, field, replace
@@ -43,10 +58,13 @@ from elppc_jax.simulate import cast_tree
 from .checks import is_count, require
 from .digests import OtherSettings, settings_digest
 from .outputs import atomic_open, previous_generation, usable_generation
-from .objective import ObjectiveConfig, requirement_margins
+from .objective import ObjectiveConfig, requirement_bound, requirement_margins
+from .requirements import METRICS, Requirement, exact_values, floor, surrogates
 from .sampling import ScenarioDistribution, draw_columns, n_draws, scenarios_from_unit, unit_draws
 
-OBJECTIVES = ("margin", "ise", "torque", "post_fault")
+REQUIREMENT_OBJECTIVES = METRICS
+"""The tuner's requirement metrics (``tuning.requirements``), searched for their largest value."""
+OBJECTIVES = ("margin", "ise", "torque", "post_fault") + REQUIREMENT_OBJECTIVES
 ENVELOPES = ("controller", "requirement")
 
 
@@ -54,16 +72,26 @@ ENVELOPES = ("controller", "requirement")
 class FalsifyConfig:
     """Settings of a worst-case search: objective and envelope (module docstring), ``starts`` starts from the
     distribution's stream ``seed``, ``iterations`` projected Adam steps of ``learning_rate`` on the unit points
-    (a fraction of each coordinate's range), the soft-min/soft-max ``sharpness``, the simulation of the search
-    (``sim``; default the tuner's implicit-kick at dt 2e-3 over 20 s); after the search the ``top`` worst starts
-    are refined by an onset grid of ``onset_points`` values and confirmed (``confirm``)."""
+    (a fraction of each coordinate's range), the soft-min/soft-max's initial ``sharpness`` and its final
+    ``gap_tolerance`` (module docstring; in the margin's units, relative to the row's maximum for the soft-max
+    objectives), the simulation of the search
+    (``sim``; default the tuner's implicit-kick at dt 2e-3 over 20 s); the starts are the worst of a random screen
+    of ``screen`` x ``starts`` scenarios (1: no screen, the stream's first ``starts``); a start whose value has not
+    improved for ``patience`` iterations is restarted from the screen's next worst scenario (0: never); the onset
+    is moved by a compass step of ``onset_step`` (a fraction of its range, halved where neither side is worse;
+    0: held) at every iteration; after the search the ``top`` worst points are refined by an onset grid of
+    ``onset_points`` values and confirmed (``confirm``)."""
 
     objective: str = "margin"
     envelope: str = "controller"
     starts: int = 256
+    screen: int = 8
+    patience: int = 5
+    onset_step: float = 0.05
     iterations: int = 30
     learning_rate: float = 0.05
     sharpness: float = 200.0
+    gap_tolerance: float = 0.01
     seed: int = 0
     top: int = 3
     onset_points: int = 16
@@ -75,10 +103,12 @@ class FalsifyConfig:
             raise ValueError(f"falsify.objective = {self.objective!r}: allowed values are {', '.join(OBJECTIVES)}")
         if self.envelope not in ENVELOPES:
             raise ValueError(f"falsify.envelope = {self.envelope!r}: allowed values are {', '.join(ENVELOPES)}")
-        require(self, "falsify", ("starts",), lambda v: is_count(v) and v >= 1, "an integer >= 1")
-        require(self, "falsify", ("iterations", "seed", "top"), is_count, "an integer >= 0")
+        require(self, "falsify", ("starts", "screen"), lambda v: is_count(v) and v >= 1, "an integer >= 1")
+        require(self, "falsify", ("iterations", "seed", "top", "patience"), is_count, "an integer >= 0")
+        require(self, "falsify", ("onset_step",), lambda v: 0 <= v <= 0.5, "[0, 0.5]")
         require(self, "falsify", ("onset_points",), lambda v: is_count(v) and v >= 2, "an integer >= 2")
         require(self, "falsify", ("learning_rate", "sharpness"), lambda v: v > 0, "> 0")
+        require(self, "falsify", ("gap_tolerance",), lambda v: 0 < v < 1, "(0, 1)")
 
 
 class Values(NamedTuple):
@@ -97,9 +127,35 @@ def margins(trajectory: Trajectory, config: FalsifyConfig) -> Array:
     return jnp.where(jnp.isfinite(g), g, -1.0)
 
 
-def values(trajectory: Trajectory, metrics: Metrics, onset: Array, config: FalsifyConfig) -> Values:
-    """Soft and hard objective of every scenario of a batch (``Values``)."""
-    k = config.sharpness
+def final_sharpness(config: FalsifyConfig, n_joints: int) -> float:
+    """The soft-min's sharpness at the last iteration: log(N) / gap_tolerance for the N = samples x joints values
+    it smooths (the log-sum-exp's gap to their extreme is at most log(N) / k), never below ``sharpness``."""
+    return max(config.sharpness, math.log(config.sim.n_samples * n_joints) / config.gap_tolerance)
+
+
+def sharpness_at(config: FalsifyConfig, n_joints: int, iteration: int) -> float:
+    """The annealed sharpness of iteration ``iteration`` (0..iterations): geometric from ``sharpness`` to
+    ``final_sharpness``."""
+    share = iteration / config.iterations if config.iterations else 1.0
+    return config.sharpness * (final_sharpness(config, n_joints) / config.sharpness) ** share
+
+
+def soft_gap(v: Values, config: FalsifyConfig) -> float:
+    """The gap between the soft and the hard value (``Values``) of the worst start: absolute for the margin,
+    relative to the hard value's size for the others (the soft-max's sharpness is relative to the row's
+    maximum; a requirement's size is floored like the tuner's, ``requirements.floor``)."""
+    soft, hard = np.asarray(v.soft), np.asarray(v.hard)
+    worst = int(np.argmin(hard))
+    size = floor(config.objective) if config.objective in REQUIREMENT_OBJECTIVES else 1e-12
+    scale = 1.0 if config.objective == "margin" else max(abs(float(hard[worst])), size)
+    return float(abs(soft[worst] - hard[worst]) / scale)
+
+
+def values(trajectory: Trajectory, metrics: Metrics, onset: Array, config: FalsifyConfig,
+           sharpness: Optional[Array] = None) -> Values:
+    """Soft and hard objective of every scenario of a batch (``Values``); ``sharpness`` (traced: the search
+    anneals it) defaults to the config's."""
+    k = config.sharpness if sharpness is None else sharpness
     crossed = metrics.violated | ~metrics.finite
     if config.objective == "margin":
         g = margins(trajectory, config)
@@ -112,6 +168,13 @@ def values(trajectory: Trajectory, metrics: Metrics, onset: Array, config: Falsi
     if config.objective == "torque":
         u = jnp.abs(trajectory.u).reshape(trajectory.u.shape[0], -1)
         return Values(-_soft_max(u, k), -metrics.peak_u)
+    if config.objective in REQUIREMENT_OBJECTIVES:
+        settings = replace(config.requirement.requirements, requirements=(Requirement(config.objective),))
+        bound = requirement_bound(trajectory, config.requirement)
+        smoothing = config.sharpness / k        # 1 at the start, annealed with the soft-min
+        soft = surrogates(trajectory, metrics, onset, bound, settings, smoothing)[:, 0]
+        hard = exact_values(trajectory, metrics, bound, settings, (config.objective,))[config.objective]
+        return Values(-soft, -hard)
     after = trajectory.t[..., None] >= onset[:, None, None]          # t: (B, T), each scenario's own grid
     e = jnp.where(after & jnp.isfinite(trajectory.pe), jnp.abs(trajectory.pe), 0.0).reshape(onset.shape[0], -1)
     return Values(-_soft_max(e, k), -jnp.max(e, axis=1))
@@ -125,24 +188,25 @@ def _soft_max(x: Array, sharpness: float) -> Array:
 
 
 def search_values(u: Array, fixed_u: Array, held: Array, gains: Gains, dist: ScenarioDistribution,
-                  config: FalsifyConfig, execution: Execution) -> Values:
+                  config: FalsifyConfig, execution: Execution, sharpness: Optional[Array] = None) -> Values:
     """``values`` of the scenarios at the unit points ``u`` (B, n_draws) in [0, 1], the ``held`` columns taken
-    from ``fixed_u``; traceable (the search differentiates it with respect to u)."""
+    from ``fixed_u``, at ``sharpness`` (default the config's); traceable (the search differentiates it with
+    respect to u)."""
     u = jnp.where(held, fixed_u, u)
     scenarios = scenarios_from_unit(dist, u, gains)
     tr, m = simulate_batch(gains, cast_tree(scenarios, jnp.dtype(config.sim.dtype)), config=config.sim,
                            execution=execution, record=True)
-    return values(tr, m, scenarios.faults.onset, config)
+    return values(tr, m, scenarios.faults.onset, config, sharpness)
 
 
 @partial(jax.jit, static_argnames=("dist", "config"))
-def _soft_and_gradient(u: Array, fixed_u: Array, held: Array, gains: Gains, dist: ScenarioDistribution,
-                       config: FalsifyConfig) -> tuple[tuple[Array, Values], Array]:
-    """The summed soft objective of every start, their ``Values`` and the gradient with respect to ``u``, by one
-    reverse pass over checkpointed blocks. One compiled program per (distribution, search settings, shapes):
-    a later search with other gains (robust tuning's rounds) reuses it."""
+def _soft_and_gradient(u: Array, fixed_u: Array, held: Array, gains: Gains, sharpness: Array,
+                       dist: ScenarioDistribution, config: FalsifyConfig) -> tuple[tuple[Array, Values], Array]:
+    """The summed soft objective of every start at ``sharpness``, their ``Values`` and the gradient with respect
+    to ``u``, by one reverse pass over checkpointed blocks. One compiled program per (distribution, search
+    settings, shapes): a later search with other gains (robust tuning's rounds) reuses it."""
     def total_soft(u):
-        v = search_values(u, fixed_u, held, gains, dist, config, Execution(checkpoint=True))
+        v = search_values(u, fixed_u, held, gains, dist, config, Execution(checkpoint=True), sharpness)
         return jnp.sum(v.soft), v
 
     return jax.value_and_grad(total_soft, has_aux=True)(u)
@@ -152,13 +216,17 @@ class FalsifyResult(NamedTuple):
     """``u`` (starts, n_draws): every start's best point; ``hard`` its hard value (minimised; the margin for
     the margin objective); ``start_hard`` the starts' own values (what a random sample of the same scenarios
     gives); ``history`` one dict per iteration (best hard value so far, mean soft value, seconds);
-    ``order`` the starts by their best hard value, worst first."""
+    ``order`` the starts by their best hard value, worst first; ``start_index`` each start's current scenario in
+    the stream (a restarted start's is its new one); ``screen_hard`` the values of the screen's scenarios
+    0..len - 1 (empty without a screen)."""
 
     u: np.ndarray
     hard: np.ndarray
     start_hard: np.ndarray
     history: list[dict]
     order: np.ndarray
+    start_index: np.ndarray
+    screen_hard: np.ndarray
 
 
 def held_columns(n_joints: int) -> np.ndarray:
@@ -169,14 +237,32 @@ def held_columns(n_joints: int) -> np.ndarray:
     return held
 
 
-def start_points(config: FalsifyConfig, n_joints: int) -> np.ndarray:
-    """(starts, n_draws) the search's starts: the sweep's scenarios 0..starts-1 of ``config.seed``."""
-    return unit_draws(config.seed, range(config.starts), n_joints)
+def start_points(config: FalsifyConfig, n_joints: int, start_index=None) -> np.ndarray:
+    """(starts, n_draws) the search's starts: the scenarios ``start_index`` of the stream ``config.seed``
+    (default 0..starts-1, the starts without a screen)."""
+    return unit_draws(config.seed, range(config.starts) if start_index is None else start_index, n_joints)
+
+
+def screen_size(config: FalsifyConfig) -> int:
+    """Scenarios of the random screen that chooses the starts (0: no screen)."""
+    return config.screen * config.starts if config.screen > 1 else 0
+
+
+def screen(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(start_index, screen_hard): the hard values of the stream's scenarios 0..screen_size - 1, simulated
+    ``starts`` at a time (forward runs, the search's integrator), and the indices of the ``starts`` worst of them,
+    worst first."""
+    n, size = len(paper_case(dist.base_case).p0), screen_size(config)
+    hard = np.concatenate([evaluate_points(gains, dist, unit_draws(config.seed, range(i, min(i + config.starts,
+                                                                                              size)), n), config)
+                           for i in range(0, size, config.starts)])
+    return np.argsort(hard, kind="stable")[:config.starts], hard
 
 
 class SearchState(NamedTuple):
     """Where a search stands after ``iteration`` gradient steps: the current points ``u``, Adam's state, every
-    start's best point and hard value so far, the starts' own values, and the history rows."""
+    start's best point and hard value so far, the starts' own values, the history rows, the starts' indices in
+    the stream and the screen's values (``screen``; ``screened`` False until it ran, when the config has one)."""
 
     iteration: int
     u: np.ndarray
@@ -185,23 +271,41 @@ class SearchState(NamedTuple):
     best_hard: np.ndarray
     start_hard: np.ndarray
     history: list[dict]
+    start_index: np.ndarray
+    screen_hard: np.ndarray
+    screened: bool
+    life_best: np.ndarray       # each start's best value since its last restart
+    stalled: np.ndarray         # iterations since that improved
+    onset_steps: np.ndarray     # each start's compass step on the onset (a fraction of its range)
+    restarts: int               # restarts so far (the screen's scenarios order[starts + restarts] are next)
 
 
-def initial_state(config: FalsifyConfig, n_joints: int) -> SearchState:
-    """The state before the first iteration: the starts (``start_points``), Adam's initial state, no values yet."""
-    u0 = start_points(config, n_joints)
+def initial_state(config: FalsifyConfig, n_joints: int, start_index=None,
+                  screen_hard: Optional[np.ndarray] = None) -> SearchState:
+    """The state before the first iteration: the starts ``start_index`` (default 0..starts-1, ``start_points``),
+    Adam's initial state, no values yet; ``screened`` once ``screen_hard`` is given or the config has no screen."""
+    index = np.arange(config.starts) if start_index is None else np.asarray(start_index, np.int64)
+    u0 = start_points(config, n_joints, index)
+    screened = screen_hard is not None or not screen_size(config)
+    screen_hard = np.full(screen_size(config), np.inf) if screen_hard is None else np.asarray(screen_hard)
     return SearchState(0, u0, optax.adam(config.learning_rate).init(jnp.asarray(u0)), u0.copy(),
-                       np.full(len(u0), np.inf), np.full(len(u0), np.inf), [])
+                       np.full(len(u0), np.inf), np.full(len(u0), np.inf), [], index, screen_hard, screened,
+                       np.full(len(u0), np.inf), np.zeros(len(u0), np.int64), np.full(len(u0), config.onset_step), 0)
+
+
+STATE_ARRAYS = ("u", "best_u", "best_hard", "start_hard", "start_index", "screen_hard", "life_best", "stalled",
+                "onset_steps")
+"""The ``SearchState`` fields a checkpoint holds as arrays (Adam's leaves and the metadata beside them)."""
 
 
 def save_state(path: Path, state: SearchState, settings: str = "") -> None:
     """The search state, written atomically (a kill loses at most the iteration in progress), with ``settings``
     (the digest of the gains, distribution and search it was computed under)."""
     arrays = {f"opt_{i}": np.asarray(leaf) for i, leaf in enumerate(jax.tree.leaves(state.opt_state))}
-    meta = json.dumps(dict(iteration=state.iteration, history=state.history, settings=settings))
+    meta = json.dumps(dict(iteration=state.iteration, history=state.history, settings=settings,
+                           screened=state.screened, restarts=state.restarts))
     with atomic_open(path, "wb") as fh:
-        np.savez(fh, u=state.u, best_u=state.best_u, best_hard=state.best_hard, start_hard=state.start_hard,
-                 meta=meta, **arrays)
+        np.savez(fh, meta=meta, **{k: getattr(state, k) for k in STATE_ARRAYS}, **arrays)
 
 
 def load_state(path: Path, like: SearchState, settings: str = "") -> SearchState:
@@ -211,10 +315,11 @@ def load_state(path: Path, like: SearchState, settings: str = "") -> SearchState
     try:
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
-            arrays = {k: np.array(data[k]) for k in ("u", "best_u", "best_hard", "start_hard")}
+            arrays = {k: np.array(data[k]) for k in STATE_ARRAYS}
             treedef = jax.tree.structure(like.opt_state)
             leaves = [jnp.asarray(data[f"opt_{i}"]) for i in range(treedef.num_leaves)]
-        iteration, history = int(meta["iteration"]), list(meta["history"])
+        iteration, history, screened = int(meta["iteration"]), list(meta["history"]), bool(meta["screened"])
+        restarts = int(meta["restarts"])
     except Exception as err:   # any failure to read the file means it is damaged
         raise ValueError(f"{path}: cannot read the search's checkpoint ({type(err).__name__}); start afresh with "
                          f"another --out") from None
@@ -222,11 +327,12 @@ def load_state(path: Path, like: SearchState, settings: str = "") -> SearchState
         raise OtherSettings(f"{path}: the checkpoint was computed under other settings than this search's (gains, "
                             f"distribution or search settings differ); a resume never continues a search under new "
                             f"settings: start afresh with another --out")
-    if any(arrays[k].shape != np.shape(getattr(like, k)) for k in arrays) or len(history) != iteration + 1:
+    if (any(arrays[k].shape != np.shape(getattr(like, k)) for k in arrays)
+            or len(history) != (iteration + 1 if history else 0)):
         raise ValueError(f"{path}: the checkpoint belongs to another search (shapes or history differ); start "
                          f"afresh with another --out")
-    return SearchState(iteration, arrays["u"], jax.tree.unflatten(treedef, leaves), arrays["best_u"],
-                       arrays["best_hard"], arrays["start_hard"], history)
+    return like._replace(iteration=iteration, opt_state=jax.tree.unflatten(treedef, leaves), history=history,
+                         screened=screened, restarts=restarts, **arrays)
 
 
 def resume_state(path: Path, fresh: SearchState, settings: str = "") -> SearchState:
@@ -243,11 +349,65 @@ def resume_state(path: Path, fresh: SearchState, settings: str = "") -> SearchSt
 def start_state(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig,
                 checkpoint: Optional[Path]) -> tuple[SearchState, SearchState, str]:
     """(the fresh state, the state a search starts from: the one in ``checkpoint`` if there is one, the digest of
-    its settings). ValueError naming the file if the checkpoint is damaged beyond its previous generation, or
+    its settings). The fresh state has not run its screen yet (``screened`` False where the config has one;
+    ``falsify`` runs it). ValueError naming the file if the checkpoint is damaged beyond its previous generation, or
     ``OtherSettings`` if it belongs to other settings: call it before a run's first output to refuse early."""
     fresh = initial_state(config, len(paper_case(dist.base_case).p0))
     settings = settings_digest(gains, dist, config)
     return fresh, fresh if checkpoint is None else resume_state(checkpoint, fresh, settings), settings
+
+
+def _observe(state: SearchState, u: np.ndarray, hard: np.ndarray, first: bool = False,
+             tick: bool = True) -> SearchState:
+    """Fold the values ``hard`` of the points ``u`` into every start's best (and, on the first iteration, the
+    starts' own values); a start whose value improved on its life's best is no longer stalled, the others have
+    stalled one more iteration if ``tick``."""
+    better = hard < state.best_hard
+    improved = hard < state.life_best
+    return state._replace(
+        best_hard=np.where(better, hard, state.best_hard), best_u=np.where(better[:, None], u, state.best_u),
+        start_hard=hard.copy() if first else state.start_hard, life_best=np.minimum(hard, state.life_best),
+        stalled=np.where(improved, 0, state.stalled + (1 if tick and not first else 0)))
+
+
+def _onset_step(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig, state: SearchState,
+                hard: np.ndarray, n: int) -> SearchState:
+    """The compass step on the onset (``FalsifyConfig``): each start's onset +- its step (2 x starts forward
+    runs), the worse for the controller kept where it beats the current value, the step halved where neither
+    does."""
+    column = draw_columns(n)["onset"]
+    steps = state.onset_steps
+    candidates = np.concatenate([state.u, state.u])
+    candidates[:, column] = np.clip(np.concatenate([state.u[:, column] + steps, state.u[:, column] - steps]), 0, 1)
+    values = evaluate_points(gains, dist, candidates, config).reshape(2, -1)
+    side = np.argmin(values, axis=0)
+    value = values[side, np.arange(len(hard))]
+    moved = value < hard
+    u = state.u.copy()
+    u[moved, column] = candidates.reshape(2, len(hard), -1)[side, np.arange(len(hard))][moved, column]
+    state = _observe(state, u, np.where(moved, value, np.inf), tick=False)
+    return state._replace(u=u, onset_steps=np.where(moved, steps, np.maximum(steps / 2, 1e-3)))
+
+
+def _restart_stalled(state: SearchState, config: FalsifyConfig, n: int) -> SearchState:
+    """Restart each start stalled for ``patience`` iterations from the screen's next worst scenario not used yet
+    (none left, or no screen: it goes on), with fresh Adam moments; its best point so far stays in the result."""
+    order = np.argsort(state.screen_hard, kind="stable") if len(state.screen_hard) else np.zeros(0, np.int64)
+    stalled = np.flatnonzero(state.stalled >= config.patience)
+    stalled = stalled[:max(0, len(order) - config.starts - state.restarts)]
+    if not len(stalled):
+        return state
+    picked = order[config.starts + state.restarts:config.starts + state.restarts + len(stalled)]
+    u, index = state.u.copy(), state.start_index.copy()
+    u[stalled], index[stalled] = start_points(config, n, picked), picked
+    zero_rows = lambda leaf: (jnp.asarray(leaf).at[stalled].set(0.0)                       # noqa: E731
+                              if np.shape(leaf) == np.shape(u) else leaf)
+    return state._replace(
+        u=u, start_index=index, opt_state=jax.tree.map(zero_rows, state.opt_state),
+        life_best=np.where(np.isin(np.arange(len(u)), stalled), np.inf, state.life_best),
+        stalled=np.where(np.isin(np.arange(len(u)), stalled), 0, state.stalled),
+        onset_steps=np.where(np.isin(np.arange(len(u)), stalled), config.onset_step, state.onset_steps),
+        restarts=state.restarts + len(stalled))
 
 
 def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = FalsifyConfig(),
@@ -258,37 +418,50 @@ def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = Fa
     every iteration and a search whose checkpoint exists continues from it (to the same result)."""
     n = len(paper_case(dist.base_case).p0)
     fresh, state, settings = start_state(gains, dist, config, checkpoint)
-    u0 = fresh.u
+    if not state.screened:
+        state = initial_state(config, n, *screen(gains, dist, config))
+        if checkpoint is not None:
+            save_state(checkpoint, state, settings)
     held = np.asarray(held_columns(n))
-    program_key = replace(config, iterations=0, seed=0, top=0, onset_points=2, learning_rate=1.0)
-    arguments = (jnp.asarray(u0), jnp.asarray(held), cast_tree(gains, jnp.float64))
+    program_key = replace(config, iterations=0, seed=0, top=0, onset_points=2, learning_rate=1.0, screen=1,
+                          sharpness=1.0, gap_tolerance=0.5, patience=0, onset_step=0.0)
+    fixed = (jnp.asarray(held), cast_tree(gains, jnp.float64))
     optimiser = optax.adam(config.learning_rate)
     begun, done_before = time.perf_counter(), len(state.history)
     while len(state.history) <= config.iterations:
         t0 = time.perf_counter()
-        (_, v), grad = _soft_and_gradient(jnp.asarray(state.u), *arguments, dist, program_key)
+        k = jnp.asarray(sharpness_at(config, n, len(state.history)), jnp.float64)
+        u = jnp.asarray(state.u)         # its held columns are the current family and onset
+        (_, v), grad = _soft_and_gradient(u, u, *fixed, k, dist, program_key)
         hard = np.asarray(v.hard)
-        first = not state.history
-        start_hard = hard.copy() if first else state.start_hard
-        better = hard < state.best_hard
-        best_hard = np.where(better, hard, state.best_hard)
-        best_u = np.where(better[:, None], state.u, state.best_u)
-        row = dict(iteration=len(state.history), best=float(best_hard.min()),
-                   mean_soft=float(np.mean(np.asarray(v.soft))), improved=int(better.sum()) if not first else 0,
+        first, before = not state.history, state.best_hard
+        state = _observe(state, state.u, hard, first)
+        last = len(state.history) == config.iterations
+        if config.onset_step > 0 and not last:
+            state = _onset_step(gains, dist, config, state, hard, n)
+        soft = np.asarray(v.soft)
+        row = dict(iteration=len(state.history), best=float(state.best_hard.min()), mean_soft=float(np.mean(soft)),
+                   soft_gap=soft_gap(v, config), sharpness=float(k),
+                   improved=int(np.sum(state.best_hard < before)) if not first else 0, restarts=state.restarts,
                    seconds=time.perf_counter() - t0)
-        u, opt_state = state.u, state.opt_state
-        if len(state.history) < config.iterations:
+        opt_state = state.opt_state
+        new_u = state.u
+        if not last:
             grad = jnp.where(jnp.isfinite(grad) & ~jnp.asarray(held), grad, 0.0)
-            updates, opt_state = optimiser.update(grad, opt_state, jnp.asarray(u))
-            u = np.where(held, u0, np.clip(np.asarray(optax.apply_updates(jnp.asarray(u), updates)), 0.0, 1.0))
-        state = SearchState(len(state.history), u, opt_state, best_u, best_hard, start_hard, [*state.history, row])
+            updates, opt_state = optimiser.update(grad, opt_state, jnp.asarray(state.u))
+            new_u = np.where(held, state.u, np.clip(np.asarray(optax.apply_updates(jnp.asarray(state.u), updates)),
+                                                    0.0, 1.0))
+        state = state._replace(iteration=len(state.history), u=new_u, opt_state=opt_state,
+                               history=[*state.history, row])
+        if not last and config.patience:
+            state = _restart_stalled(state, config, n)
         if checkpoint is not None:
             save_state(checkpoint, state, settings)
         if progress is not None:
             per_iteration = (time.perf_counter() - begun) / (len(state.history) - done_before)
             progress(dict(row, eta=per_iteration * (config.iterations + 1 - len(state.history))))
     return FalsifyResult(state.best_u, state.best_hard, state.start_hard, state.history,
-                         np.argsort(state.best_hard, kind="stable"))
+                         np.argsort(state.best_hard, kind="stable"), state.start_index, state.screen_hard)
 
 
 def evaluate_points(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, config: FalsifyConfig,

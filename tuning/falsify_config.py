@@ -2,8 +2,9 @@
 --show falsify`` prints every key with its default, unit, allowed range and help; in short:
 
     [falsify]
-    objective = "margin"     envelope = "controller"   starts = 256   iterations = 30   learning_rate = 0.05
-    sharpness = 200          seed = 0                  top = 3        onset_points = 16
+    objective = "margin"     envelope = "controller"   starts = 256   screen = 8   iterations = 30
+    patience = 5             onset_step = 0.05         learning_rate = 0.05
+    sharpness = 200          gap_tolerance = 0.01      seed = 0       top = 3        onset_points = 16
     compare_random = true    chunk = 256               accurate_rtol = 1e-6   accurate_atol = 1e-8
     integrator = "implicit-kick"   dt = 2e-3   horizon = 20.0   controller = "paper"
     p0_fraction = 0.6 ...    # the scenario distribution: the same keys as [sweep]
@@ -59,13 +60,22 @@ SEARCH_INTEGRATORS = tuple(dict.fromkeys(cls.option for cls in INTEGRATORS.value
 time_model); the accurate one confirms what it finds."""
 _SEARCH_NOTES = {   # FalsifyConfig
     "objective": declare(STRING, choices=OBJECTIVES, help="margin: the smallest envelope margin; ise, torque, "
-                         "post_fault: the largest ISE, peak torque, error after the onset"),
+                         "post_fault: the largest ISE, peak torque, error after the onset; settling ... "
+                         "late_envelope: the largest value of that requirement metric of the tuner"),
     "envelope": declare(STRING, choices=ENVELOPES, help="the margin against the controller's alpha(t) or the "
                         "requirement envelope ([falsify.requirement])"),
-    "starts": declare(INTEGER, AT_LEAST_ONE, help="starts of the search (the stream's scenarios 0..starts-1)"),
+    "starts": declare(INTEGER, AT_LEAST_ONE, help="starts of the search (the worst of the screen)"),
+    "screen": declare(INTEGER, AT_LEAST_ONE, help="the starts are the worst of a random screen of screen x starts "
+                      "scenarios (the stream's first ones), counted in the budget; 1: the first starts themselves"),
+    "patience": declare(INTEGER, COUNT, help="a start not improved for this many iterations restarts from the "
+                        "screen's next worst scenario (0: never)"),
+    "onset_step": declare(NUMBER, Check(lambda x: 0 <= x <= 0.5, "[0, 0.5]"), help="the compass step on the onset "
+                          "per iteration, a fraction of its range (0: the onset is held; the grid still runs)"),
     "iterations": declare(INTEGER, COUNT, help="projected Adam steps of every start"),
     "learning_rate": declare(NUMBER, POSITIVE, help="Adam's step, as a fraction of each coordinate's range"),
-    "sharpness": declare(NUMBER, POSITIVE, help="k of the soft-min / soft-max the gradient follows"),
+    "sharpness": declare(NUMBER, POSITIVE, help="initial k of the soft-min / soft-max the gradient follows"),
+    "gap_tolerance": declare(NUMBER, OPEN_UNIT, help="the soft-min's gap to the hard value at the last iteration "
+                             "(k annealed to log(N) / this; relative for the soft-max objectives)"),
     "seed": declare(INTEGER, COUNT, help="seed of the scenario stream (the starts and the random comparison)"),
     "top": declare(INTEGER, COUNT, help="worst starts refined by the onset grid, confirmed and written out"),
     "onset_points": declare(INTEGER, Check(lambda x: x >= 2, "an integer >= 2"),

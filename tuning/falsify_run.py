@@ -28,19 +28,20 @@ import numpy as np
 
 from elppc_jax import Gains, SimConfig, paper_case, simulate
 
-from .falsify import FalsifyConfig, FalsifyResult, confirm, evaluate_points, falsify, refine_onset, \
-    start_state
+from .falsify import REQUIREMENT_OBJECTIVES, FalsifyConfig, FalsifyResult, confirm, evaluate_points, falsify, \
+    refine_onset, screen_size, start_state
 from .falsify_config import FalsifyRunConfig
 from .objective import requirement_bound
 from .outputs import write_atomic
 from .progress import duration, progress_bar
 from .report import gains_summary
+from .requirements import UNITS
 from .runs import describe
 from .sampling import ScenarioDistribution, scenarios_from_unit, unit_draws
 from .worst_cases import write_worst
 
 Progress = Callable[[str], None]
-HISTORY_COLUMNS = ("iteration", "best", "mean_soft", "improved", "seconds")
+HISTORY_COLUMNS = ("iteration", "best", "mean_soft", "soft_gap", "sharpness", "improved", "restarts", "seconds")
 
 
 def _read_json(path: Path) -> Optional[dict]:
@@ -107,11 +108,17 @@ def _count(state: dict, values: np.ndarray) -> None:
     state["done"] += len(values)
 
 
+def search_budget(config: FalsifyConfig, cost: float) -> int:
+    """The search's budget in forward runs of a scenario: its screen, and (1 + iterations) x starts gradient
+    evaluations at ``cost`` forward runs each."""
+    return int(math.floor(screen_size(config) + config.starts * (1 + config.iterations) * cost))
+
+
 def _random_comparison(run: FalsifyRunConfig, gains: Gains, result: FalsifyResult, out_dir: Path,
                        progress: Progress) -> dict:
-    """A random sample of the distribution (the stream's scenarios after the starts) with the search's budget of
-    scenario-steps: (1 + iterations) x starts x the gradient's measured cost in forward runs, the starts included.
-    Written to ``random.json`` after every chunk; a resumed run continues from it."""
+    """A random sample of the distribution with the search's budget (``search_budget``): the stream's scenarios
+    0..budget - 1, of which the screen's (or, without a screen, the starts') are the search's own. Written to
+    ``random.json`` after every chunk; a resumed run continues from it."""
     search, dist = run.search, run.distribution
     n = len(paper_case(dist.base_case).p0)
     path = out_dir / "random.json"
@@ -121,16 +128,16 @@ def _random_comparison(run: FalsifyRunConfig, gains: Gains, result: FalsifyResul
     def evaluate(first: int) -> np.ndarray:
         return evaluate_points(gains, dist, unit_draws(search.seed, range(first, first + chunk), n), search)
 
-    first = search.starts
+    own = result.screen_hard if len(result.screen_hard) else result.start_hard
+    first = len(own)
     if "budget" not in state:          # measure the forward cost: one chunk compiles, the next is timed
         evaluate(first)
         t0 = time.perf_counter()
         values = evaluate(first)
         per_scenario = (time.perf_counter() - t0) / chunk
         cost = gradient_cost(result.history, per_scenario * search.starts)
-        budget = int(math.floor(search.starts * (1 + search.iterations) * cost))
-        state = dict(cost=cost, budget=budget, done=search.starts,
-                     best=float(np.min(result.start_hard)), best_index=int(np.argmin(result.start_hard)))
+        budget = search_budget(search, cost)
+        state = dict(cost=cost, budget=budget, done=first, best=float(np.min(own)), best_index=int(np.argmin(own)))
         _count(state, values[:max(0, budget - first)])            # the timed chunk counts
         write_atomic(path, json.dumps(state))
     begun, counted, shown = time.perf_counter(), 0, -math.inf
@@ -169,8 +176,19 @@ def _write_worst(run: FalsifyRunConfig, gains: Gains, points: list[dict], out_di
 
 
 def _value_name(config: FalsifyConfig) -> str:
+    if config.objective in REQUIREMENT_OBJECTIVES:
+        return f"-{config.objective} ({UNITS[config.objective]}; the tuner's requirement metric)"
     return {"margin": f"envelope margin ({config.envelope} envelope; <= 0: crossed)", "ise": "-ISE (rad^2 s)",
             "torque": "-peak |u| (N m)", "post_fault": "-max |p_e| after the onset (rad)"}[config.objective]
+
+
+def _screen_words(config: FalsifyConfig) -> str:
+    return f" (the worst of a random screen of {screen_size(config)})" if screen_size(config) else ""
+
+
+def _starts_words(config: FalsifyConfig) -> str:
+    return (f"the worst {config.starts} of a random screen of {screen_size(config)}" if screen_size(config)
+            else f"a random sample of {config.starts}")
 
 
 def _report(run: FalsifyRunConfig, label: str, gains: Gains, result: FalsifyResult, worst: dict,
@@ -178,18 +196,19 @@ def _report(run: FalsifyRunConfig, label: str, gains: Gains, result: FalsifyResu
     search = run.search
     lines = [f"# Worst-case search against {label}", "",
              f"Objective: {search.objective}; the value minimised is the {_value_name(search)}. Search: "
-             f"{search.starts} starts x {search.iterations} projected Adam steps (learning rate "
+             f"{search.starts} starts{_screen_words(search)} x {search.iterations} projected Adam steps (learning rate "
              f"{search.learning_rate:g}), {describe(search.sim)}, controller {search.sim.controller}; seed "
              f"{search.seed}. The reference family and the fault onset are held during the gradient search; the "
              f"onset of the worst points is then searched on a {search.onset_points}-value grid.", "",
              "| | worst value |", "|---|---|",
-             f"| the search's starts (a random sample of {search.starts}) | {np.min(result.start_hard):.6g} |",
+             f"| the search's starts ({_starts_words(search)}) | {np.min(result.start_hard):.6g} |",
              f"| the search | {np.min(result.hard):.6g} |",
              f"| the search, after the onset grid of its {len(worst['points'])} worst | "
              f"{min([np.min(result.hard)] + [p['fast'] for p in worst['points']]):.6g} |"]
     if random:
-        lines.append(f"| random sample, same budget ({random['budget']} scenarios; gradient charged at "
-                     f"{random['cost']:.1f} forward runs) | {random['best']:.6g} (scenario {random['best_index']}) |")
+        lines.append(f"| random sample, same budget ({random['budget']} scenarios, the screen included; gradient "
+                     f"charged at {random['cost']:.1f} forward runs) | {random['best']:.6g} (scenario "
+                     f"{random['best_index']}) |")
     lines += ["", "## Worst points, confirmed", "",
               "| k | start | search | after onset grid | dt/5 | Kvaerno5 | verdict | closest approach |",
               "|---|---|---|---|---|---|---|---|"]
@@ -219,7 +238,8 @@ def run_falsify(run: FalsifyRunConfig, gains: Gains, label: str, out_dir: Path,
                  f"{row['improved']:4d}  {row['seconds']:.1f} s  ETA {duration(row['eta'])}")
 
     start_state(gains, run.distribution, search, out_dir / "checkpoint.npz")    # a damaged one: refused here
-    progress(f"search: {search.starts} starts x {search.iterations} iterations, {describe(search.sim)} "
+    progress(f"search: {search.starts} starts{_screen_words(search)} x {search.iterations} iterations, "
+             f"{describe(search.sim)} "
              f"({search.starts * steps:,} scenario-steps per iteration)")
     result = falsify(gains, run.distribution, search, report_iteration, out_dir / "checkpoint.npz")
     write_atomic(out_dir / "history.csv", _history_csv(result.history))

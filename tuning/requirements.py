@@ -160,15 +160,18 @@ def _smooth_time_before_last_exceedance(t: Array, excess: Array, after: Array, e
 
 
 def surrogates(trajectory: Trajectory, metrics: Metrics, onset: Array, bound: Array,
-               settings: RequirementSettings) -> Array:
+               settings: RequirementSettings, smoothing: Array | float = 1.0) -> Array:
     """(B, len(settings.metrics)): each metric's smooth surrogate per scenario. ``onset`` (B,) s (inf: no fault);
-    ``bound`` (B, T, n): the required envelope (1 - m) alpha_req on the output grid."""
+    ``bound`` (B, T, n): the required envelope (1 - m) alpha_req on the output grid; ``smoothing`` scales the
+    sigmoid's band and divides the soft max's sharpness (below 1: closer to the exact metric; the worst-case
+    search anneals it)."""
     t = trajectory.t
     error = jnp.max(jnp.abs(trajectory.pe), axis=-1)
     excess = jnp.where(jnp.isfinite(error), error - SETTLING_BAND, 1.0)
     t_end = t[:, -1]
     after = jnp.where(onset < t_end, onset, t_end)
-    eps = settings.soft_band
+    eps = settings.soft_band * smoothing
+    k = settings.sharpness / smoothing
     columns = {
         "settling": lambda: _smooth_time_before_last_exceedance(t, excess, t[:, 0] - 1.0, eps),
         "recovery": lambda: _smooth_time_before_last_exceedance(t, excess, after, eps),
@@ -176,30 +179,38 @@ def surrogates(trajectory: Trajectory, metrics: Metrics, onset: Array, bound: Ar
         "torque_variation": lambda: metrics.tv_total,
         "fuel": lambda: metrics.fuel,
         "late_envelope": lambda: jax.nn.logsumexp(
-            settings.sharpness * jnp.minimum(_envelope_use(trajectory, bound, settings.window), 10.0)
-            .reshape(t.shape[0], -1), axis=1) / settings.sharpness,
+            k * jnp.minimum(_envelope_use(trajectory, bound, settings.window), 10.0)
+            .reshape(t.shape[0], -1), axis=1) / k,
     }
     if not settings.metrics:
         return jnp.zeros((t.shape[0], 0), t.dtype)
     return jnp.stack([columns[m]() for m in settings.metrics], axis=1)
 
 
-def exact_metrics(trajectory: Trajectory, metrics: Metrics, bound: np.ndarray, settings: RequirementSettings,
-                  names: Sequence[str] = METRICS) -> dict[str, np.ndarray]:
-    """Each of ``names``: its exact per-scenario value (B,), host arrays (recovery from each scenario's own onset,
-    measured by the simulator). Times are censored at the horizon T (never settled: T), so that every statement
-    is finite unless a run crossed the envelope (late_envelope: inf)."""
-    t_end = np.asarray(trajectory.t)[:, -1]
+def exact_values(trajectory: Trajectory, metrics: Metrics, bound: Array, settings: RequirementSettings,
+                 names: Sequence[str] = METRICS) -> dict[str, Array]:
+    """Each of ``names``: its exact per-scenario value (B,), traceable (the worst-case search's hard values).
+    Recovery is measured by the simulator from each scenario's own onset. Times are censored at the horizon T
+    (never settled: T), so that every statement is finite unless a run crossed the envelope (late_envelope:
+    inf)."""
+    t_end = trajectory.t[:, -1]
     values = {
-        "settling": lambda: np.minimum(np.asarray(metrics.settling_time_005), t_end),
-        "recovery": lambda: np.minimum(np.asarray(metrics.recovery_time_005), t_end),
-        "peak_torque": lambda: np.asarray(metrics.peak_u),
-        "torque_variation": lambda: np.asarray(metrics.tv_total),
-        "fuel": lambda: np.asarray(metrics.fuel),
-        "late_envelope": lambda: np.where(np.asarray(metrics.violated), np.inf, np.max(np.asarray(
-            _envelope_use(trajectory, jnp.asarray(bound), settings.window)).reshape(t_end.shape[0], -1), axis=1)),
+        "settling": lambda: jnp.minimum(metrics.settling_time_005, t_end),
+        "recovery": lambda: jnp.minimum(metrics.recovery_time_005, t_end),
+        "peak_torque": lambda: metrics.peak_u,
+        "torque_variation": lambda: metrics.tv_total,
+        "fuel": lambda: metrics.fuel,
+        "late_envelope": lambda: jnp.where(metrics.violated, jnp.inf, jnp.max(
+            _envelope_use(trajectory, bound, settings.window).reshape(t_end.shape[0], -1), axis=1)),
     }
     return {name: values[name]() for name in names}
+
+
+def exact_metrics(trajectory: Trajectory, metrics: Metrics, bound: np.ndarray, settings: RequirementSettings,
+                  names: Sequence[str] = METRICS) -> dict[str, np.ndarray]:
+    """``exact_values`` as host arrays: what decides acceptance and every report."""
+    exact = exact_values(trajectory, metrics, jnp.asarray(bound), settings, names)
+    return {name: np.asarray(value) for name, value in exact.items()}
 
 
 def floor(metric: str) -> float:

@@ -25,6 +25,18 @@ def implicit_gain(law: ControllerLaw):
     return IMPLICIT_GAINS.get(law, linear_gain)
 
 
+DEFINED_OUTSIDE_ENVELOPE = frozenset({pd_gravity_law})
+"""Laws that stay defined when |p_e,i| >= alpha_i (PD ignores the envelope); the others have a barrier (the
+paper's BLF, eq. 15; log-PPC's artanh), undefined there, so a crossing ends their run."""
+
+
+def ends_at_crossing(law: ControllerLaw) -> bool:
+    """Whether a run of ``law`` ends where the error crosses the envelope (``elppc_jax.metrics.init_carry``):
+    True unless the law is in ``DEFINED_OUTSIDE_ENVELOPE``, whose runs go on to the horizon, so that their margin
+    and costs are the whole run's."""
+    return law not in DEFINED_OUTSIDE_ENVELOPE
+
+
 def controller_law(name: str) -> ControllerLaw:
     """The law registered under ``name``; a ValueError naming the allowed names otherwise."""
     if name not in CONTROLLERS:
@@ -33,5 +45,6 @@ def controller_law(name: str) -> ControllerLaw:
 
 
 __all__ = ["CONTROLLERS", "CONTROLLER_NAMES", "ControllerLaw", "ControllerOutput", "ControllerState",
-           "IMPLICIT_GAINS", "ImplicitGain", "controller_law", "implicit_gain", "linear_gain", "log_ppc_law",
-           "paper_law", "pd_gravity_law", "stateless_output", "virtual_control"]
+           "DEFINED_OUTSIDE_ENVELOPE", "IMPLICIT_GAINS", "ImplicitGain", "controller_law", "ends_at_crossing",
+           "implicit_gain", "linear_gain", "log_ppc_law", "paper_law", "pd_gravity_law", "stateless_output",
+           "virtual_control"]

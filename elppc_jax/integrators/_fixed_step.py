@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jax import Array, lax
 
 from ..closed_loop import Exogenous, LoopState, closed_loop_rates, exogenous, initial_state
-from ..controllers import ControllerLaw
+from ..controllers import ControllerLaw, ends_at_crossing
 from ..execution import Execution
 from ..gains import Gains
 from ..joints import join, split
@@ -55,7 +55,8 @@ def step_inputs(steps: Array, dt: float, gains: Gains, scenario: Scenario, grid:
 
 def accept(m: MetricsCarry, x: LoopState, x_new: LoopState, end: Exogenous,
            onset: Array) -> tuple[LoopState, MetricsCarry]:
-    """Observe the state after a step; keep it only if the run is still inside the envelope and finite."""
+    """Observe the state after a step; keep it only if the run goes on (finite, and inside the envelope for a
+    law that ends at a crossing: ``metrics.observe_state``)."""
     p_e = tuple(x_new.plant.p[i] - end.pd[i] for i in range(len(end.pd)))
     m = observe_state(m, end.t, p_e, end.alpha, all_finite(x_new), onset)
     return jax.tree.map(lambda a, b: jnp.where(m.alive, a, b), x_new, x), m
@@ -188,7 +189,8 @@ def integrate_fixed_step(method: FixedStep, plant: Plant, law: ControllerLaw, co
     # u(0) and x2(0) enter the metrics at the first step (its first stage is evaluated at t = 0), so the carry
     # starts from zeros there instead of a separate evaluation of the controller.
     zeros = jnp.zeros_like(x0.plant.p)
-    m0 = init_carry(ex0.t, x0.plant.p - ex0.pd, ex0.alpha, zeros, zeros, scenario.faults.onset, x0.costs.dtype)
+    m0 = init_carry(ex0.t, x0.plant.p - ex0.pd, ex0.alpha, zeros, zeros, scenario.faults.onset, x0.costs.dtype,
+                    ends_at_crossing(law))
 
     def outer(carry, b):
         x, m = carry

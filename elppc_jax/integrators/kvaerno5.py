@@ -24,6 +24,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from ..closed_loop import closed_loop_rates, exogenous, initial_state
+from ..controllers import ends_at_crossing
 from ..joints import join, split
 from ..metrics import Metrics, finalize, init_carry, observe_control, observe_state
 from ..trajectory import Trajectory, all_finite, snapshot
@@ -122,7 +123,8 @@ class Kvaerno5(AbstractIntegrator):
         reached = jnp.where(stopped, jnp.sum(jnp.isfinite(sol.ts)), n_samples)
         last = jnp.maximum(reached - 1, 0)
         sig = jax.vmap(lambda t, x: rates_and_signals(t, x)[1])(ts, sol.ys)
-        m0 = init_carry(ts[0], sig.p_e[0], sig.alpha[0], sig.u[0], sig.x2[0], onset)
+        m0 = init_carry(ts[0], sig.p_e[0], sig.alpha[0], sig.u[0], sig.x2[0], onset,
+                        ends_at_crossing=ends_at_crossing(law))
 
         def observe(m, i):
             t = ts[i]
