@@ -65,3 +65,16 @@ def test_robust_tuning_rounds_add_the_found_scenarios_and_resume(tmp_path: Path)
     history = (run / "history.csv").read_text().splitlines()[1:]
     iterations = [int(row.split(",")[0]) for row in history]
     assert iterations == list(range(1, len(iterations) + 1))      # numbered on across the rounds
+
+
+@pytest.mark.slow
+def test_robust_tuning_for_a_requirement_metric(tmp_path: Path):
+    """objective = "settling": each round's search looks for the worst settling time, the found scenarios hold
+    settling no worse than the initial gains' (one more penalised ratio), and the report names the metric."""
+    config = tmp_path / "c.toml"
+    config.write_text(SMALL.replace("rounds = 2", 'rounds = 1\nobjective = "settling"'))
+    tune_command(config, None, tmp_path / "run", {}, lambda _: None)
+    summary = json.loads((tmp_path / "run" / "adversarial.json").read_text())
+    assert summary["rounds"][0]["worst"] <= 0 and len(summary["tuned_accurate"]) >= 1     # minus a time
+    report = (tmp_path / "run" / "report.md").read_text()
+    assert "worst settling (s) found" in report

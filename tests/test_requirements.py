@@ -152,3 +152,34 @@ def test_surrogate_gradients_match_finite_differences():
     for j, name in enumerate(obj.requirements.metrics):
         scale = np.abs(fd[:, j]).max() + 1e-12
         np.testing.assert_allclose(jac[:, j], fd[:, j], rtol=1e-3, atol=1e-3 * scale, err_msg=name)
+
+
+def test_constraint_scenarios_hold_the_on_constraints_metric_each():
+    """combine with cost_count: the metrics of ``on_constraints`` add one ratio each after the requirement rows,
+    the largest over the constraint scenarios of surrogate / initial (floored); the training scenarios' rows are
+    those of the training scenarios alone."""
+    import jax.numpy as jnp
+
+    from tuning.objective import CostScale, ObjectiveConfig, Summary, combine
+
+    plain = ObjectiveConfig()
+    obj = ObjectiveConfig(requirements=RequirementSettings(on_constraints=("settling",)))
+    columns = obj.requirements.metrics
+    assert columns == plain.requirements.metrics                     # every metric is a requirement already
+    B, n, M = 5, 3, len(columns)
+    rng = np.random.default_rng(0)
+    surrogate = jnp.asarray(rng.uniform(1.0, 4.0, (B, M)))
+    initial = jnp.asarray(rng.uniform(1.0, 4.0, (B, M)))
+    summary = Summary(jnp.ones(B), jnp.ones(B), jnp.ones(B), jnp.zeros(B), jnp.full(B, 0.3), jnp.zeros(B, bool),
+                      jnp.zeros((B, 2)), surrogate)
+    scale = CostScale(jnp.ones(B), jnp.ones(B), jnp.ones(B), initial)
+    with_metric, without = combine(summary, scale, obj, n), combine(summary, scale, plain, n)
+    rows = len(plain.requirements.constraints)
+    assert with_metric.requirements.shape == (rows + 1,)
+    np.testing.assert_allclose(with_metric.requirements[:rows], without.requirements)
+    j = columns.index("settling")
+    expected = np.max(np.asarray(surrogate[n:, j]) / np.maximum(np.asarray(initial[n:, j]), 0.01))
+    assert float(with_metric.requirements[rows]) == pytest.approx(expected, rel=1e-12)
+    assert float(with_metric.loss) >= float(without.loss)
+    with pytest.raises(ValueError, match="unknown metric 'speed'"):
+        RequirementSettings(on_constraints=("speed",))

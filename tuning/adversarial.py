@@ -16,6 +16,7 @@ is checkpointed in the run folder (``round_<r>/``), so a resumed run continues w
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -33,8 +34,9 @@ Progress = Callable[[str], None]
 
 
 def search_config(adversarial: AdversarialConfig, tune_config: TuneConfig) -> FalsifyConfig:
-    """The falsifier of every round: the requirement margin, on the tuner's simulation."""
-    return FalsifyConfig(objective="margin", envelope="requirement", starts=adversarial.starts,
+    """The falsifier of every round: the requirement margin (or the requirement metric ``objective``), on the
+    tuner's simulation."""
+    return FalsifyConfig(objective=adversarial.objective, envelope="requirement", starts=adversarial.starts,
                          iterations=adversarial.iterations, learning_rate=adversarial.learning_rate,
                          seed=adversarial.seed, top=adversarial.add, sim=tune_config.sim,
                          requirement=tune_config.objective)
@@ -60,13 +62,27 @@ def _save_points(path: Path, points: np.ndarray, rounds: list[dict]) -> None:
         np.savez(fh, points=points, rounds=json.dumps(rounds))
 
 
+def _searched(config: FalsifyConfig) -> str:
+    return "requirement margin" if config.objective == "margin" else config.objective
+
+
 def _search(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig, checkpoint: Path,
             progress: Progress, what: str) -> FalsifyResult:
-    progress(f"searching the worst requirement margin against {what}: {config.starts} starts x "
+    progress(f"searching the worst {_searched(config)} against {what}: {config.starts} starts x "
              f"{config.iterations} iterations ...")
     return falsify(gains, dist, config, lambda row: progress(
         f"  search {row['iteration']}/{config.iterations}: worst {row['best']:.4f}  ETA {row['eta']:.0f} s"),
         checkpoint)
+
+
+def round_config(adversarial: AdversarialConfig, tune_config: TuneConfig) -> TuneConfig:
+    """The tuning of every round: ``tune_config``, and for a requirement-metric objective that metric held no
+    worse than the initial gains on each found scenario (``RequirementSettings.on_constraints``)."""
+    if adversarial.objective == "margin":
+        return tune_config
+    obj = tune_config.objective
+    return replace(tune_config, objective=replace(obj, requirements=replace(
+        obj.requirements, on_constraints=(adversarial.objective,))))
 
 
 def robust_tune(adversarial: AdversarialConfig, tune_config: TuneConfig, train: Scenario, base: Gains,
@@ -77,6 +93,7 @@ def robust_tune(adversarial: AdversarialConfig, tune_config: TuneConfig, train: 
     round's, the iterations numbered on) and the summary: per round the worst margin found and the iterations,
     the points' count, and the final search against the tuned gains with its Kvaerno5 confirmation."""
     search = search_config(adversarial, tune_config)
+    tune_config = round_config(adversarial, tune_config)
     points_path = out_dir / "adversarial.npz"
     points, rounds = _load_points(points_path, n_draws(len(paper_case(dist.base_case).p0)))
     gains, history, result = base, [], None
@@ -91,7 +108,7 @@ def robust_tune(adversarial: AdversarialConfig, tune_config: TuneConfig, train: 
             rounds.append(dict(round=r, worst=float(found.hard[picked[0]]), added=len(picked),
                                margins=[float(x) for x in found.hard[picked]]))
             _save_points(points_path, points, rounds)
-        progress(f"round {r + 1}/{adversarial.rounds}: worst requirement margin found {rounds[r]['worst']:.4f}; "
+        progress(f"round {r + 1}/{adversarial.rounds}: worst {_searched(search)} found {rounds[r]['worst']:.4f}; "
                  f"tuning on {int(np.shape(train.p0)[0])} scenarios with the {sum(x['added'] for x in rounds[:r + 1])} "
                  f"found as constraints ...")
         known = points[:sum(record["added"] for record in rounds[:r + 1])]    # found by rounds 0..r only

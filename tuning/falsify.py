@@ -89,7 +89,7 @@ class FalsifyConfig:
     patience: int = 5
     onset_step: float = 0.05
     iterations: int = 30
-    learning_rate: float = 0.05
+    learning_rate: float = 0.3
     sharpness: float = 200.0
     gap_tolerance: float = 0.01
     seed: int = 0

@@ -3,7 +3,7 @@
 
     [falsify]
     objective = "margin"     envelope = "controller"   starts = 256   screen = 8   iterations = 30
-    patience = 5             onset_step = 0.05         learning_rate = 0.05
+    patience = 5             onset_step = 0.05         learning_rate = 0.3
     sharpness = 200          gap_tolerance = 0.01      seed = 0       top = 3        onset_points = 16
     compare_random = true    chunk = 256               accurate_rtol = 1e-6   accurate_atol = 1e-8
     integrator = "implicit-kick"   dt = 2e-3   horizon = 20.0   controller = "paper"

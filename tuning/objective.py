@@ -32,7 +32,8 @@ from jax import Array
 from elppc_jax import Metrics, Trajectory
 
 from .checks import require
-from .requirements import RequirementSettings, constraint_bounds, constraint_values, cvar, surrogates
+from .requirements import RequirementSettings, constraint_bounds, constraint_scenario_values, constraint_values, \
+    cvar, surrogates
 
 AGGREGATES = ("mean", "cvar", "smoothmax")
 BUDGET_TOLERANCE = 1e-9   # the start re-simulated by another program may differ from the reference in the last bits
@@ -99,7 +100,8 @@ class Evaluation(NamedTuple):
     feasible: Array
     trust: Array           # (B, 2): x2 chatter fraction and fuel quadrature gap per scenario (RK4's trust)
     fuel_ratio: Array      # mean fuel / the reference gains' mean fuel on the same set
-    requirements: Array    # (C,) each requirement constraint's value / its bound (<= 1: met)
+    requirements: Array    # (C,) each requirement constraint's value / its bound (<= 1: met), then
+                           # each on_constraints metric's worst ratio over the constraint scenarios
 
 
 def trust_metrics(metrics: Metrics) -> Array:
@@ -165,8 +167,10 @@ def _penalty(ratio: Array, weight: float, slack: float) -> Array:
 
 def combine(summary: Summary, scale: CostScale, obj: ObjectiveConfig, cost_count: Optional[int] = None) -> Evaluation:
     """Loss and its parts from the per-scenario summaries. With ``cost_count``, only the first ``cost_count``
-    scenarios enter the cost, the fuel budget and the reported means; the rest are constraint scenarios: only
-    their requirement margin counts (the barrier and feasibility)."""
+    scenarios enter the cost, the fuel budget and the reported means; the rest are constraint scenarios: their
+    requirement margin counts (the barrier and feasibility), and so do the metrics of
+    ``requirements.on_constraints``, each no worse than at the initial gains on every one of them (one more
+    penalised ratio each, after the requirement rows)."""
     n = cost_count
     ise, fuel, tv = summary.ise[:n], summary.fuel[:n], summary.tv[:n]
     costs = obj.w_ise * ise / scale.ise[:n] + obj.w_fuel * fuel / scale.fuel[:n] + obj.w_tv * tv / scale.tv[:n]
@@ -181,6 +185,9 @@ def combine(summary: Summary, scale: CostScale, obj: ObjectiveConfig, cost_count
     penalty = obj.fuel_penalty * jnp.maximum(excess + obj.fuel_slack, 0.0) ** 2
     req = obj.requirements
     ratios = constraint_values(summary.requirements[:n], scale.requirements[:n], req) / constraint_bounds(req)
+    if n is not None and req.on_constraints:
+        ratios = jnp.concatenate([ratios, constraint_scenario_values(summary.requirements[n:],
+                                                                     scale.requirements[n:], req)])
     penalty = penalty + _penalty(ratios, req.penalty, req.slack)
     loss = jnp.where(inside & ~crossed, J + barrier + penalty, jnp.inf)
     within_budget = excess <= BUDGET_TOLERANCE

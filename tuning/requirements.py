@@ -120,9 +120,15 @@ class RequirementSettings:
     sharpness: float = 200.0     # k of the late envelope's soft max, (1/k) logsumexp(k r)
     penalty: float = 1000.0      # weight of the quadratic penalty of each constraint near its bound
     slack: float = 0.0           # how far inside its bound (relative) each constraint's penalty starts
+    on_constraints: tuple[str, ...] = ()   # metrics held no worse than the initial gains on every constraint
+                                           # scenario (robust tuning's found worst cases)
 
     def __post_init__(self):
         object.__setattr__(self, "requirements", tuple(self.requirements))
+        object.__setattr__(self, "on_constraints", tuple(self.on_constraints))
+        for metric in self.on_constraints:
+            if metric not in METRICS:
+                raise ValueError(f"tune.requirements: unknown metric {metric!r}; allowed: {', '.join(METRICS)}")
         names = [r.metric for r in self.requirements]
         if len(set(names)) != len(names):
             raise ValueError(f"tune.requirements: each metric once (got {names})")
@@ -140,7 +146,7 @@ class RequirementSettings:
     @property
     def metrics(self) -> tuple[str, ...]:
         """The metrics some constraint needs, in ``METRICS`` order (the columns of the per-scenario arrays)."""
-        used = {c.metric for c in self.constraints}
+        used = {c.metric for c in self.constraints} | set(self.on_constraints)
         return tuple(m for m in METRICS if m in used)
 
 
@@ -259,6 +265,16 @@ def constraint_values(surrogate: Array, initial: Array, settings: RequirementSet
         if c.relative:
             value = value / jnp.maximum(smooth_statement(initial[:, j], c.statement), floor(c.metric))
         out.append(value)
+    return jnp.stack(out) if out else jnp.zeros((0,))
+
+
+def constraint_scenario_values(surrogate: Array, initial: Array, settings: RequirementSettings) -> Array:
+    """(len(on_constraints),): for each metric of ``settings.on_constraints``, the largest ratio over the
+    constraint scenarios (rows of ``surrogate`` and ``initial``, (K, M)) of its surrogate to the initial gains'
+    (floored, ``floor``): <= 1 when the tuned gains are no worse on every one of them."""
+    columns = settings.metrics
+    out = [jnp.max(surrogate[:, columns.index(m)] / jnp.maximum(initial[:, columns.index(m)], floor(m)))
+           for m in settings.on_constraints]
     return jnp.stack(out) if out else jnp.zeros((0,))
 
 

@@ -20,7 +20,8 @@ unit, allowed range and help; in short:
     [tune.requirements.settling]   statements = ["mean", "q90", "q99"]  relative_limit = 1.0  absolute_limit = inf
                                (also recovery, peak_torque, torque_variation, fuel, late_envelope)
     [tune.train]               the scenario distribution (tuning.sampling), for training and held-out sets
-    [tune.adversarial]         rounds = 0  add = 4  starts = 32  iterations = 10   # robust tuning (--adversarial K)
+    [tune.adversarial]         rounds = 0  add = 4  starts = 32  iterations = 10  objective = "margin"
+                                                                       # robust tuning (--adversarial K)
 
 The defaults are those of the dataclasses the table builds (TuneConfig, TuneRunConfig, ObjectiveConfig,
 ParameterSpec, ScenarioDistribution); the kinds, units, ranges and help are declared here, next to the reader.
@@ -162,6 +163,9 @@ _ADVERSARIAL_NOTES = {   # AdversarialConfig
     "iterations": declare(INTEGER, COUNT, help="projected Adam steps of each search"),
     "learning_rate": declare(NUMBER, POSITIVE, help="the search's step, a fraction of each coordinate's range"),
     "seed": declare(INTEGER, COUNT, help="seed of the searches' starts, != heldout_seed"),
+    "objective": declare(STRING, choices=("margin",) + METRICS, help="what the searches look for: the worst "
+                         "requirement margin, or the worst value of a requirement metric (then held no worse on each "
+                         "found scenario)"),
 }
 _ADVERSARIAL = Table(from_dataclass(AdversarialConfig(), _ADVERSARIAL_NOTES),
                      help="robust tuning: rounds alternated with a worst-case search (tuning.adversarial)")

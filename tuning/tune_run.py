@@ -21,7 +21,7 @@ from elppc_jax.scenario import concatenate_batches
 
 from .adversarial import robust_tune
 from .objective import requirement_bound, requirement_envelope, requirement_margins
-from .requirements import exact_metrics
+from .requirements import UNITS, exact_metrics
 from .signoff import cost_change, markdown_table, requirement_rows, resample_indices, violation_statement
 from .outputs import atomic_open, failure_warning, write_atomic
 from .sampling import overlapping_rows, sample_scenarios
@@ -189,24 +189,31 @@ def refused_steps(history: list[dict]) -> str:
 
 
 def _adversarial_lines(run: TuneRunConfig, adversarial: dict) -> list[str]:
-    """The robust-tuning section of the report: per round the worst requirement margin the search found against
-    the gains it started from, and the final search against the tuned gains with Kvaerno5's values."""
+    """The robust-tuning section of the report: per round the worst value (the requirement margin, or the
+    requirement metric searched) the search found against the gains it started from, and the final search
+    against the tuned gains with Kvaerno5's values."""
     a = run.adversarial
+    margin = a.objective == "margin"
+    what = "requirement margin" if margin else f"{a.objective} ({UNITS[a.objective]})"
+    shown = (lambda v: v) if margin else (lambda v: -v)     # noqa: E731  (the search minimises -metric)
+    held = ("their requirement margin is constrained" if margin else
+            f"their requirement margin is constrained and their {a.objective} held no worse than the initial gains'")
     lines = ["", "## Robust tuning", "",
              f"{a.rounds} rounds; before each, a worst-case search ({a.starts} starts x {a.iterations} steps, the "
-             f"requirement margin) against the current gains added its {a.add} worst scenarios as constraint scenarios "
-             f"({adversarial['points']} in all, kept in adversarial.npz): their requirement margin is constrained, "
-             f"the cost and the fuel budget stay the training set's.", "",
-             "| round | searched against | worst requirement margin found | tuning iterations |", "|---|---|---|---|"]
+             f"{what}) against the current gains added its {a.add} worst scenarios as constraint scenarios "
+             f"({adversarial['points']} in all, kept in adversarial.npz): {held}, the cost and the fuel budget stay "
+             f"the training set's.", "",
+             f"| round | searched against | worst {what} found | tuning iterations |", "|---|---|---|---|"]
     for r in adversarial["rounds"]:
         against = "the initial gains" if r["round"] == 0 else f"round {r['round']}'s tuned gains"
-        lines.append(f"| {r['round'] + 1} | {against} | {r['worst']:.4f} | {r.get('iterations', '-')} |")
+        lines.append(f"| {r['round'] + 1} | {against} | {shown(r['worst']):.4f} | {r.get('iterations', '-')} |")
     fast, accurate = adversarial["tuned_fast"], adversarial["tuned_accurate"]
-    lines += ["", f"Against the tuned gains the search finds a worst requirement margin of "
-              f"{adversarial['tuned_worst']:.4f} (initial gains: {adversarial['initial_worst']:.4f}); its "
-              f"{len(fast)} worst scenarios by Kvaerno5: " + ", ".join(f"{x:.4f}" for x in accurate) + " ("
-              + ("all positive: the requirement holds on every scenario found" if min(accurate) > 0 else
-                 "**a scenario crosses the requirement**") + ")."]
+    initial = adversarial["initial_worst"]
+    lines += ["", f"Against the tuned gains the search finds a worst {what} of {shown(adversarial['tuned_worst']):.4f}"
+              f" (initial gains: {'-' if initial is None else format(shown(initial), '.4f')}); its {len(fast)} worst "
+              f"scenarios by Kvaerno5: " + ", ".join(f"{shown(x):.4f}" for x in accurate)
+              + ((" (" + ("all positive: the requirement holds on every scenario found" if min(accurate) > 0 else
+                          "**a scenario crosses the requirement**") + ").") if margin else ".")]
     return lines
 
 

@@ -16,6 +16,7 @@ from elppc_jax import ImplicitKick, SimConfig
 from .checks import is_count, require
 from .objective import ObjectiveConfig
 from .parameters import ParameterSpec
+from .requirements import METRICS
 from .sampling import ScenarioDistribution
 
 GRADIENT_MODES = ("auto", "forward", "reverse")
@@ -71,7 +72,9 @@ class TuneConfig:
 @dataclass(frozen=True)
 class AdversarialConfig:
     """``rounds`` tuning rounds (0: plain tuning), each after a search of ``starts`` starts x ``iterations`` steps
-    (learning rate ``learning_rate``, starts from the stream ``seed``) that adds its ``add`` worst points."""
+    (learning rate ``learning_rate``, starts from the stream ``seed``) that adds its ``add`` worst points for
+    ``objective``: the requirement margin (default) or one of the tuner's requirement metrics (the found
+    scenarios then hold that metric no worse than the initial gains, each; ``RequirementSettings.on_constraints``)."""
 
     rounds: int = 0
     add: int = 4
@@ -79,8 +82,12 @@ class AdversarialConfig:
     iterations: int = 10
     learning_rate: float = 0.05
     seed: int = 2
+    objective: str = "margin"
 
     def __post_init__(self):
+        if self.objective not in ("margin",) + METRICS:
+            raise ValueError(f"tune.adversarial.objective = {self.objective!r}: allowed values are margin, "
+                             f"{', '.join(METRICS)}")
         require(self, "tune.adversarial", ("rounds", "seed"), is_count, "an integer >= 0")
         require(self, "tune.adversarial", ("add", "starts"), lambda v: is_count(v) and v >= 1, "an integer >= 1")
         require(self, "tune.adversarial", ("iterations",), is_count, "an integer >= 0")
