@@ -1,7 +1,7 @@
 """Worst-case search by gradient (tuning/falsify.py) against random sampling and CMA-ES at an equal budget of
 simulated scenario-steps, and its known answers.
 
-    python bench/falsify.py [--starts 12] [--iterations 8] [--horizon 5] [--sweep 10000] [--markdown]
+    python bench/falsify.py [--starts 12] [--iterations 6] [--horizon 5] [--sweep 10000] [--tuned GAINS] [--markdown]
 
 Budget: the search's random screen (``--screen`` x starts forward runs, whose worst become the starts) and one
 gradient evaluation of every start per iteration, charged at its measured cost in forward runs (value-and-gradient
@@ -29,12 +29,13 @@ from setup_devices import parse_and_configure  # bench/ is sys.path[0] when run 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--starts", type=int, default=12)
-    ap.add_argument("--iterations", type=int, default=8)
+    ap.add_argument("--iterations", type=int, default=6)
     ap.add_argument("--screen", type=int, default=8, help="scenarios screened per start (1: no screen)")
     ap.add_argument("--horizon", type=float, default=5.0)
     ap.add_argument("--sweep", type=int, default=10000)
     ap.add_argument("--weak-k2", type=float, default=5.0, dest="weak_k2")
-    ap.add_argument("--objectives", nargs="+", default=["margin", "settling", "peak_torque"])
+    ap.add_argument("--objectives", nargs="+", default=["margin", "peak_torque", "torque_variation"],
+                    help="settling and recovery are censored at the 5 s horizon for every method")
     ap.add_argument("--tuned", default=None, help="a gains file (e.g. runs/tune/gains.toml) for a tuned row")
     ap.add_argument("--requirement-margin", type=float, default=0.3, dest="requirement_margin",
                     help="the weak-K2 known answer's requirement: |e| <= (1 - this) alpha(t)")
@@ -66,9 +67,12 @@ def main() -> None:
         held, gains_j = jnp.asarray(held_columns(2)), cast_tree(gains, jnp.float64)
         program = jax.jit(lambda u: search_values(u, u0, held, gains_j, dist, config_, Execution()).hard)
         jax.block_until_ready(program(u0))
-        t0 = time.perf_counter()
-        jax.block_until_ready(program(u0))
-        return time.perf_counter() - t0
+        times = []
+        for _ in range(5):                     # the median of 5: one call of a small batch is noisy
+            t0 = time.perf_counter()
+            jax.block_until_ready(program(u0))
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times))
 
     def sweep_values_of(gains, count: int, config_) -> np.ndarray:
         """The values of the stream's scenarios 0..count - 1 (the screen's first): a random sample of any
@@ -100,7 +104,8 @@ def main() -> None:
              f"{config.gap_tolerance:g}), {args.horizon:g} s scenarios, implicit-kick at dt 2e-3, the tuner's default "
              f"distribution with the onset in [{dist.onset[0]:g}, {dist.onset[1]:g}] s; {len(jax.devices())} "
              f"devices. Budgets in scenarios of this horizon and integrator, the screen included. Values are "
-             f"minimised: the envelope margin, or minus a requirement metric (s for settling, N m for peak torque).",
+             f"minimised: the envelope margin, or minus a requirement metric (N m for peak torque and torque "
+             f"variation).",
              "", "| controller | objective | search (Kvaerno5) | random, same budget | CMA-ES, same budget | "
              f"sweep of {args.sweep} | budget (share of the sweep) | gradient cost (forward runs) | soft-hard gap at "
              "the end | search wins |", "|---|---|---|---|---|---|---|---|---|---|"]
