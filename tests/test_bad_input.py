@@ -321,7 +321,7 @@ CASES = [
     ("falsify-starts-0", FALS, S("[falsify]\nstarts = 0\n"), "falsify.starts = 0"),
     ("falsify-starts-flag", ["falsify", "--starts", "-3", "--out", "{d}/out"], {}, "falsify.starts = -3"),
     ("falsify-iterations-float", FALS, S("[falsify]\niterations = 2.5\n"), "falsify.iterations = 2.5"),
-    ("falsify-objective", FALS, S("[falsify]\nobjective = \"fuel\"\n"), "falsify.objective = 'fuel'"),
+    ("falsify-objective", FALS, S("[falsify]\nobjective = \"speed\"\n"), "falsify.objective = 'speed'"),
     ("falsify-objective-flag", ["falsify", "--objective", "x", "--out", "{d}/out"], {}, "falsify.objective = 'x'"),
     ("falsify-envelope", FALS, S("[falsify]\nenvelope = \"tight\"\n"), "falsify.envelope = 'tight'"),
     ("falsify-kvaerno5", FALS, S("[falsify]\nintegrator = \"kvaerno5\"\n"), "falsify.integrator = 'kvaerno5'"),
