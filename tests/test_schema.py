@@ -97,7 +97,7 @@ def test_every_dataclass_field_is_declared():
     _notes_cover(TUNE_TABLE, TuneConfig, skip=("sim", "spec", "objective"))
     _notes_cover(TUNE_TABLE, TuneRunConfig, skip=("tune", "distribution"))
     _notes_cover(TUNE_TABLE["objective"].table, ObjectiveConfig, skip=("requirements",))
-    _notes_cover(TUNE_TABLE["requirements"].table, RequirementSettings, skip=("requirements",))
+    _notes_cover(TUNE_TABLE["requirements"].table, RequirementSettings, skip=("requirements", "on_constraints"))
     _notes_cover(SWEEP_TABLE, SweepConfig, skip=("sim", "distribution"))
     _notes_cover(FALSIFY_TABLE, FalsifyConfig, skip=("sim", "requirement"))
     _notes_cover(FALSIFY_TABLE, FalsifyRunConfig, skip=("search", "distribution"))

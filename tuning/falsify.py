@@ -379,7 +379,8 @@ def _onset_step(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig,
     steps = state.onset_steps
     candidates = np.concatenate([state.u, state.u])
     candidates[:, column] = np.clip(np.concatenate([state.u[:, column] + steps, state.u[:, column] - steps]), 0, 1)
-    values = evaluate_points(gains, dist, candidates, config).reshape(2, -1)
+    values = np.stack([evaluate_points(gains, dist, half, config)      # two batches of starts: the screen's
+                       for half in np.split(candidates, 2)])               # program, compiled once
     side = np.argmin(values, axis=0)
     value = values[side, np.arange(len(hard))]
     moved = value < hard

@@ -140,7 +140,7 @@ _REQUIREMENT_NOTES = {   # RequirementSettings
                      help="how far inside its bound (relative) each requirement's penalty starts"),
 }
 REQUIREMENTS_TABLE = Table(
-    from_dataclass(RequirementSettings(), _REQUIREMENT_NOTES, skip=("requirements",))
+    from_dataclass(RequirementSettings(), _REQUIREMENT_NOTES, skip=("requirements", "on_constraints"))
     + tuple(Field(m, TABLE, help=_REQUIREMENT_HELP[m], table=_requirement_table(m)) for m in METRICS),
     help="requirements over the scenario distribution, each relative to the initial gains and/or absolute "
          "(tuning.requirements); signed off on the held-out set")
