@@ -101,6 +101,7 @@ def test_a_damaged_search_checkpoint_falls_back_to_the_previous_generation(tmp_p
         resume_state(path, fresh)
 
 
+@pytest.mark.slow
 def test_the_starts_are_the_worst_of_the_screen():
     """screen x starts scenarios of the stream are simulated once; the starts are the worst of them, worst first,
     and the search's first evaluation of them gives the screen's values back (same scenarios, same simulation)."""
@@ -135,6 +136,7 @@ def test_the_pd_search_descends_beyond_the_crossing():
     assert result.history[-1]["best"] < result.history[0]["best"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objective, metric", [("settling", "settling_time_005"),
                                                pytest.param("peak_torque", "peak_u", marks=pytest.mark.slow),
                                                pytest.param("torque_variation", "tv_total", marks=pytest.mark.slow)])
