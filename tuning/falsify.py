@@ -403,12 +403,11 @@ def _restart_stalled(state: SearchState, config: FalsifyConfig, n: int) -> Searc
     u[stalled], index[stalled] = start_points(config, n, picked), picked
     zero_rows = lambda leaf: (jnp.asarray(leaf).at[stalled].set(0.0)                       # noqa: E731
                               if np.shape(leaf) == np.shape(u) else leaf)
+    fresh = np.isin(np.arange(len(u)), stalled)
     return state._replace(
         u=u, start_index=index, opt_state=jax.tree.map(zero_rows, state.opt_state),
-        life_best=np.where(np.isin(np.arange(len(u)), stalled), np.inf, state.life_best),
-        stalled=np.where(np.isin(np.arange(len(u)), stalled), 0, state.stalled),
-        onset_steps=np.where(np.isin(np.arange(len(u)), stalled), config.onset_step, state.onset_steps),
-        restarts=state.restarts + len(stalled))
+        life_best=np.where(fresh, np.inf, state.life_best), stalled=np.where(fresh, 0, state.stalled),
+        onset_steps=np.where(fresh, config.onset_step, state.onset_steps), restarts=state.restarts + len(stalled))
 
 
 def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = FalsifyConfig(),
@@ -418,7 +417,7 @@ def falsify(gains: Gains, dist: ScenarioDistribution, config: FalsifyConfig = Fa
     iteration's history row (with ``eta`` in seconds). With ``checkpoint``, the state is saved atomically after
     every iteration and a search whose checkpoint exists continues from it (to the same result)."""
     n = len(paper_case(dist.base_case).p0)
-    fresh, state, settings = start_state(gains, dist, config, checkpoint)
+    _, state, settings = start_state(gains, dist, config, checkpoint)
     if not state.screened:
         state = initial_state(config, n, *screen(gains, dist, config))
         if checkpoint is not None:
