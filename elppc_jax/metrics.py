@@ -32,7 +32,8 @@ class Metrics(NamedTuple):
     tv_total: Array                 # total variation of u on [0, T]
     peak_u: Array                   # max_{t,i} |u_i|
     margin: Array                   # min_{t,i} (1 - |p_e,i| / alpha_i) while the run lasts; <= 0: envelope
-                                    # crossed; -1 if a state turned non-finite
+                                    # crossed; -1 if a state turned non-finite; a law that ends at a
+                                    # crossing: at least -1 (observe_state)
     violation_time: Array           # first time |p_e,i| >= alpha_i or a state turned non-finite
     settling_time_005: Array        # last time max_i |p_e,i| > 0.05 rad
     settling_time_002: Array        # same for 0.02 rad
@@ -140,8 +141,13 @@ def observe_control(m: MetricsCarry, t: Array, u: PerJoint, x2: PerJoint, onset:
 def observe_state(m: MetricsCarry, t: Array, p_e: PerJoint, alpha: PerJoint, state_finite: Array,
                   onset: Array) -> MetricsCarry:
     """Fold the tracking error at node t into the carry; a non-finite state ends the run, and so does a crossing
-    if the law ends at one (``init_carry``); the first crossing sets the violation time."""
+    if the law ends at one (``init_carry``); the first crossing sets the violation time. For such a law the
+    margin at the crossing node is floored at -1, the value of a non-finite state: the node is the end of a step
+    taken by a law undefined outside the envelope (its barrier's torque can throw the state anywhere, margins of
+    -1e55 were seen with RK4 at dt 1e-3), so only its sign is meaningful, and an unfloored value differs between
+    two compilations of the same run."""
     margin = jnp.where(state_finite, node_margin(p_e, alpha), -jnp.inf)
+    margin = jnp.where(m.ends_at_crossing, jnp.maximum(margin, -1.0), margin)
     crossed = margin <= 0                                  # a non-finite state too (margin -inf)
     bad = ~state_finite | (crossed & m.ends_at_crossing)
     alive = m.alive

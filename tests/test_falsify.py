@@ -55,7 +55,8 @@ def test_gradient_matches_central_differences():
 @pytest.mark.slow
 def test_search_goes_below_its_starts_on_weak_gains():
     weak = ej.paper_gains()._replace(K2=np.full(2, 5.0))
-    config = FalsifyConfig(starts=8, iterations=6, learning_rate=0.1, sim=SHORT)
+    # no screen: the worst of a screen of 64 already crosses on these gains (margin -1, the floor of a crossing)
+    config = FalsifyConfig(starts=8, screen=1, iterations=6, learning_rate=0.1, sim=SHORT)
     result = falsify(weak, DIST, config)
     assert np.all(result.hard <= result.start_hard)          # the best of each start, never worse than it
     assert np.all((result.u >= 0) & (result.u <= 1))         # the projection keeps every point in the box

@@ -133,5 +133,6 @@ def test_every_objective_and_envelope_runs_end_to_end(objective, envelope, tmp_p
     result = json.loads((tmp_path / "run" / "results.json").read_text())
     assert result["objective"] == objective and result["envelope"] == envelope
     assert np.isfinite(result["search_worst"]) and result["worst"] <= result["search_worst"]
-    assert result["points"] and all(np.isfinite([p["fast"], p["fine"], p["accurate"]]).all()
-                                    for p in result["points"])
+    assert result["points"] and all(np.isfinite([p["fast"], p["fine"]]).all() for p in result["points"])
+    assert all(p["verdict"] == "unconfirmed" if p["accurate"] is None else np.isfinite(p["accurate"])
+               for p in result["points"])

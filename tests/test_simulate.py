@@ -217,3 +217,33 @@ def test_gains_axis_equals_one_call_per_setting():
     bad = ej.stack_gains([settings[0], settings[1]._replace(K2=np.full(2, -1.0))])
     with pytest.raises(ValueError, match="K2"):
         ej.simulate(bad, scen, config, gains_axis=True)
+
+
+STALLED_AT_ONSET_0_7 = [   # the unit point of the distribution's draws that elppc falsify's ISE search found (stalled)
+    1.0, 1.0, 0.32137482233751336, 0.31687460853267846, 0.29913400765044673, 0.6884899769535706, 0.32028226884508404,
+    0.722902294305817, 0.06409010575320595, 0.4647883442834127, 0.6082637255127851, 0.8414049350031276,
+    0.311341637000833, 0.5169346708147426, 1.0, 1.0, 0.6005629083574937, 0.6099486850209475, 0.623543043893834,
+    0.7091501182771954, 0.0, 0.9546625645634779, 0.3803030912784435, 0.6820513002685034, 0.212955728730836,
+    0.4696766126194736, 0.41581012625019964, 0.43919574324647953, 0.7736379149324888, 0.12497272766405537,
+    0.1583787611180118, 1.0, 0.0, 0.9077230253362941, 0.0, 0.0, 0.3843440258388738, 0.6763474310351666,
+    0.2583375627396137, 0.024907909758423386, 0.8949956707307729, 0.4044083327834441, 0.43628049043055606,
+    0.3357052990263487, 0.11422561652098939, 0.2254304931786747, 0.6538804242848602, 0.5800748731892325,
+    0.5797944437889571, 0.8735784636549182]
+
+
+def test_kvaerno5_finishes_when_the_onset_is_an_ulp_from_an_output_time():
+    """70 x 0.01 s is nextafter(0.7): an output time (a step_ts) one ulp after the onset (the jump_ts) once stalled
+    diffrax's solve, every step rejected until max_steps (2e6 steps, about 13 minutes). The output time is moved
+    onto the onset: the solve finishes within a small budget and agrees with an onset 1e-9 s later."""
+    from tuning.sampling import ScenarioDistribution, scenarios_from_unit
+
+    dist = ScenarioDistribution(onset=(0.3, 0.7))
+    u = np.asarray([STALLED_AT_ONSET_0_7])
+    scenario = scenarios_from_unit(dist, u, ej.paper_gains())
+    sim = ej.SimConfig(ej.Kvaerno5(1e-8, 1e-10, max_steps=20_000), horizon=1.0)
+    results = [ej.simulate(ej.paper_gains(), scenario._replace(faults=scenario.faults._replace(
+        onset=np.asarray([onset]))), sim) for onset in (0.7, 0.7 + 1e-9)]
+    assert all(bool(r.metrics.finite[0]) for r in results)
+    for name in ("ise", "margin", "peak_u"):
+        np.testing.assert_allclose(np.asarray(getattr(results[0].metrics, name)),
+                                   np.asarray(getattr(results[1].metrics, name)), rtol=1e-6, err_msg=name)

@@ -365,4 +365,7 @@ def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optiona
     warnings = [f"warning: {label}: worst point {k} crosses the envelope with Kvaerno5 too (a real violation), "
                 f"see worst_{k}.toml" for k, p in enumerate(results["points"], start=1) if p["verdict"] == "violation"]
     gates = {"violation": f"{len(warnings)} worst point(s) confirmed by Kvaerno5"} if warnings else {}
+    warnings += [f"warning: {label}: worst point {k} is unconfirmed: Kvaerno5 did not finish within its step "
+                 f"budget (see worst_{k}.toml)" for k, p in enumerate(results["points"], start=1)
+                 if p["verdict"] == "unconfirmed"]
     return RunResult(folder, {}, warnings, [], gates)

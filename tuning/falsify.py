@@ -23,8 +23,9 @@ is annealed geometrically from ``sharpness`` to the value at which the soft-min 
 the samples' minimum (log N / k for N samples; ``final_sharpness``) at the last iteration: smooth at first, where
 it sees the whole trajectory, then tracking the hard worst (history.csv's ``soft_gap``). The hard value
 is the controller's own minimum over every integration node (``Metrics.margin``; <= 0: the envelope was crossed).
-A barrier law's run ends at a crossing, so its margin cannot go much below 0; a law defined outside the envelope
-(PD) runs on, so its margin is the deepest excursion over the horizon and its soft-min stays informative there.
+A barrier law's run ends at a crossing, where its margin is floored at -1 (``Metrics.margin``); a law defined
+outside the envelope (PD) runs on, so its margin is the deepest excursion over the horizon and its soft-min stays
+informative there.
 
 Objectives are minimised: ``margin`` (the envelope margin), ``ise`` (-ISE), ``torque`` (-peak |u|), ``post_fault``
 (-max |p_e| after the onset), and each requirement metric of the tuner (``settling``, ``recovery``,
@@ -468,11 +469,18 @@ def evaluate_points(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, con
                     sim: Optional[SimConfig] = None) -> np.ndarray:
     """The hard values of the scenarios at unit points ``u`` (K, n_draws) under ``sim`` (default the search's),
     e.g. Kvaerno5 or a finer fixed step to confirm what the search found."""
+    return _evaluate(gains, dist, u, config, sim)[0]
+
+
+def _evaluate(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, config: FalsifyConfig,
+              sim: Optional[SimConfig] = None) -> tuple[np.ndarray, np.ndarray]:
+    """``evaluate_points``'s hard values and whether every state stayed finite (``Metrics.finite``: False also
+    where an adaptive solve did not finish within its step budget)."""
     sim = sim or config.sim
     scenarios = scenarios_from_unit(dist, np.asarray(u, np.float64), gains)
     res = simulate(gains, scenarios, sim, record=True)
     v = values(res.trajectory, res.metrics, jnp.asarray(scenarios.faults.onset), replace(config, sim=sim))
-    return np.asarray(v.hard)
+    return np.asarray(v.hard), np.asarray(res.metrics.finite)
 
 
 def refine_onset(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, config: FalsifyConfig,
@@ -496,7 +504,8 @@ def refine_onset(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, config
 class Confirmation(NamedTuple):
     """Per point: the hard value by the search's integrator, at a fifth of its step, and by Kvaerno5, and the
     verdict: "violation" (Kvaerno5's margin <= 0), "numerical" (the fast path crossed and Kvaerno5 does not:
-    never to be reported as a real violation), or "holds"."""
+    never to be reported as a real violation), "unconfirmed" (Kvaerno5 did not finish within its step budget
+    where the fast path stayed finite: its value is NaN, and it is no violation), or "holds"."""
 
     fast: np.ndarray
     fine: np.ndarray
@@ -515,10 +524,13 @@ def confirm(gains: Gains, dist: ScenarioDistribution, u: np.ndarray, config: Fal
         raise ValueError(f"falsify: the search's integrator must be a fixed-step one, not {integrator.name}")
     fine_sim = replace(config.sim, integrator=fine_integrator)
     accurate_sim = replace(config.sim, integrator=integrator.reference(rtol, atol))
-    fast = evaluate_points(gains, dist, u, config)
+    fast, fast_finite = _evaluate(gains, dist, u, config)
     fine = evaluate_points(gains, dist, u, config, fine_sim)
-    accurate = evaluate_points(gains, dist, u, config, accurate_sim)
+    accurate, finished = _evaluate(gains, dist, u, config, accurate_sim)
+    unconfirmed = fast_finite & ~finished
+    accurate = np.where(unconfirmed, np.nan, accurate)
     margin = config.objective == "margin"
-    verdict = ["violation" if margin and a <= 0 else "numerical" if margin and min(f, g) <= 0 else "holds"
-               for f, g, a in zip(fast, fine, accurate)]
+    verdict = ["unconfirmed" if x else "violation" if margin and a <= 0 else
+               "numerical" if margin and min(f, g) <= 0 else "holds"
+               for f, g, a, x in zip(fast, fine, accurate, unconfirmed)]
     return Confirmation(fast, fine, accurate, verdict)

@@ -88,7 +88,8 @@ def _worst_points(run: FalsifyRunConfig, gains: Gains, result: FalsifyResult, pr
     progress(f"  confirmed in {duration(time.perf_counter() - t0)}")
     approach = _closest_approach(gains, dist, u, search.sim)
     points = [dict(start=int(s), u=u[i].tolist(), search=float(result.hard[s]), refined=float(refined[i]),
-                   fast=float(checked.fast[i]), fine=float(checked.fine[i]), accurate=float(checked.accurate[i]),
+                   fast=float(checked.fast[i]), fine=float(checked.fine[i]),
+                   accurate=float(checked.accurate[i]) if np.isfinite(checked.accurate[i]) else None,
                    verdict=checked.verdict[i], **approach[i]) for i, s in enumerate(picked)]
     return {"points": sorted(points, key=lambda p: p["fast"])}      # worst first, after the onset grid
 
@@ -167,12 +168,17 @@ def _write_worst(run: FalsifyRunConfig, gains: Gains, points: list[dict], out_di
     for k, point in enumerate(points, start=1):
         header = (f"Worst scenario {k} found by elppc falsify against {label} ({search.objective}, "
                   f"{search.envelope} envelope): value {point['fast']:.6g} with the search's integrator, "
-                  f"{point['accurate']:.6g} with Kvaerno5 ({point['verdict']}).")
-        title = (f"worst {k}: {search.objective} {point['fast']:.4g} (Kvaerno5 {point['accurate']:.4g}, "
+                  f"{_accurate_text(point, '.6g')} with Kvaerno5 ({point['verdict']}).")
+        title = (f"worst {k}: {search.objective} {point['fast']:.4g} (Kvaerno5 {_accurate_text(point, '.4g')}, "
                  f"{point['verdict']}); closest at t = {point['time']:.3g} s, joint {point['joint']}")
         write_worst(out_dir, k, gains, scenarios, search.sim, res, k - 1, header, title,
                     band=None if bounds is None else bounds[k - 1],
                     band_label=r"requirement $\pm(1 - m)\,\alpha_{req}$" if requirement else r"envelope $\pm\alpha$")
+
+
+def _accurate_text(point: dict, spec: str) -> str:
+    """A point's Kvaerno5 value, or "not finished" (None: the solve did not finish within its step budget)."""
+    return "not finished" if point["accurate"] is None else format(point["accurate"], spec)
 
 
 def _value_name(config: FalsifyConfig) -> str:
@@ -214,9 +220,10 @@ def _report(run: FalsifyRunConfig, label: str, gains: Gains, result: FalsifyResu
               "|---|---|---|---|---|---|---|---|"]
     for k, p in enumerate(worst["points"], start=1):
         lines.append(f"| {k} | {p['start']} | {p['search']:.6g} | {p['refined']:.6g} | {p['fine']:.6g} | "
-                     f"{p['accurate']:.6g} | {p['verdict']} | t = {p['time']:.4g} s, joint {p['joint']} |")
+                     f"{_accurate_text(p, '.6g')} | {p['verdict']} | t = {p['time']:.4g} s, joint {p['joint']} |")
     lines += ["", "Verdicts: violation = Kvaerno5 crosses the envelope too (a real violation); numerical = only a "
-              "fixed-step path crosses (an artefact of the step, not of the controller); holds = no crossing. "
+              "fixed-step path crosses (an artefact of the step, not of the controller); unconfirmed = Kvaerno5 did "
+              "not finish within its step budget (no verdict); holds = no crossing. "
               "worst_<k>.toml reruns point k: `elppc simulate --config worst_<k>.toml`.", "",
               f"Gains ({label}): {gains_summary(gains)}.", "",
               f"Search history in history.csv; this run took {duration(seconds)}."]
