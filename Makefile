@@ -32,7 +32,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -m slow
+	$(BIN)/python -m pytest -q -m slow --durations=25
 
 # ruff on the whole tree, mypy on the simulator's modules listed in pyproject.toml ([tool.mypy]).
 lint: $(STAMP)

@@ -20,7 +20,9 @@ from tuning.falsify_config import falsify_run_from_table
 from tuning.sampling import scenarios_from_unit
 
 SMALL = {"starts": 4, "iterations": 2, "top": 2, "chunk": 4, "onset_points": 3, "integrator": "rk4", "dt": 1e-3,
-         "horizon": 1.0, "onset": [0.3, 0.7]}      # RK4: its reverse mode compiles in seconds
+         "horizon": 1.0, "onset": [0.3, 0.7], "screen": 1, "onset_step": 0.0}
+# RK4: its reverse mode compiles in seconds; no screen and no onset compass step (their programs are compiled for
+# the search alone; tests/test_falsify.py checks them)
 
 
 def write_config(folder: Path, table: dict) -> Path:

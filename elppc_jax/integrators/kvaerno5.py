@@ -111,8 +111,8 @@ class Kvaerno5(AbstractIntegrator):
         ts = jnp.arange(n_samples, dtype=dtype) * jnp.asarray(config.sample_interval, dtype)
         # An output time a few ulps from the onset (70 x 0.01 is nextafter(0.7)) is moved onto it: a step_ts that
         # close to a jump_ts stalled the solve (every step rejected until max_steps; docs/numerics.md).
-        ts = jnp.where(jnp.abs(ts - onset) <= 8 * jnp.finfo(dtype).eps * jnp.maximum(1.0, jnp.abs(onset)),
-                       onset.astype(dtype), ts)
+        # The tolerance is the horizon's (finite where the onset is inf: no fault).
+        ts = jnp.where(jnp.abs(ts - onset) <= 8 * jnp.finfo(dtype).eps * jnp.maximum(1.0, T), onset.astype(dtype), ts)
         jump = jnp.where((onset > 0) & (onset < T), onset, 2 * T)
         controller = diffrax.ClipStepSizeController(
             diffrax.PIDController(rtol=self.rtol, atol=self.atol, pcoeff=0.3, icoeff=0.4),
