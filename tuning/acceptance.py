@@ -11,13 +11,14 @@ from typing import Optional
 
 import jax
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .objective import Evaluation
 from .tune_settings import TuneConfig
 
 
 
-def worse_trust(trust: np.ndarray, trust0: np.ndarray, tolerance) -> np.ndarray:
+def worse_trust(trust: ArrayLike, trust0: ArrayLike, tolerance) -> np.ndarray:
     """Indices of the scenarios on which RK4 is less trusted than at the initial gains by more than
     ``tolerance`` in either metric (rows of ``trust``: x2 chatter fraction, fuel quadrature gap)."""
     return np.flatnonzero(np.any(np.asarray(trust) > np.asarray(trust0) + tolerance, axis=-1))

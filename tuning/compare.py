@@ -65,7 +65,8 @@ def paired_comparison(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dic
     """Paired differences A - B and win counts over the scenarios both have (by index); NaN metrics (a run
     that ended early) are left out of that metric and counted."""
     common, ia, ib = np.intersect1d(a["index"], b["index"], return_indices=True)
-    out = {"n": int(common.size), "metrics": {}}
+    metrics: dict[str, dict] = {}
+    out = {"n": int(common.size), "metrics": metrics}
     for name, larger_is_better in COMPARED_METRICS.items():
         x, y = a[name][ia], b[name][ib]
         ok = np.isfinite(x) & np.isfinite(y)
@@ -74,7 +75,7 @@ def paired_comparison(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dic
         better_b = (y[ok] > x[ok]) if larger_is_better else (y[ok] < x[ok])
         se = float(np.std(d, ddof=1) / math.sqrt(d.size)) if d.size > 1 else math.nan
         mean = float(np.mean(d)) if d.size else math.nan
-        out["metrics"][name] = dict(
+        metrics[name] = dict(
             mean_difference=mean, ci95=[mean - Z95 * se, mean + Z95 * se], median_difference=float(np.median(d))
             if d.size else math.nan, median_ci95=list(median_interval(d)),
             wins_a=int(better_a.sum()), wins_b=int(better_b.sum()),

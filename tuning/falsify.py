@@ -38,7 +38,6 @@ and its exact value for the verdict, from ``tuning.requirements``; the late enve
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from functools import partial
@@ -56,11 +55,13 @@ from elppc_jax import (Execution, Gains, ImplicitKick, Metrics, SimConfig, Traje
                        simulate_batch)
 from elppc_jax.simulate import cast_tree
 
-from .checks import is_count, require
+from .checkpoints import read_checkpoint, restore_opt_state, write_checkpoint
 from .digests import OtherSettings, settings_digest
-from .outputs import atomic_open, previous_generation, usable_generation
+from .outputs import previous_generation, usable_generation
 from .objective import ObjectiveConfig, requirement_bound, requirement_margins
 from .requirements import METRICS, Requirement, exact_values, floor, surrogates
+from .schema import AT_LEAST_ONE, COUNT, INTEGER, NUMBER, OPEN_UNIT, POSITIVE, STRING, Check, check_options, \
+    option
 from .sampling import ScenarioDistribution, draw_columns, n_draws, scenarios_from_unit, unit_draws
 
 REQUIREMENT_OBJECTIVES = METRICS
@@ -83,33 +84,35 @@ class FalsifyConfig:
     0: held) at every iteration; after the search the ``top`` worst points are refined by an onset grid of
     ``onset_points`` values and confirmed (``confirm``)."""
 
-    objective: str = "margin"
-    envelope: str = "controller"
-    starts: int = 256
-    screen: int = 8
-    patience: int = 5
-    onset_step: float = 0.05
-    iterations: int = 30
-    learning_rate: float = 0.3
-    sharpness: float = 200.0
-    gap_tolerance: float = 0.01
-    seed: int = 0
-    top: int = 3
-    onset_points: int = 16
+    objective: str = option("margin", STRING, choices=OBJECTIVES, help="margin: the smallest envelope margin; ise, "
+                            "torque, post_fault: the largest ISE, peak torque, error after the onset; settling ... "
+                            "late_envelope: the largest value of that requirement metric of the tuner")
+    envelope: str = option("controller", STRING, choices=ENVELOPES, help="the margin against the controller's "
+                           "alpha(t) or the requirement envelope ([falsify.requirement])")
+    starts: int = option(256, INTEGER, AT_LEAST_ONE, help="starts of the search (the worst of the screen)")
+    screen: int = option(8, INTEGER, AT_LEAST_ONE, help="the starts are the worst of a random screen of screen x "
+                         "starts scenarios (the stream's first ones), counted in the budget; 1: the first starts "
+                         "themselves")
+    patience: int = option(5, INTEGER, COUNT, help="a start not improved for this many iterations restarts from the "
+                           "screen's next worst scenario (0: never)")
+    onset_step: float = option(0.05, NUMBER, Check(lambda x: 0 <= x <= 0.5, "[0, 0.5]"), help="the compass step on "
+                               "the onset per iteration, a fraction of its range (0: the onset is held; the grid "
+                               "still runs)")
+    iterations: int = option(30, INTEGER, COUNT, help="projected Adam steps of every start")
+    learning_rate: float = option(0.3, NUMBER, POSITIVE, help="Adam's step, as a fraction of each coordinate's range")
+    sharpness: float = option(200.0, NUMBER, POSITIVE, help="initial k of the soft-min / soft-max the gradient "
+                              "follows")
+    gap_tolerance: float = option(0.01, NUMBER, OPEN_UNIT, help="the soft-min's gap to the hard value at the last "
+                                  "iteration (k annealed to log(N) / this; relative for the soft-max objectives)")
+    seed: int = option(0, INTEGER, COUNT, help="seed of the scenario stream (the starts and the random comparison)")
+    top: int = option(3, INTEGER, COUNT, help="worst starts refined by the onset grid, confirmed and written out")
+    onset_points: int = option(16, INTEGER, Check(lambda x: x >= 2, "an integer >= 2"),
+                               help="values of the onset's 1-D grid")
     sim: SimConfig = field(default_factory=lambda: SimConfig(ImplicitKick(2e-3), horizon=20.0))
     requirement: ObjectiveConfig = field(default_factory=ObjectiveConfig)
 
     def __post_init__(self):
-        if self.objective not in OBJECTIVES:
-            raise ValueError(f"falsify.objective = {self.objective!r}: allowed values are {', '.join(OBJECTIVES)}")
-        if self.envelope not in ENVELOPES:
-            raise ValueError(f"falsify.envelope = {self.envelope!r}: allowed values are {', '.join(ENVELOPES)}")
-        require(self, "falsify", ("starts", "screen"), lambda v: is_count(v) and v >= 1, "an integer >= 1")
-        require(self, "falsify", ("iterations", "seed", "top", "patience"), is_count, "an integer >= 0")
-        require(self, "falsify", ("onset_step",), lambda v: 0 <= v <= 0.5, "[0, 0.5]")
-        require(self, "falsify", ("onset_points",), lambda v: is_count(v) and v >= 2, "an integer >= 2")
-        require(self, "falsify", ("learning_rate", "sharpness"), lambda v: v > 0, "> 0")
-        require(self, "falsify", ("gap_tolerance",), lambda v: 0 < v < 1, "(0, 1)")
+        check_options(self, "falsify")
 
 
 class Values(NamedTuple):
@@ -300,28 +303,25 @@ STATE_ARRAYS = ("u", "best_u", "best_hard", "start_hard", "start_index", "screen
 
 
 def save_state(path: Path, state: SearchState, settings: str = "") -> None:
-    """The search state, written atomically (a kill loses at most the iteration in progress), with ``settings``
-    (the digest of the gains, distribution and search it was computed under)."""
-    arrays = {f"opt_{i}": np.asarray(leaf) for i, leaf in enumerate(jax.tree.leaves(state.opt_state))}
-    meta = json.dumps(dict(iteration=state.iteration, history=state.history, settings=settings,
-                           screened=state.screened, restarts=state.restarts))
-    with atomic_open(path, "wb") as fh:
-        np.savez(fh, meta=meta, **{k: getattr(state, k) for k in STATE_ARRAYS}, **arrays)
+    """The search state, written atomically (``tuning.checkpoints``: a kill loses at most the iteration in
+    progress), with ``settings`` (the digest of the gains, distribution and search it was computed under)."""
+    meta = dict(iteration=state.iteration, history=state.history, settings=settings, screened=state.screened,
+                restarts=state.restarts)
+    write_checkpoint(path, state.opt_state, {k: getattr(state, k) for k in STATE_ARRAYS}, meta)
 
 
 def load_state(path: Path, like: SearchState, settings: str = "") -> SearchState:
     """``save_state``'s state; ``like`` (a fresh state of the same search) gives Adam's tree and the shapes.
     ValueError naming the file if it is damaged or belongs to another search (its shapes, or its ``settings``
-    digest, differ)."""
+    digest, differ); ``tuning.checkpoints.OtherVersions`` if another jax or optax version wrote it."""
     try:
-        with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            arrays = {k: np.array(data[k]) for k in STATE_ARRAYS}
-            treedef = jax.tree.structure(like.opt_state)
-            leaves = [jnp.asarray(data[f"opt_{i}"]) for i in range(treedef.num_leaves)]
+        leaves, arrays, meta = read_checkpoint(path)
+        arrays = {k: arrays[k] for k in STATE_ARRAYS}
         iteration, history, screened = int(meta["iteration"]), list(meta["history"]), bool(meta["screened"])
         restarts = int(meta["restarts"])
-    except Exception as err:   # any failure to read the file means it is damaged
+    except OtherSettings:
+        raise
+    except Exception as err:   # any other failure to read the file means it is damaged
         raise ValueError(f"{path}: cannot read the search's checkpoint ({type(err).__name__}); start afresh with "
                          f"another --out") from None
     if meta.get("settings") != settings:
@@ -332,8 +332,8 @@ def load_state(path: Path, like: SearchState, settings: str = "") -> SearchState
             or len(history) != (iteration + 1 if history else 0)):
         raise ValueError(f"{path}: the checkpoint belongs to another search (shapes or history differ); start "
                          f"afresh with another --out")
-    return like._replace(iteration=iteration, opt_state=jax.tree.unflatten(treedef, leaves), history=history,
-                         screened=screened, restarts=restarts, **arrays)
+    return like._replace(iteration=iteration, opt_state=restore_opt_state(path, like.opt_state, leaves, meta),
+                         history=history, screened=screened, restarts=restarts, **arrays)
 
 
 def resume_state(path: Path, fresh: SearchState, settings: str = "") -> SearchState:

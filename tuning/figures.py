@@ -35,8 +35,7 @@ def write_case_figures(arrays: Mapping[str, np.ndarray], out_dir: Path, label: s
         figures["fault_zoom"] = plots.fault_zoom_figure(
             t, arrays["pe"], arrays["alpha"], arrays["u"], arrays["u_actual"], onset, window,
             f"{label}: zoom on the fault onset t = {onset:g} s")
-    stopped = metrics is not None and metrics["violation_time"] is not None
-    if stopped:
+    if metrics is not None and metrics["violation_time"] is not None:
         for fig in figures.values():
             plots.mark_violation(fig, metrics["violation_time"], diverged=not metrics["finite"])
     return [plots.save_figure(fig, out_dir / f"{name}.png") for name, fig in figures.items()]

@@ -58,14 +58,15 @@ def compare(row: Mapping[str, Any], half_row: Mapping[str, Any], t: np.ndarray, 
     still above its threshold at dt / 2: both runs may be off the same way) or "not converged"."""
     both = np.all(np.isfinite(p), axis=-1) & np.all(np.isfinite(p_half), axis=-1) & (t > 0)   # p(0) is given
     p_max = float(np.max(np.abs(p[both] - p_half[both]))) if np.any(both) else None
-    changes = {"fuel": relative_change(row["fuel"], half_row["fuel"]),
-               "ise": relative_change(row["ise"], half_row["ise"]), "p_max_abs": p_max,
-               "p_compared_until": float(t[both][-1]) if np.any(both) else None,
-               "envelope": f"{_envelope(row)} / {_envelope(half_row)}"}
+    changes: dict[str, Any] = {"fuel": relative_change(row["fuel"], half_row["fuel"]),
+                               "ise": relative_change(row["ise"], half_row["ise"]), "p_max_abs": p_max,
+                               "p_compared_until": float(t[both][-1]) if np.any(both) else None,
+                               "envelope": f"{_envelope(row)} / {_envelope(half_row)}"}
     tolerances = {**TOLERANCES, "violation_time": sim.sample_interval}
+    crossed, crossed_half = row["violation_time"], half_row["violation_time"]
     same_outcome = _envelope(row) == _envelope(half_row) and (
-        not row["violated"] or (row["violation_time"] is not None and half_row["violation_time"] is not None and
-                                abs(row["violation_time"] - half_row["violation_time"]) <= sim.sample_interval))
+        not row["violated"] or (crossed is not None and crossed_half is not None and
+                                abs(float(crossed) - float(crossed_half)) <= sim.sample_interval))
     within = all(changes[k] is not None and abs(changes[k]) <= TOLERANCES[k] for k in ("fuel", "ise")) and \
         p_max is not None and p_max <= TOLERANCES["p"]
     unresolved = [f for f in flags_at_half if f in ("x2_sign_change_fraction", "fuel_quadrature_gap")]

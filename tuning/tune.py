@@ -19,7 +19,6 @@ immutable, and the jitted programs (``tuning.programs``) take the scenarios and 
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import replace
@@ -36,10 +35,10 @@ from elppc_jax.scenario import batch_size, concatenate_batches
 from elppc_jax.simulate import cast_tree
 
 from .acceptance import rejection_reason
+from .checkpoints import read_checkpoint, restore_opt_state, write_checkpoint
 from .digests import OtherSettings, settings_digest
 from .line_search import halving_search, line_search
 from .objective import Evaluation
-from .outputs import atomic_open
 from .programs import cost_scale, make_candidate_losses, make_trust_probe, make_value_and_grad
 from .quasi_newton import direction, held_coordinates, inverse_hessian, keep_pair
 from .tune_settings import TuneConfig
@@ -116,8 +115,8 @@ def init(tuner: Tuner, saved: Optional[dict] = None) -> TunerState:
                            0, 1.0, 0, (), "running")
     else:
         theta = np.asarray(saved["theta"], dtype=np.float64)
-        template = tuner.optimiser.init(jnp.asarray(theta))
-        opt_state = jax.tree.unflatten(jax.tree.structure(template), [jnp.asarray(x) for x in saved["opt_leaves"]])
+        opt_state = restore_opt_state(saved["path"], tuner.optimiser.init(jnp.asarray(theta)), saved["opt_leaves"],
+                                      saved)
         grad, ev = tuner.start if np.array_equal(theta, theta0) else tuner.value_and_grad(jnp.asarray(theta))
         best_loss = float(ev.loss) if saved["best_loss"] is None else saved["best_loss"]
         state = TunerState(theta, opt_state, grad, ev, np.asarray(saved["best_theta"], dtype=np.float64), best_loss,
@@ -189,27 +188,25 @@ def step(tuner: Tuner, state: TunerState) -> tuple[TunerState, dict]:
 
 
 def save_checkpoint(path: Path, state: TunerState, history: list[dict], settings: str = "") -> None:
-    """Write atomically (``atomic_open``): a kill loses at most the iteration in progress. ``settings``: the
+    """Write atomically (``tuning.checkpoints``: a kill loses at most the iteration in progress). ``settings``: the
     digest of what the state was computed under (``tuning.digests.settings_digest``), checked on resume."""
-    arrays = {f"opt_{i}": np.asarray(leaf) for i, leaf in enumerate(jax.tree.leaves(state.opt_state))}
     meta = dict(iteration=state.iteration, step_scale=state.step_scale, history=history, status=state.status,
                 stable=state.stable, grad_norms=list(state.grad_norms),
                 best_theta=np.asarray(state.best_theta).tolist(),
                 best_loss=state.best_loss, phase=state.phase, settings=settings)
+    arrays = {"theta": np.asarray(state.theta)}
     if state.pairs:
         arrays["pairs_s"] = np.stack([s for s, _ in state.pairs])
         arrays["pairs_y"] = np.stack([y for _, y in state.pairs])
-    with atomic_open(path, "wb") as fh:
-        np.savez(fh, theta=np.asarray(state.theta), meta=json.dumps(meta), **arrays)
+    write_checkpoint(path, state.opt_state, arrays, meta)
 
 
 def load_checkpoint(path: Path) -> dict:
-    """``save_checkpoint``'s contents: theta, opt_leaves and the meta fields (history included)."""
-    with np.load(path, allow_pickle=False) as data:
-        meta = json.loads(str(data["meta"]))
-        leaves = [data[f"opt_{i}"] for i in range(len([k for k in data.files if k.startswith("opt_")]))]
-        pairs = tuple(zip(data["pairs_s"], data["pairs_y"])) if "pairs_s" in data.files else ()
-        return dict(theta=data["theta"], opt_leaves=leaves, pairs=pairs, **meta)
+    """``save_checkpoint``'s contents: theta, opt_leaves, pairs, path and the meta fields (history included).
+    ``tuning.checkpoints.OtherVersions`` if another jax or optax version wrote it."""
+    leaves, arrays, meta = read_checkpoint(path)
+    pairs = tuple(zip(arrays["pairs_s"], arrays["pairs_y"])) if "pairs_s" in arrays else ()
+    return dict(meta, theta=arrays["theta"], opt_leaves=leaves, pairs=pairs, path=path)
 
 
 def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
