@@ -1,12 +1,14 @@
 """The one config schema (tuning.schema): `elppc config --show` prints valid TOML that reads back to the defaults,
-every dataclass field of a config table is declared, configs/ holds a loadable example per command, and every
-bad value is one error naming table.field, the value and the allowed range (pure numpy: nothing is compiled)."""
+every dataclass field of a config table is declared (once, on the field: its table and its dataclass refuse a bad
+value with the same message), configs/ holds a loadable example per command, and every bad value is one error
+naming table.field, the value and the allowed range (pure numpy: nothing is compiled)."""
 
 from __future__ import annotations
 
+import math
 import re
 import tomllib
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 import jax
@@ -24,7 +26,7 @@ from tuning.falsify import FalsifyConfig
 from tuning.falsify_config import FALSIFY_TABLE, FalsifyRunConfig
 from tuning.sweep import SWEEP_TABLE, SweepConfig
 from tuning.tune_config import TUNE_TABLE, tune_run_from_table
-from tuning.tune_settings import TuneConfig, TuneRunConfig
+from tuning.tune_settings import AdversarialConfig, TuneConfig, TuneRunConfig
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -107,6 +109,53 @@ def test_every_dataclass_field_is_declared():
     from tuning.config import SIMULATION_DEFAULTS, simulation_settings
 
     assert simulation_settings(SimConfig()) == SIMULATION_DEFAULTS
+
+
+DECLARED = {       # every settings dataclass whose fields are declared with schema.option, and its TOML table
+    TuneConfig: TUNE_TABLE, TuneRunConfig: TUNE_TABLE, AdversarialConfig: TUNE_TABLE["adversarial"].table,
+    ObjectiveConfig: TUNE_TABLE["objective"].table, RequirementSettings: TUNE_TABLE["requirements"].table,
+    FalsifyConfig: FALSIFY_TABLE, FalsifyRunConfig: FALSIFY_TABLE, SweepConfig: SWEEP_TABLE,
+    ScenarioDistribution: DISTRIBUTION_TABLE, ReferenceDistribution: DISTRIBUTION_TABLE["reference"].table,
+    AdditiveFaultDistribution: DISTRIBUTION_TABLE["additive_after"].table,
+    Requirement: TUNE_TABLE["requirements"].table["settling"].table,
+}
+_GIVEN = {Requirement: {"metric": "settling"}}     # the fields a dataclass has no default for
+_NUMBERS = (-1e7, -1.0, -0.5, 0.0, 0.3, 0.5, 0.85, 1.0, 1.5, 2.0, 4.5, 1e7, math.inf, -math.inf, math.nan)
+
+
+def _refused_values(note: schema.Field) -> list:
+    """Values of the field's kind that its rule refuses (each number the check fails, an unknown choice)."""
+    if note.kind == schema.STRING:
+        return ["no-such-choice"] if note.choices else []
+    if note.kind == schema.BOOLEAN:
+        return [1]                                      # not a boolean
+    numbers = [int(x) for x in _NUMBERS[:-3] if x == int(x)] if note.kind == schema.INTEGER else list(_NUMBERS)
+    bad = [x for x in numbers if note.check is not None and not note.check.ok(x)]
+    return {schema.RANGE: [(x, x) for x in bad], schema.NUMBERS: [(x,) for x in bad]}.get(note.kind, bad)
+
+
+@pytest.mark.parametrize("cls", list(DECLARED), ids=lambda c: c.__name__)
+def test_each_option_is_declared_once_and_applied_by_its_table_and_its_dataclass(cls):
+    """The table's field is the dataclass field's declaration; every value its rule refuses is refused by the
+    reader and by the dataclass from Python with the same message (up to the table's path)."""
+    table, tried = DECLARED[cls], 0
+    for f in fields(cls):
+        note = f.metadata.get(schema.OPTION)
+        if note is None:
+            assert f.name in ("sim", "spec", "objective", "requirements", "on_constraints", "tune", "distribution",
+                              "adversarial", "search", "requirement", "reference", "additive_before",
+                              "additive_after", "metric"), f"{cls.__name__}.{f.name} is not declared with schema.option"
+            continue
+        assert table[f.name].check is note.check and table[f.name].choices == note.choices
+        for bad in _refused_values(replace(note, name=f.name)):
+            with pytest.raises(ValueError) as by_table:
+                schema.read(table, {f.name: list(bad) if isinstance(bad, tuple) else bad}, "table")
+            with pytest.raises(ValueError) as by_class:
+                cls(**_GIVEN.get(cls, {}), **{f.name: bad})
+            tail = str(by_table.value).split(f"{f.name} = ", 1)[1]
+            assert str(by_class.value).split(f"{f.name} = ", 1)[1] == tail, (cls.__name__, f.name, bad)
+            tried += 1
+    assert tried > 0
 
 
 def test_defaults_come_from_the_dataclasses():

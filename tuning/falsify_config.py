@@ -22,15 +22,14 @@ from typing import Any, Mapping
 from elppc_jax import INTEGRATORS
 from elppc_jax.validation import validate_config
 
-from .checks import is_count, require
 from .config import simulation_over, simulation_settings
-from .falsify import ENVELOPES, OBJECTIVES, FalsifyConfig
+from .falsify import FalsifyConfig
 from .objective import ObjectiveConfig
 from .sampling import DISTRIBUTION_TABLE, ScenarioDistribution, distribution_from_values
-from .schema import AT_LEAST_ONE, BOOLEAN, COUNT, INTEGER, NUMBER, OPEN_UNIT, POSITIVE, STRING, TABLE, Check, \
-    Field, Table, declare, from_dataclass, read
+from .schema import AT_LEAST_ONE, BOOLEAN, INTEGER, NUMBER, OPEN_UNIT, POSITIVE, TABLE, Field, Table, built, \
+    check_options, from_dataclass, option, read
 from .tables import SIMULATION
-from .tune_config import OBJECTIVE_TABLE, objective_values
+from .tune_config import OBJECTIVE_TABLE
 
 
 @dataclass(frozen=True)
@@ -42,15 +41,13 @@ class FalsifyRunConfig:
 
     search: FalsifyConfig = field(default_factory=FalsifyConfig)
     distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
-    compare_random: bool = True
-    chunk: int = 256
-    accurate_rtol: float = 1e-6
-    accurate_atol: float = 1e-8
+    compare_random: bool = option(True, BOOLEAN, help="also simulate a random sample with the search's budget")
+    chunk: int = option(256, INTEGER, AT_LEAST_ONE, help="scenarios per chunk of the random comparison")
+    accurate_rtol: float = option(1e-6, NUMBER, OPEN_UNIT, help="relative tolerance of the Kvaerno5 confirmation")
+    accurate_atol: float = option(1e-8, NUMBER, POSITIVE, help="absolute tolerance of the Kvaerno5 confirmation")
 
     def __post_init__(self):
-        require(self, "falsify", ("chunk",), lambda v: is_count(v) and v >= 1, "an integer >= 1")
-        require(self, "falsify", ("accurate_rtol",), lambda v: 0 < v < 1, "(0, 1)")
-        require(self, "falsify", ("accurate_atol",), lambda v: 0 < v < float("inf"), "> 0 and finite")
+        check_options(self, "falsify")
 
 
 _SIM_KEYS = ("integrator", "horizon", "dt", "controller")
@@ -58,42 +55,15 @@ SEARCH_INTEGRATORS = tuple(dict.fromkeys(cls.option for cls in INTEGRATORS.value
                                          if not cls.adaptive and cls.time_model == "continuous"))
 """The integrators a search may take (fixed-step ones of the continuous loop: the search's keys have no
 time_model); the accurate one confirms what it finds."""
-_SEARCH_NOTES = {   # FalsifyConfig
-    "objective": declare(STRING, choices=OBJECTIVES, help="margin: the smallest envelope margin; ise, torque, "
-                         "post_fault: the largest ISE, peak torque, error after the onset; settling ... "
-                         "late_envelope: the largest value of that requirement metric of the tuner"),
-    "envelope": declare(STRING, choices=ENVELOPES, help="the margin against the controller's alpha(t) or the "
-                        "requirement envelope ([falsify.requirement])"),
-    "starts": declare(INTEGER, AT_LEAST_ONE, help="starts of the search (the worst of the screen)"),
-    "screen": declare(INTEGER, AT_LEAST_ONE, help="the starts are the worst of a random screen of screen x starts "
-                      "scenarios (the stream's first ones), counted in the budget; 1: the first starts themselves"),
-    "patience": declare(INTEGER, COUNT, help="a start not improved for this many iterations restarts from the "
-                        "screen's next worst scenario (0: never)"),
-    "onset_step": declare(NUMBER, Check(lambda x: 0 <= x <= 0.5, "[0, 0.5]"), help="the compass step on the onset "
-                          "per iteration, a fraction of its range (0: the onset is held; the grid still runs)"),
-    "iterations": declare(INTEGER, COUNT, help="projected Adam steps of every start"),
-    "learning_rate": declare(NUMBER, POSITIVE, help="Adam's step, as a fraction of each coordinate's range"),
-    "sharpness": declare(NUMBER, POSITIVE, help="initial k of the soft-min / soft-max the gradient follows"),
-    "gap_tolerance": declare(NUMBER, OPEN_UNIT, help="the soft-min's gap to the hard value at the last iteration "
-                             "(k annealed to log(N) / this; relative for the soft-max objectives)"),
-    "seed": declare(INTEGER, COUNT, help="seed of the scenario stream (the starts and the random comparison)"),
-    "top": declare(INTEGER, COUNT, help="worst starts refined by the onset grid, confirmed and written out"),
-    "onset_points": declare(INTEGER, Check(lambda x: x >= 2, "an integer >= 2"),
-                            help="values of the onset's 1-D grid"),
-}
-_RUN_NOTES = {   # FalsifyRunConfig
-    "compare_random": declare(BOOLEAN, help="also simulate a random sample with the search's budget"),
-    "chunk": declare(INTEGER, AT_LEAST_ONE, help="scenarios per chunk of the random comparison"),
-    "accurate_rtol": declare(NUMBER, OPEN_UNIT, help="relative tolerance of the Kvaerno5 confirmation"),
-    "accurate_atol": declare(NUMBER, POSITIVE, help="absolute tolerance of the Kvaerno5 confirmation"),
-}
 _REQUIREMENT_KEYS = ("requirement_alpha0", "requirement_alpha_inf", "requirement_gamma", "margin")
 _REQUIREMENT = Table(OBJECTIVE_TABLE.select(_REQUIREMENT_KEYS),
                      help="the requirement envelope of envelope = 'requirement' (as in [tune.objective])")
 
+_SEARCH_FIELDS = from_dataclass(FalsifyConfig(), skip=("sim", "requirement"))
+_RUN_FIELDS = from_dataclass(FalsifyRunConfig(), skip=("search", "distribution"))
 FALSIFY_TABLE = Table(
-    from_dataclass(FalsifyConfig(), _SEARCH_NOTES, skip=("sim", "requirement"))
-    + from_dataclass(FalsifyRunConfig(), _RUN_NOTES, skip=("search", "distribution"))
+    _SEARCH_FIELDS
+    + _RUN_FIELDS
     + tuple(replace(f, choices=SEARCH_INTEGRATORS) if f.name == "integrator" else f
             for f in SIMULATION.select(_SIM_KEYS, simulation_settings(FalsifyConfig().sim)))
     + (Field("requirement", TABLE, help=_REQUIREMENT.help, table=_REQUIREMENT),)
@@ -116,12 +86,13 @@ def falsify_run_from_table(table: Mapping[str, Any], overrides: Mapping[str, Any
                          f"(the accurate integrator confirms what it finds)")
     sim = simulation_over(FalsifyConfig().sim, {k: values[k] for k in _SIM_KEYS if k in values}, "falsify")
     validate_config(sim)
-    requirement = ObjectiveConfig(**objective_values(values.get("requirement", {}), "falsify.requirement"))
-    search = FalsifyConfig(sim=sim, requirement=requirement, **{k: values[k] for k in _SEARCH_NOTES if k in values})
+    requirement = built(ObjectiveConfig, values.get("requirement", {}), "falsify.requirement", "objective")
+    search = FalsifyConfig(sim=sim, requirement=requirement,
+                           **{f.name: values[f.name] for f in _SEARCH_FIELDS if f.name in values})
     dist = distribution_from_values({k: v for k, v in values.items() if k in DISTRIBUTION_TABLE.names}, "falsify")
     if search.objective == "post_fault" and not dist.onset[0] < sim.horizon:
         raise ValueError(f"falsify.onset = [{dist.onset[0]:g}, {dist.onset[1]:g}]: no fault begins inside the "
                          f"horizon ({sim.horizon:g} s), so objective = 'post_fault' has nothing to measure; allowed: "
                          f"an onset range starting below the horizon (or another objective)")
-    return FalsifyRunConfig(search, dist, **{k: values[k] for k in _RUN_NOTES if k in values})
+    return FalsifyRunConfig(search, dist, **{f.name: values[f.name] for f in _RUN_FIELDS if f.name in values})
 

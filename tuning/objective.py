@@ -31,7 +31,7 @@ from jax import Array
 
 from elppc_jax import Metrics, Trajectory
 
-from .checks import require
+from .schema import NON_NEGATIVE, NUMBER, OPEN_UNIT, POSITIVE, STRING, Check, check_options, option
 from .requirements import RequirementSettings, constraint_bounds, constraint_scenario_values, constraint_values, \
     cvar, surrogates
 
@@ -46,38 +46,33 @@ class ObjectiveConfig:
     relative to the initial gains; no hard fuel budget (``fuel_cap`` inf: the requirements hold fuel no worse than
     the initial gains' at the mean, q90 and q99; a finite cap adds the budget's rejection rule)."""
 
-    w_ise: float = 1.0
-    w_fuel: float = 0.3
-    w_tv: float = 0.2
-    aggregate: str = "mean"
-    cvar_level: float = 0.8
-    smoothmax_temperature: float = 20.0
-    requirement_alpha0: float = 4.0
-    requirement_alpha_inf: float = 0.1
-    requirement_gamma: float = 0.3
-    margin: float = 0.05
-    barrier_weight: float = 0.01
-    softmin_sharpness: float = 200.0
-    fuel_cap: float = float("inf")
-    fuel_penalty: float = 1000.0
-    fuel_slack: float = 0.02
+    w_ise: float = option(1.0, NUMBER, NON_NEGATIVE, help="weight of ISE (relative to the paper gains')")
+    w_fuel: float = option(0.3, NUMBER, NON_NEGATIVE, help="weight of fuel (relative to the paper gains')")
+    w_tv: float = option(0.2, NUMBER, NON_NEGATIVE,
+                         help="weight of the torque total variation (relative to the paper gains')")
+    aggregate: str = option("mean", STRING, choices=AGGREGATES, help="over the batch: mean, CVaR or smooth max")
+    cvar_level: float = option(0.8, NUMBER, OPEN_UNIT, help="beta of CVaR: the mean of the worst (1 - beta) share")
+    smoothmax_temperature: float = option(20.0, NUMBER, POSITIVE, help="temperature of the smooth max")
+    requirement_alpha0: float = option(4.0, NUMBER, POSITIVE, "rad", help="required envelope at t = 0")
+    requirement_alpha_inf: float = option(0.1, NUMBER, POSITIVE, "rad", help="required envelope as t -> infinity, "
+                                          "< requirement_alpha0")
+    requirement_gamma: float = option(0.3, NUMBER, POSITIVE, "1/s", help="rate of the required envelope")
+    margin: float = option(0.05, NUMBER, Check(lambda x: 0 <= x < 1, "[0, 1)"), help="m: |p_e| <= (1 - m) alpha_req")
+    barrier_weight: float = option(0.01, NUMBER, NON_NEGATIVE, help="mu of the log barrier on the soft-min margin")
+    softmin_sharpness: float = option(200.0, NUMBER, POSITIVE, help="k of the soft-min of the margin")
+    fuel_cap: float = option(float("inf"), NUMBER, Check(lambda x: x > 0, "> 0 (inf: no budget)"),
+                             help="hard fuel budget, relative to the initial gains' mean fuel (default none: the "
+                                  "requirements carry fuel)")
+    fuel_penalty: float = option(1000.0, NUMBER, NON_NEGATIVE,
+                                 help="weight of the quadratic penalty near the fuel budget")
+    fuel_slack: float = option(0.02, NUMBER, NON_NEGATIVE, help="how far inside the budget the penalty starts")
     requirements: RequirementSettings = field(default_factory=RequirementSettings)
 
     def __post_init__(self):
-        if self.aggregate not in AGGREGATES:
-            raise ValueError(f"objective.aggregate = {self.aggregate!r}: allowed values are {', '.join(AGGREGATES)}")
-        require(self, "objective", ("w_ise", "w_fuel", "w_tv", "barrier_weight", "fuel_penalty", "fuel_slack"),
-                lambda v: v >= 0, ">= 0")
-        require(self, "objective", ("fuel_cap",), lambda v: v > 0, "> 0 (relative to the initial gains' fuel; "
-                "inf: no budget)")
-        if not 0 <= self.margin < 1:
-            raise ValueError(f"objective.margin = {self.margin}: allowed range is [0, 1)")
-        if not 0 < self.cvar_level < 1:
-            raise ValueError(f"objective.cvar_level = {self.cvar_level}: allowed range is (0, 1)")
-        if not 0 < self.requirement_alpha_inf < self.requirement_alpha0:
-            raise ValueError("objective.requirement_alpha0/alpha_inf: need 0 < alpha_inf < alpha0")
-        require(self, "objective", ("requirement_gamma", "softmin_sharpness", "smoothmax_temperature"),
-                lambda v: v > 0, "> 0")
+        check_options(self, "objective")
+        if not self.requirement_alpha_inf < self.requirement_alpha0:       # the one cross-field rule
+            raise ValueError(f"objective.requirement_alpha_inf = {self.requirement_alpha_inf:g}: allowed range is "
+                             f"< requirement_alpha0 = {self.requirement_alpha0:g}")
 
 
 class CostScale(NamedTuple):

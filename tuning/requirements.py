@@ -45,12 +45,16 @@ from jax import Array
 from elppc_jax import Metrics, Trajectory
 from elppc_jax.metrics import SETTLING_TOLERANCES
 
+from .schema import NAMES, NON_NEGATIVE, NUMBER, POSITIVE, Check, check_options, option
+
 METRICS = ("settling", "recovery", "peak_torque", "torque_variation", "fuel", "late_envelope")
 UNITS = {"settling": "s", "recovery": "s", "peak_torque": "N m", "torque_variation": "N m", "fuel": "N^2 m^2 s",
          "late_envelope": ""}
 STATEMENTS = ("mean", "q50", "q90", "q95", "q99", "max")
 DEFAULT_STATEMENTS = ("mean", "q90", "q99")
 SETTLING_BAND = SETTLING_TOLERANCES[0]   # rad, the band of the simulator's settling_time_005
+LIMIT = Check(lambda x: x > 0, "> 0 (inf: none)")
+"""The rule of a requirement's relative and absolute limits."""
 FLOORS = {"settling": 0.01, "recovery": 0.01}
 """Smallest denominator of a relative statement (a time of 0 would make "relative to the initial" undefined):
 one output sample interval, s."""
@@ -61,24 +65,19 @@ class Requirement:
     """One metric at its ``statements`` (each of ``STATEMENTS``), with its limits (see the module docstring)."""
 
     metric: str
-    statements: tuple[str, ...] = DEFAULT_STATEMENTS
-    relative_limit: float = 1.0
-    absolute_limit: float = math.inf
+    statements: tuple[str, ...] = option(DEFAULT_STATEMENTS, NAMES, choices=STATEMENTS, help="levels over the "
+                                         "scenarios: mean, quantiles qXX, max (every scenario); [] = not required")
+    relative_limit: float = option(1.0, NUMBER, LIMIT,
+                                   help="statement(tuned) <= this x statement(initial gains); 1 = no worse")
+    absolute_limit: float = option(math.inf, NUMBER, LIMIT, help="statement(tuned) <= this")
 
     def __post_init__(self):
-        where = f"tune.requirements.{self.metric}"
         if self.metric not in METRICS:
             raise ValueError(f"tune.requirements: unknown metric {self.metric!r}; allowed: {', '.join(METRICS)}")
-        object.__setattr__(self, "statements", tuple(self.statements))
-        for s in self.statements:
-            if s not in STATEMENTS:
-                raise ValueError(f"{where}.statements: {s!r} is not a statement; allowed: {', '.join(STATEMENTS)}")
+        check_options(self, f"tune.requirements.{self.metric}")
         if len(set(self.statements)) != len(self.statements):
-            raise ValueError(f"{where}.statements = {list(self.statements)}: each statement once")
-        if not 0 < self.relative_limit <= math.inf:
-            raise ValueError(f"{where}.relative_limit = {self.relative_limit}: allowed range is > 0 (inf: none)")
-        if not 0 < self.absolute_limit <= math.inf:
-            raise ValueError(f"{where}.absolute_limit = {self.absolute_limit}: allowed range is > 0 (inf: none)")
+            raise ValueError(f"tune.requirements.{self.metric}.statements = {list(self.statements)}: each statement "
+                             f"once")
 
 
 DEFAULT_REQUIREMENTS = tuple(Requirement(m) for m in METRICS)
@@ -115,11 +114,14 @@ class RequirementSettings:
     """The requirements and the settings of their metrics and surrogates."""
 
     requirements: tuple[Requirement, ...] = field(default_factory=lambda: DEFAULT_REQUIREMENTS)
-    window: float = 1.0          # s, the initial window the late envelope leaves out
-    soft_band: float = 0.005     # rad, eps of the sigmoid of the smooth times
-    sharpness: float = 200.0     # k of the late envelope's soft max, (1/k) logsumexp(k r)
-    penalty: float = 1000.0      # weight of the quadratic penalty of each constraint near its bound
-    slack: float = 0.0           # how far inside its bound (relative) each constraint's penalty starts
+    window: float = option(1.0, NUMBER, NON_NEGATIVE, "s", help="initial window the late envelope leaves out")
+    soft_band: float = option(0.005, NUMBER, POSITIVE, "rad", help="eps of the sigmoid of the smooth settling and "
+                              "recovery times (the gradient's)")
+    sharpness: float = option(200.0, NUMBER, POSITIVE, help="k of the late envelope's smooth max")
+    penalty: float = option(1000.0, NUMBER, NON_NEGATIVE,
+                            help="weight of each requirement's quadratic penalty near its bound")
+    slack: float = option(0.0, NUMBER, Check(lambda x: 0 <= x < 1, "[0, 1)"),
+                          help="how far inside its bound (relative) each requirement's penalty starts")
     on_constraints: tuple[str, ...] = ()   # metrics held no worse than the initial gains on every constraint
                                            # scenario (robust tuning's found worst cases)
 
@@ -132,12 +134,7 @@ class RequirementSettings:
         names = [r.metric for r in self.requirements]
         if len(set(names)) != len(names):
             raise ValueError(f"tune.requirements: each metric once (got {names})")
-        for name in ("window", "soft_band", "sharpness", "penalty", "slack"):
-            value = getattr(self, name)
-            positive = name in ("soft_band", "sharpness")
-            if not ((value > 0 if positive else value >= 0) and math.isfinite(value)):
-                raise ValueError(f"tune.requirements.{name} = {value}: allowed range is "
-                                 f"{'> 0' if positive else '>= 0'} and finite")
+        check_options(self, "tune.requirements")
 
     @property
     def constraints(self) -> tuple[Constraint, ...]:

@@ -29,8 +29,8 @@ from __future__ import annotations
 
 import hashlib
 import math
-from dataclasses import asdict, dataclass, field, fields, is_dataclass
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from typing import Any, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -39,8 +39,7 @@ import numpy as np
 from elppc_jax import PAPER_CASES, AdditiveFault, Gains, Reference, Scenario, paper_case
 from elppc_jax.validation import validate_scenarios
 
-from .schema import NUMBER, RANGE, STRING, TABLE, Check, Field, Table, read
-from .schema import number as _number
+from .schema import NUMBER, OPTION, RANGE, STRING, TABLE, Check, Field, Table, check_options, option, read
 
 Range = tuple[float, float]
 
@@ -49,51 +48,11 @@ P0_FRACTION_MAX = 0.85
 size"), so ``p0_fraction`` must stay below it."""
 
 
-def _bounded(default: Any, ok: Callable[[float], bool], allowed: str) -> Any:
-    """A dataclass field whose value (each end, for a range) must satisfy ``ok``; ``allowed`` says the rule."""
-    return field(default=default, metadata={"ok": ok, "allowed": allowed})
-
-
-def _finite_range(default: Range) -> Any:
-    return _bounded(default, math.isfinite, "finite")
-
-
-def _non_negative_range(default: Range) -> Any:
-    return _bounded(default, lambda x: 0 <= x < math.inf, ">= 0 and finite")
-
-
-def _relative_spread(default: float) -> Any:
-    return _bounded(default, lambda x: 0 <= x < 1, "0 <= spread < 1 (a relative +- range)")
-
-
-def _as_range(name: str, value: Any) -> Range:
-    """``value`` as a (low, high) pair of floats with low <= high; an infinite end needs low == high."""
-    pair = list(value) if isinstance(value, Iterable) and not isinstance(value, (str, Mapping)) else None
-    if pair is None or len(pair) != 2:
-        raise ValueError(f"{name} = {value!r}: expected a range [low, high] of 2 numbers")
-    low, high = (_number(v, name) for v in pair)
-    if not low <= high:
-        raise ValueError(f"{name} = [{low:g}, {high:g}]: low must be <= high")
-    if not math.isfinite(high - low) and low != high:
-        raise ValueError(f"{name} = [{low:g}, {high:g}]: an infinite range must have low == high")
-    return low, high
-
-
-def _check_fields(obj: Any) -> None:
-    """Normalise and check every field of a distribution dataclass against its ``_bounded`` rule."""
-    for f in fields(obj):
-        if "ok" not in f.metadata:
-            continue
-        value = getattr(obj, f.name)
-        if isinstance(f.default, tuple):
-            value = _as_range(f.name, value)
-            ends, shown = value, f"[{value[0]:g}, {value[1]:g}]"
-        else:
-            value = _number(value, f.name)
-            ends, shown = (value,), f"{value:g}"
-        if not all(f.metadata["ok"](x) for x in ends):
-            raise ValueError(f"{f.name} = {shown}: allowed range is {f.metadata['allowed']}")
-        object.__setattr__(obj, f.name, value)
+FINITE_RANGE = Check(math.isfinite, "finite")
+NON_NEGATIVE_RANGE = Check(lambda x: 0 <= x < math.inf, ">= 0 and finite")
+SPREAD = Check(lambda x: 0 <= x < 1, "0 <= spread < 1 (a relative +- range)")
+PROBABILITY = Check(lambda x: 0 <= x <= 1, "[0, 1]")
+EFFECTIVENESS = Check(lambda x: 0 < x <= 1, "(0, 1]")
 
 
 @dataclass(frozen=True)
@@ -104,28 +63,29 @@ class ReferenceDistribution:
     from ``sinusoid_offset`` and amplitude (rad), frequency (rad/s) and phase from their ranges.
     """
 
-    sinusoid_probability: float = _bounded(0.5, lambda x: 0 <= x <= 1, "[0, 1]")
-    setpoint: Range = _finite_range((-1.0, 1.0))
-    sinusoid_offset: Range = _finite_range((0.0, 0.0))
-    amplitude: Range = _non_negative_range((0.0, 1.0))
-    frequency: Range = _non_negative_range((0.2, 0.8))
-    phase: Range = _finite_range((0.0, 2 * math.pi))
+    sinusoid_probability: float = option(0.5, NUMBER, PROBABILITY,
+                                         help="probability of a sinusoidal reference (else a set-point)")
+    setpoint: Range = option((-1.0, 1.0), RANGE, FINITE_RANGE, "rad", help="offset of a set-point reference")
+    sinusoid_offset: Range = option((0.0, 0.0), RANGE, FINITE_RANGE, "rad", help="offset of a sinusoid")
+    amplitude: Range = option((0.0, 1.0), RANGE, NON_NEGATIVE_RANGE, "rad", help="amplitude of a sinusoid")
+    frequency: Range = option((0.2, 0.8), RANGE, NON_NEGATIVE_RANGE, "rad/s", help="frequency of a sinusoid")
+    phase: Range = option((0.0, 2 * math.pi), RANGE, FINITE_RANGE, "rad", help="phase of a sinusoid")
 
     def __post_init__(self) -> None:
-        _check_fields(self)
+        check_options(self, "")
 
 
 @dataclass(frozen=True)
 class AdditiveFaultDistribution:
     """u_b,i = constant + amplitude sin(frequency t + phase), each uniform per joint (Nm, Nm, rad/s, rad)."""
 
-    constant: Range = _finite_range((-2.0, 2.0))
-    amplitude: Range = _non_negative_range((0.0, 2.0))
-    frequency: Range = _non_negative_range((0.5, 2.0))
-    phase: Range = _finite_range((0.0, 2 * math.pi))
+    constant: Range = option((-2.0, 2.0), RANGE, FINITE_RANGE, "N m")
+    amplitude: Range = option((0.0, 2.0), RANGE, NON_NEGATIVE_RANGE, "N m")
+    frequency: Range = option((0.5, 2.0), RANGE, NON_NEGATIVE_RANGE, "rad/s")
+    phase: Range = option((0.0, 2 * math.pi), RANGE, FINITE_RANGE, "rad")
 
     def __post_init__(self) -> None:
-        _check_fields(self)
+        check_options(self, "")
 
 
 _NESTED = {"reference": ReferenceDistribution, "additive_before": AdditiveFaultDistribution,
@@ -143,27 +103,34 @@ class ScenarioDistribution:
     (1 + U(-spread, spread)). Fields not listed (B_before, g) are the base case's.
     """
 
-    base_case: str = "paper-b"
-    p0_fraction: float = _bounded(0.6, lambda x: 0 <= x < P0_FRACTION_MAX, f"0 <= p0_fraction < {P0_FRACTION_MAX}")
-    pdot0: Range = _finite_range((0.0, 0.0))
+    base_case: str = option("paper-b", STRING, choices=PAPER_CASES, help="the fields that are not sampled "
+                            "(B_before, g, nominal plant and LuGre values)")
+    p0_fraction: float = option(0.6, NUMBER, Check(lambda x: 0 <= x < P0_FRACTION_MAX,
+                                                   f"0 <= p0_fraction < {P0_FRACTION_MAX}"),
+                                help="p0_i = p_d,i(0) + U(-f, f) alpha0_i")
+    pdot0: Range = option((0.0, 0.0), RANGE, FINITE_RANGE, "rad/s",
+                          help="initial joint velocities; low == high fixes the field")
     reference: ReferenceDistribution = field(default_factory=ReferenceDistribution)
-    onset: Range = _bounded((5.0, 15.0), lambda x: not math.isnan(x), "a time in seconds, or [inf, inf] for never")
-    B_after: Range = _bounded((0.15, 1.0), lambda x: 0 < x <= 1, "(0, 1]")
-    b_low_before: float = _bounded(1.0, lambda x: 0 < x <= 1, "(0, 1]")
-    b_low_after: float = _bounded(0.1, lambda x: 0 < x <= 1, "(0, 1]")
+    onset: Range = option((5.0, 15.0), RANGE, Check(lambda x: not math.isnan(x), "a time in seconds, or [inf, inf] "
+                                                    "for never"), "s", help="fault time t_f")
+    B_after: Range = option((0.15, 1.0), RANGE, EFFECTIVENESS,
+                            help="actuator effectiveness from t_f on, uniform per joint")
+    b_low_before: float = option(1.0, NUMBER, EFFECTIVENESS, help="bound of B known to the controller before t_f, "
+                                 "<= the base case's B_before")
+    b_low_after: float = option(0.1, NUMBER, EFFECTIVENESS, help="bound of B known to the controller from t_f on, "
+                                "<= the low end of B_after")
     additive_before: AdditiveFaultDistribution = field(default_factory=AdditiveFaultDistribution)
     additive_after: AdditiveFaultDistribution = field(default_factory=AdditiveFaultDistribution)
-    mass_spread: float = _relative_spread(0.2)
-    length_spread: float = _relative_spread(0.2)
-    friction_spread: float = _relative_spread(0.0)
+    mass_spread: float = option(0.2, NUMBER, SPREAD, help="m_i = nominal_i (1 + U(-r, r))")
+    length_spread: float = option(0.2, NUMBER, SPREAD, help="l_i = nominal_i (1 + U(-r, r))")
+    friction_spread: float = option(0.0, NUMBER, SPREAD,
+                                    help="every LuGre parameter of every joint: nominal (1 + U(-r, r))")
 
     def __post_init__(self) -> None:
-        if self.base_case not in PAPER_CASES:
-            raise ValueError(f"base_case = {self.base_case!r}: allowed values are {', '.join(PAPER_CASES)}")
         for name, cls in _NESTED.items():
             if not isinstance(getattr(self, name), cls):
                 raise ValueError(f"{name}: expected a {cls.__name__}, got {getattr(self, name)!r}")
-        _check_fields(self)
+        check_options(self, "")
         if self.b_low_after > self.B_after[0]:
             raise ValueError(f"b_low_after = {self.b_low_after:g}: allowed range is <= the low end of B_after "
                              f"({self.B_after[0]:g}), since the controller's bound must not exceed B")
@@ -179,54 +146,24 @@ DISTRIBUTION_KEYS = tuple(f.name for f in fields(ScenarioDistribution))
 
 # ----------------------------------------------------------------------------------------------- TOML tables
 
-_WAVE_NOTES = {"constant": ("N m", ""), "amplitude": ("N m", ""), "frequency": ("rad/s", ""), "phase": ("rad", "")}
-
-_NOTES: dict[type, dict[str, tuple[str, str]]] = {
-    ScenarioDistribution: {
-        "base_case": ("", "the fields that are not sampled (B_before, g, nominal plant and LuGre values)"),
-        "p0_fraction": ("", "p0_i = p_d,i(0) + U(-f, f) alpha0_i"),
-        "pdot0": ("rad/s", "initial joint velocities; low == high fixes the field"),
-        "reference": ("", "reference family: a sinusoid with probability sinusoid_probability, else a set-point"),
-        "onset": ("s", "fault time t_f"),
-        "B_after": ("", "actuator effectiveness from t_f on, uniform per joint"),
-        "b_low_before": ("", "bound of B known to the controller before t_f, <= the base case's B_before"),
-        "b_low_after": ("", "bound of B known to the controller from t_f on, <= the low end of B_after"),
-        "additive_before": ("", "additive fault before t_f: u_b,i = constant + amplitude sin(frequency t + phase)"),
-        "additive_after": ("", "additive fault from t_f on: u_b,i = constant + amplitude sin(frequency t + phase)"),
-        "mass_spread": ("", "m_i = nominal_i (1 + U(-r, r))"),
-        "length_spread": ("", "l_i = nominal_i (1 + U(-r, r))"),
-        "friction_spread": ("", "every LuGre parameter of every joint: nominal (1 + U(-r, r))"),
-    },
-    ReferenceDistribution: {
-        "sinusoid_probability": ("", "probability of a sinusoidal reference (else a set-point)"),
-        "setpoint": ("rad", "offset of a set-point reference"),
-        "sinusoid_offset": ("rad", "offset of a sinusoid"),
-        "amplitude": ("rad", "amplitude of a sinusoid"),
-        "frequency": ("rad/s", "frequency of a sinusoid"),
-        "phase": ("rad", "phase of a sinusoid"),
-    },
-    AdditiveFaultDistribution: _WAVE_NOTES,
+_NESTED_HELP = {
+    "reference": "reference family: a sinusoid with probability sinusoid_probability, else a set-point",
+    "additive_before": "additive fault before t_f: u_b,i = constant + amplitude sin(frequency t + phase)",
+    "additive_after": "additive fault from t_f on: u_b,i = constant + amplitude sin(frequency t + phase)",
 }
-"""Unit and help of every distribution field; kinds and defaults come from the dataclasses, the allowed ranges
-from their fields' metadata (``_bounded``)."""
-
-
 _TABLE_HELP = "a scenario distribution: ranges [low, high] drawn uniformly per joint, spreads relative"
 
 
 def _distribution_table(cls: type) -> Table:
-    """The schema of a distribution dataclass: a [low, high] range for tuple fields, a sub-table for nested
-    distributions, a number or a case name otherwise."""
-    notes, instance, out = _NOTES[cls], cls(), []
-    for f, default in ((f, getattr(instance, f.name)) for f in fields(cls)):
-        unit, help = notes.get(f.name, ("", ""))
-        check = Check(f.metadata["ok"], f.metadata["allowed"]) if "ok" in f.metadata else None
+    """The schema of a distribution dataclass: its fields as declared (``option``), a sub-table for each nested
+    distribution."""
+    instance, out = cls(), []
+    for f in fields(cls):
+        default = getattr(instance, f.name)
         if is_dataclass(default):
-            out.append(Field(f.name, TABLE, help=help, table=_distribution_table(type(default))))
-        elif f.name == "base_case":
-            out.append(Field(f.name, STRING, default, unit, help=help, choices=PAPER_CASES))
+            out.append(Field(f.name, TABLE, help=_NESTED_HELP[f.name], table=_distribution_table(type(default))))
         else:
-            out.append(Field(f.name, RANGE if isinstance(default, tuple) else NUMBER, default, unit, check, help))
+            out.append(replace(f.metadata[OPTION], name=f.name, default=default))
     return Table(tuple(out), _TABLE_HELP)
 
 

@@ -32,7 +32,7 @@ import difflib
 import json
 import math
 import numbers
-from dataclasses import dataclass, fields, replace
+from dataclasses import MISSING, dataclass, field, fields, replace
 from typing import Any, Callable, Mapping, Optional, Sequence, Union
 
 import numpy as np
@@ -132,15 +132,59 @@ def declare(kind: str, check: Optional[Check] = None, unit: str = "", help: str 
     return Field("", kind, None, unit, check, help, **extra)
 
 
-def from_dataclass(instance: Any, notes: Mapping[str, Field], skip: Sequence[str] = ()) -> tuple[Field, ...]:
+OPTION = "schema"
+"""The metadata key under which a dataclass field declared by ``option`` keeps its schema ``Field``."""
+
+
+def option(default: Any = MISSING, kind: Optional[str] = None, check: Optional[Check] = None, unit: str = "",
+           help: str = "", *, default_factory: Any = MISSING, **extra: Any) -> Any:
+    """A dataclass field declared once with its schema: kind (None: from the default), check, unit, help and
+    ``declare``'s extras. The TOML table is built from it (``from_dataclass``) and the dataclass checks a value
+    given from Python by the same rule (``check_options`` in its ``__post_init__``)."""
+    kind = kind or _kind_of(default)
+    if kind is None:
+        raise TypeError(f"option(default={default!r}): give its kind")
+    return field(default=default, default_factory=default_factory,
+                 metadata={OPTION: declare(kind, check, unit, help, **extra)})
+
+
+def check_options(obj: Any, prefix: str) -> None:
+    """Check every field of the dataclass ``obj`` declared by ``option`` with the reader's own ``convert``, so
+    that a value from Python fails as it would in a TOML file (``<prefix>.<field> = <value>: allowed range is
+    ...``), and store the converted value (a float for an integer, a tuple for a list). A field whose default is
+    None may hold None (not given)."""
+    for f in fields(obj):
+        note = f.metadata.get(OPTION)
+        value = getattr(obj, f.name)
+        if note is None or note.kind == TABLE or (value is None and f.default is None):
+            continue
+        name = f"{prefix}.{f.name}" if prefix else f.name
+        object.__setattr__(obj, f.name, convert(replace(note, name=f.name), value, name))
+
+
+def built(cls: type, values: Mapping[str, Any], path: str, prefix: str) -> Any:
+    """``cls(**values)``, its errors' ``prefix.`` (how the dataclass names its own fields) replaced by ``path.``
+    (the table the reader found them in)."""
+    try:
+        return cls(**values)
+    except ValueError as err:
+        message = str(err)
+        if message.startswith(prefix + "."):
+            message = path + message[len(prefix):]
+        raise ValueError(message) from None
+
+
+def from_dataclass(instance: Any, notes: Optional[Mapping[str, Field]] = None,
+                   skip: Sequence[str] = ()) -> tuple[Field, ...]:
     """Fields for the dataclass fields of ``instance`` (in declaration order, except ``skip``): kind, check,
-    unit and help from ``notes[name]`` (``declare``), the default the instance's value. A field without a note is
-    typed from its default, with no range or help, or left out if its default is no TOML value
-    (tests/test_schema.py requires a note for every field)."""
+    unit and help from the field's ``option`` declaration (or ``notes[name]``, ``declare``), the default the
+    instance's value. A field without either is typed from its default, with no range or help, or left out if
+    its default is no TOML value (tests/test_schema.py requires a declaration for every field)."""
     out = []
     for f in fields(instance):
         value = getattr(instance, f.name)
-        note = notes.get(f.name) or (declare(_kind_of(value)) if _kind_of(value) else None)
+        note = (f.metadata.get(OPTION) or (notes or {}).get(f.name)
+                or (declare(_kind_of(value)) if _kind_of(value) else None))
         if f.name not in skip and note is not None:
             out.append(replace(note, name=f.name, default=value))
     return tuple(out)

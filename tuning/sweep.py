@@ -26,7 +26,6 @@ import numpy as np
 from elppc_jax import CONTROLLER_NAMES, METRIC_NAMES, METRIC_UNITS, Gains, Scenario, SimConfig, SimResult, simulate
 from elppc_jax.validation import validate_config
 
-from .checks import is_count, require
 from .config import simulation_config
 from .digests import OtherSettings, file_sha256, settings_digest
 from .hosts import from_writer, is_writer
@@ -35,8 +34,8 @@ from .progress import progress_bar
 from .report import gains_summary
 from .runs import describe
 from .sampling import DISTRIBUTION_TABLE, ScenarioDistribution, distribution_from_values, sample_scenarios
-from .schema import AT_LEAST_ONE, COUNT, INTEGER, NUMBER, OPEN_UNIT, STRING, Field, Table, declare, from_dataclass, \
-    read
+from .schema import AT_LEAST_ONE, COUNT, INTEGER, NUMBER, OPEN_UNIT, STRING, Field, Table, check_options, \
+    from_dataclass, option, read
 from .plots import margin_histogram_figure, save_figure
 from .statistics import clopper_pearson_upper
 from .worst_cases import write_worst
@@ -48,20 +47,20 @@ QUANTILES = (0.5, 0.9, 0.99, 1.0)
 
 @dataclass(frozen=True)
 class SweepConfig:
-    n: int = 1000
-    chunk: int = 256
-    seed: int = 0
-    worst: int = 3
-    confidence: float = 0.95
-    confirm: int = 5
+    n: int = option(1000, INTEGER, AT_LEAST_ONE, help="number of scenarios")
+    chunk: int = option(256, INTEGER, AT_LEAST_ONE,
+                        help="scenarios per chunk (bounds memory; results do not depend on it)")
+    seed: int = option(0, INTEGER, COUNT, help="seed of the scenario stream (scenario k is the same for any n)")
+    worst: int = option(3, INTEGER, COUNT, help="worst scenarios by margin re-simulated and plotted")
+    confidence: float = option(0.95, NUMBER, OPEN_UNIT, help="level of the one-sided Clopper-Pearson upper bound")
+    confirm: int = option(5, INTEGER, COUNT,
+                          help="violations are re-simulated with the sweep's integrator at dt / confirm (0: not)")
     distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
     sim: SimConfig = field(default_factory=SimConfig)
 
     def __post_init__(self):
         """Checks every field; a chunk larger than n is clamped to n (each chunk is padded to the chunk size)."""
-        require(self, "sweep", ("n", "chunk"), lambda v: is_count(v) and v >= 1, "an integer >= 1")
-        require(self, "sweep", ("seed", "worst", "confirm"), is_count, "an integer >= 0")
-        require(self, "sweep", ("confidence",), lambda v: 0 < v < 1, "(0, 1)")
+        check_options(self, "sweep")
         object.__setattr__(self, "chunk", min(self.chunk, self.n))
 
 
@@ -151,18 +150,7 @@ def concatenate_chunks(files: list[Path], path: Path) -> None:
 
 
 _SWEEP_SIM_KEYS = ("horizon", "dt", "dtype")
-_SWEEP_NOTES = {
-    "n": declare(INTEGER, AT_LEAST_ONE, help="number of scenarios"),
-    "chunk": declare(INTEGER, AT_LEAST_ONE, help="scenarios per chunk (bounds memory; results do not depend on it)"),
-    "seed": declare(INTEGER, COUNT, help="seed of the scenario stream (scenario k is the same for any n)"),
-    "worst": declare(INTEGER, COUNT, help="worst scenarios by margin re-simulated and plotted"),
-    "confidence": declare(NUMBER, OPEN_UNIT, help="level of the one-sided Clopper-Pearson upper bound"),
-    "confirm": declare(INTEGER, COUNT,
-                       help="violations are re-simulated with the sweep's integrator at dt / confirm (0: not)"),
-}
-
-
-_SWEEP_OWN = from_dataclass(SweepConfig(), _SWEEP_NOTES, skip=("distribution", "sim"))
+_SWEEP_OWN = from_dataclass(SweepConfig(), skip=("distribution", "sim"))
 
 
 def _sweep_table() -> Table:

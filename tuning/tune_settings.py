@@ -13,11 +13,12 @@ import numpy as np
 
 from elppc_jax import ImplicitKick, SimConfig
 
-from .checks import is_count, require
 from .objective import ObjectiveConfig
 from .parameters import ParameterSpec
 from .requirements import METRICS
 from .sampling import ScenarioDistribution
+from .schema import AT_LEAST_ONE, BOOLEAN, COUNT, INTEGER, NON_NEGATIVE, NUMBER, NUMBERS, OPEN_UNIT, POSITIVE, STRING, \
+    Check, check_options, option
 
 GRADIENT_MODES = ("auto", "forward", "reverse")
 TUNE_DT = 2e-3            # s, the implicit-kick step of the search (validated by Kvaerno5; docs/tuning.md)
@@ -30,36 +31,40 @@ class TuneConfig:
     sim: SimConfig = field(default_factory=lambda: SimConfig(ImplicitKick(TUNE_DT), horizon=20.0))
     spec: ParameterSpec = field(default_factory=ParameterSpec)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
-    iterations: int = 30
-    learning_rate: float = 0.3
-    clip_norm: float = 1.0
-    tolerance: float = 1e-4
-    patience: int = 3
-    max_rejections: int = 5
-    gradient_mode: str = "auto"
-    explode_factor: float = 1e3
-    trust_tolerance: float = 1e-4
-    gap_tolerance: Optional[float] = None     # None: the integrator's own (``gap_tolerance``)
-    ascent_tolerance: float = 0.01
-    chaos_factor: float = 100.0
-    line_search: tuple = (2.0, 1.0, 0.5, 0.25, 0.125, 0.0625)
-    quasi_newton: bool = True
-    quasi_newton_tolerance: float = 1e-6
+    iterations: int = option(30, INTEGER, COUNT, help="maximum optimiser iterations")
+    learning_rate: float = option(0.3, NUMBER, POSITIVE,
+                                  help="Adam's initial step on log(gains), cosine-decayed to 0.1x")
+    clip_norm: float = option(1.0, NUMBER, POSITIVE, help="global norm the gradient is clipped to")
+    tolerance: float = option(1e-4, NUMBER, NON_NEGATIVE,
+                              help="relative loss change below which an Adam iteration is stable")
+    patience: int = option(3, INTEGER, COUNT, help="stable iterations in a row that end the run (converged)")
+    max_rejections: int = option(5, INTEGER, COUNT, help="rejected steps in a row before the run stalls")
+    gradient_mode: str = option("auto", STRING, choices=GRADIENT_MODES,
+                                help="auto: forward (jacfwd) for few parameters and scenarios, else reverse")
+    explode_factor: float = option(1e3, NUMBER, POSITIVE, help="a gradient norm above this x the running median is "
+                                   "not trusted (its direction only is used)")
+    trust_tolerance: float = option(1e-4, NUMBER, NON_NEGATIVE, help="rise of RK4's x2 chatter fraction over the "
+                                    "start that rejects a step")
+    gap_tolerance: Optional[float] = option(None, NUMBER, NON_NEGATIVE, help="rise of the fuel quadrature gap over "
+                                            "the start that rejects a step (default: the integrator's, 0.05 for "
+                                            "implicit-kick, 1e-3 for rk4)")
+    ascent_tolerance: float = option(0.01, NUMBER, NON_NEGATIVE,
+                                     help="relative loss rise over the best accepted that rejects a step")
+    chaos_factor: float = option(100.0, NUMBER, POSITIVE, help="a candidate whose gradient norm exceeds this x the "
+                                 "running median is rejected")
+    line_search: tuple = option((2.0, 1.0, 0.5, 0.25, 0.125, 0.0625), NUMBERS,
+                                Check(lambda x: 0 < x <= 4, "(0, 4], distinct"),
+                                help="step factors tried at once; [] = one candidate, halved on rejection")
+    quasi_newton: bool = option(True, BOOLEAN, help="once Adam has converged, go on along projected L-BFGS "
+                                "directions until that converges too")
+    quasi_newton_tolerance: float = option(1e-6, NUMBER, NON_NEGATIVE, help="the same as tolerance for an L-BFGS "
+                                           "iteration (finer: its steps are not Adam's normalised ones)")
 
     def __post_init__(self):
         if self.gap_tolerance is None:
             object.__setattr__(self, "gap_tolerance", self.sim.integrator.gap_tolerance)
-        if self.gradient_mode not in GRADIENT_MODES:
-            raise ValueError(f"tune.gradient_mode = {self.gradient_mode!r}: allowed: {', '.join(GRADIENT_MODES)}")
-        require(self, "tune", ("iterations", "max_rejections", "patience"), is_count, "an integer >= 0")
-        require(self, "tune", ("learning_rate", "clip_norm", "explode_factor", "chaos_factor"), lambda v: v > 0,
-                "> 0")
-        require(self, "tune", ("trust_tolerance", "gap_tolerance", "ascent_tolerance", "tolerance",
-                               "quasi_newton_tolerance"), lambda v: v >= 0, ">= 0")
-        if not isinstance(self.quasi_newton, bool):
-            raise ValueError(f"tune.quasi_newton = {self.quasi_newton!r}: allowed values are true and false")
-        object.__setattr__(self, "line_search", tuple(float(f) for f in self.line_search))
-        if any(not (0 < f <= 4) for f in self.line_search) or len(set(self.line_search)) != len(self.line_search):
+        check_options(self, "tune")
+        if len(set(self.line_search)) != len(self.line_search):
             raise ValueError(f"tune.line_search = {list(self.line_search)}: distinct step factors in (0, 4] "
                              "(or empty: one candidate per value-and-gradient, halved on rejection)")
 
@@ -76,22 +81,21 @@ class AdversarialConfig:
     ``objective``: the requirement margin (default) or one of the tuner's requirement metrics (the found
     scenarios then hold that metric no worse than the initial gains, each; ``RequirementSettings.on_constraints``)."""
 
-    rounds: int = 0
-    add: int = 4
-    starts: int = 32
-    iterations: int = 10
-    learning_rate: float = 0.05
-    seed: int = 2
-    objective: str = "margin"
+    rounds: int = option(0, INTEGER, COUNT, help="tuning rounds, each after a worst-case search (0: plain tuning; "
+                         "--adversarial K sets 2 when 0)")
+    add: int = option(4, INTEGER, AT_LEAST_ONE,
+                      help="worst scenarios each search adds as constraint scenarios (--adversarial K)")
+    starts: int = option(32, INTEGER, AT_LEAST_ONE, help="starts of each search")
+    iterations: int = option(10, INTEGER, COUNT, help="projected Adam steps of each search")
+    learning_rate: float = option(0.05, NUMBER, POSITIVE,
+                                  help="the search's step, a fraction of each coordinate's range")
+    seed: int = option(2, INTEGER, COUNT, help="seed of the searches' starts, != heldout_seed")
+    objective: str = option("margin", STRING, choices=("margin",) + METRICS, help="what the searches look for: the "
+                            "worst requirement margin, or the worst value of a requirement metric (then held no "
+                            "worse on each found scenario)")
 
     def __post_init__(self):
-        if self.objective not in ("margin",) + METRICS:
-            raise ValueError(f"tune.adversarial.objective = {self.objective!r}: allowed values are margin, "
-                             f"{', '.join(METRICS)}")
-        require(self, "tune.adversarial", ("rounds", "seed"), is_count, "an integer >= 0")
-        require(self, "tune.adversarial", ("add", "starts"), lambda v: is_count(v) and v >= 1, "an integer >= 1")
-        require(self, "tune.adversarial", ("iterations",), is_count, "an integer >= 0")
-        require(self, "tune.adversarial", ("learning_rate",), lambda v: 0 < v < float("inf"), "> 0 and finite")
+        check_options(self, "tune.adversarial")
 
 
 @dataclass(frozen=True)
@@ -110,25 +114,22 @@ class TuneRunConfig:
     tune: TuneConfig = field(default_factory=TuneConfig)
     distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
     adversarial: AdversarialConfig = field(default_factory=AdversarialConfig)
-    n_train_random: int = 61
-    train_seed: int = 0
-    n_heldout: int = 1000
-    heldout_seed: int = 1
-    n_trust_probe: int = 64
-    n_accurate: int = 64
-    n_accurate_sample: int = 8
-    validation_tolerance: float = 0.01
-    accurate_rtol: float = 1e-6
-    accurate_atol: float = 1e-8
+    n_train_random: int = option(61, INTEGER, COUNT, help="random training scenarios besides the paper's three cases")
+    train_seed: int = option(0, INTEGER, COUNT, help="seed of the training and trust-probe scenarios")
+    n_heldout: int = option(1000, INTEGER, AT_LEAST_ONE, help="held-out scenarios")
+    heldout_seed: int = option(1, INTEGER, COUNT, help="seed of the held-out scenarios, != train_seed")
+    n_trust_probe: int = option(64, INTEGER, COUNT, help="further training-seed scenarios on which every step must "
+                                "keep RK4's trust")
+    n_accurate: int = option(64, INTEGER, COUNT,
+                             help="most held-out scenarios RK4 does not trust re-checked by Kvaerno5")
+    n_accurate_sample: int = option(8, INTEGER, COUNT, help="seeded sample of the other held-out scenarios re-checked")
+    validation_tolerance: float = option(0.01, NUMBER, POSITIVE, help="relative change of mean ISE, fuel or margin "
+                                         "under Kvaerno5 above which the result is not validated")
+    accurate_rtol: float = option(1e-6, NUMBER, OPEN_UNIT, help="relative tolerance of the Kvaerno5 check")
+    accurate_atol: float = option(1e-8, NUMBER, POSITIVE, help="absolute tolerance of the Kvaerno5 check")
 
     def __post_init__(self):
-        require(self, "tune", ("n_train_random", "n_heldout", "n_accurate", "n_accurate_sample", "train_seed",
-                               "heldout_seed", "n_trust_probe"),
-                is_count, "an integer >= 0")
-        if self.n_heldout < 1:
-            raise ValueError("tune.n_heldout = 0: allowed range is >= 1")
-        require(self, "tune", ("accurate_rtol",), lambda v: 0 < v < 1, "(0, 1)")      # as the [tune] schema
-        require(self, "tune", ("accurate_atol", "validation_tolerance"), lambda v: v > 0, "> 0")
+        check_options(self, "tune")
         if self.adversarial.rounds and self.adversarial.seed == self.heldout_seed:
             raise ValueError(f"tune.adversarial.seed = {self.adversarial.seed}: must differ from tune.heldout_seed "
                              f"(the search would start from the held-out scenarios)")
