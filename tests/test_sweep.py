@@ -67,6 +67,38 @@ def test_chunk_size_invariance_and_resume(tmp_path):
     assert (tmp_path / "a" / "summary.md").exists() and (tmp_path / "a" / "summary.json").exists()
 
 
+def test_parquet_holds_the_columns_of_results_csv_with_their_units(tmp_path):
+    """results.parquet (sweep.parquet): the same columns and values as results.csv (index int64, NaN where the
+    CSV cell is empty), one row group per chunk, each column's unit from results_units.json in its metadata."""
+    import json
+
+    pa = pytest.importorskip("pyarrow")
+    import pyarrow.parquet as pq
+
+    from tuning.sweep import read_columns
+
+    sweep(SweepConfig(n=3, chunk=2, seed=3, worst=0, parquet=True, sim=SIM), ej.paper_gains(), tmp_path,
+          progress=lambda _: None)
+    table = pq.read_table(tmp_path / "results.parquet")
+    columns = read_columns([tmp_path / "results.csv"])
+    assert table.column_names == list(columns) and table.num_rows == 3
+    assert pq.ParquetFile(tmp_path / "results.parquet").num_row_groups == 2
+    assert table.schema.field("index").type == pa.int64()
+    for name, values in columns.items():
+        np.testing.assert_array_equal(table.column(name).to_numpy(zero_copy_only=False), values, err_msg=name)
+    units = json.loads((tmp_path / "results_units.json").read_text())
+    assert {f.name: f.metadata[b"unit"].decode() for f in table.schema} == units
+
+
+def test_parquet_without_pyarrow_is_refused_up_front(monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "pyarrow" else real(name, *a))
+    with pytest.raises(ValueError, match=r"sweep.parquet = true: needs pyarrow.*elppc-jax\[parquet\]"):
+        SweepConfig(parquet=True)
+
+
 def test_failures_are_counted_and_listed():
     flags = [(False, True), (True, True), (True, False), (False, True)]
     columns = {name: np.ones(4) for name in ej.METRIC_NAMES}

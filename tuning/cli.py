@@ -149,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="simulate in float32 (default float64; accuracy in docs/numerics.md)")
     swp.add_argument("--n", type=int, help="number of scenarios (default 1000)")
     swp.add_argument("--chunk", type=int, help="scenarios per chunk (default 256)")
+    swp.add_argument("--parquet", action="store_const", const=True, help="also write results.parquet (columnar, "
+                     "with units; needs pyarrow: pip install 'elppc-jax[parquet]')")
     swp.add_argument("--resume", type=_folder_path, metavar="RUN_DIR", help="continue the sweep in RUN_DIR")
     swp.add_argument("--out", type=_folder_path, metavar="DIR", help="run folder (default runs/sweep)")
     swp.add_argument("--horizon", type=float, help=argparse.SUPPRESS)
@@ -229,7 +231,7 @@ def _sweep(args: argparse.Namespace):
     if args.distributed or args.coordinator:
         initialize(args.coordinator, args.num_processes, args.process_id, args.coordinator_timeout, _progress)
         start_backend()          # after jax.distributed.initialize (_run starts it for a single process)
-    flags = {"n": args.n, "chunk": args.chunk, "horizon": args.horizon, "dtype": args.dtype}
+    flags = {"n": args.n, "chunk": args.chunk, "horizon": args.horizon, "dtype": args.dtype, "parquet": args.parquet}
     return sweep_command(args.config, args.resume, args.out, args.gains, args.controller, flags, _progress,
                          args.max_memory)
 

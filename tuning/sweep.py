@@ -12,13 +12,14 @@ the worst scenarios by margin re-simulated at full resolution and plotted.
 from __future__ import annotations
 
 import csv
+import importlib.util
 import io
 import json
 import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
 
 import jax
 import numpy as np
@@ -34,7 +35,7 @@ from .progress import progress_bar
 from .report import gains_summary
 from .runs import describe
 from .sampling import DISTRIBUTION_TABLE, ScenarioDistribution, distribution_from_values, sample_scenarios
-from .schema import AT_LEAST_ONE, COUNT, INTEGER, NUMBER, OPEN_UNIT, STRING, Field, Table, check_options, \
+from .schema import AT_LEAST_ONE, BOOLEAN, COUNT, INTEGER, NUMBER, OPEN_UNIT, STRING, Field, Table, check_options, \
     from_dataclass, option, read
 from .plots import margin_histogram_figure, save_figure
 from .statistics import clopper_pearson_upper
@@ -55,12 +56,17 @@ class SweepConfig:
     confidence: float = option(0.95, NUMBER, OPEN_UNIT, help="level of the one-sided Clopper-Pearson upper bound")
     confirm: int = option(5, INTEGER, COUNT,
                           help="violations are re-simulated with the sweep's integrator at dt / confirm (0: not)")
+    parquet: bool = option(False, BOOLEAN, help="also write results.parquet: the columns of results.csv in a "
+                           "columnar file, with their units (needs pyarrow: pip install 'elppc-jax[parquet]')")
     distribution: ScenarioDistribution = field(default_factory=ScenarioDistribution)
     sim: SimConfig = field(default_factory=SimConfig)
 
     def __post_init__(self):
         """Checks every field; a chunk larger than n is clamped to n (each chunk is padded to the chunk size)."""
         check_options(self, "sweep")
+        if self.parquet and importlib.util.find_spec("pyarrow") is None:
+            raise ValueError("sweep.parquet = true: needs pyarrow, which is not installed (pip install "
+                             "'elppc-jax[parquet]'); without it, results.csv holds the same columns")
         object.__setattr__(self, "chunk", min(self.chunk, self.n))
 
 
@@ -376,18 +382,45 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
                      f"bound {confirmation['confirmed_rate_upper']:.3g})") if confirmation else ""
         progress(f"violations {summary['violations']}/{summary['n']} (upper bound "
                  f"{summary['violation_rate_upper']:.3g} at {100 * config.confidence:.0f} %){confirmed}; wrote "
-                 f"{out_dir}/summary.md, summary.json, results.csv")
+                 f"{out_dir}/summary.md, summary.json, results.csv" + (", results.parquet" if config.parquet else ""))
     return summary
+
+
+def write_parquet(files: list[Path], path: Path, units: Mapping[str, str]) -> None:
+    """results.parquet: the columns of the chunk files, one row group per chunk (memory bounded by a chunk, as
+    ``concatenate_chunks``), ``index`` as int64, True/False columns as booleans, the others float64 (null where
+    results.csv has an empty cell); each column's unit in its field metadata (``unit``). Written to a temporary
+    file and renamed."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    writer = None
+    with atomic_open(path, "wb") as fh:
+        for chunk in files:
+            columns = read_columns([chunk])
+            arrays = {name: pa.array(values.astype(np.int64) if name == "index" else values,
+                                     from_pandas=values.dtype.kind == "f")
+                      for name, values in columns.items()}
+            if writer is None:
+                schema = pa.schema([pa.field(name, a.type, metadata={"unit": units.get(name, "")})
+                                    for name, a in arrays.items()])
+                writer = pq.ParquetWriter(fh, schema)
+            writer.write_table(pa.Table.from_arrays(list(arrays.values()), schema=schema))
+        if writer is not None:
+            writer.close()
 
 
 def _summarise_run(config: SweepConfig, gains: Gains, out_dir: Path, files: list[Path],
                    progress: Progress) -> dict:
-    """results.csv (the chunks in index order), margins.png (their histogram) and the summary (written by the
-    caller once it is complete)."""
+    """results.csv (the chunks in index order; with ``parquet``, results.parquet too), margins.png (their
+    histogram) and the summary (written by the caller once it is complete)."""
     concatenate_chunks(files, out_dir / "results.csv")
     with open(out_dir / "results.csv", newline="") as fh:
         header = fh.readline().strip().split(",")
-    write_atomic(out_dir / "results_units.json", json.dumps(column_units(header), indent=1))
+    units = column_units(header)
+    write_atomic(out_dir / "results_units.json", json.dumps(units, indent=1))
+    if config.parquet:
+        write_parquet(files, out_dir / "results.parquet", units)
     summary = {**summarise(lambda name: metric_column(files, name), config), "controller": config.sim.controller,
                "gains": gains_summary(gains), "simulation": describe(config.sim)}
     try:
