@@ -96,8 +96,8 @@ def _save(path: Path, iteration: int) -> None:
     from tuning.tune import save_checkpoint
 
     state = SimpleNamespace(opt_state=(np.full(3, float(iteration)),), iteration=iteration, step_scale=1.0,
-                            status="running", stable=0, grad_norms=[1.0], best_theta=np.zeros(3), best_loss=1.0,
-                            theta=np.full(3, float(iteration)), phase="adam", pairs=())
+                            status="running", stable=0, best_theta=np.zeros(3), best_loss=1.0,
+                            theta=np.full(3, float(iteration)))
     save_checkpoint(path, state, [{"iteration": k} for k in range(1, iteration + 1)])
 
 

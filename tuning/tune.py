@@ -28,7 +28,6 @@ from typing import Callable, NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from elppc_jax import Gains, Scenario, paper_gains
 from elppc_jax.scenario import batch_size, concatenate_batches
@@ -40,14 +39,13 @@ from .digests import OtherSettings, settings_digest
 from .line_search import halving_search, line_search
 from .objective import Evaluation
 from .programs import cost_scale, make_candidate_losses, make_trust_probe, make_value_and_grad
-from .quasi_newton import direction, held_coordinates, inverse_hessian, keep_pair
+from .optimiser import enter_second_phase, gradient_trust, phase, trusted_norms, tuner_optimiser
 from .tune_settings import TuneConfig
 from .tuner import Tuner, TunerState
 
 HISTORY_FIELDS = ("iteration", "phase", "loss", "cost", "ise", "fuel", "tv", "hard_margin", "soft_margin",
                   "worst_requirement", "feasible", "trust", "gap", "grad_norm", "grad_trusted", "step_scale",
                   "rejected", "reasons", "gradients", "losses", "seconds")
-GRAD_NORM_WINDOW = 20     # trusted gradient norms kept for the running median
 
 
 class TuneResult(NamedTuple):
@@ -98,9 +96,7 @@ def make_tuner(config: TuneConfig, scenarios: Scenario, base: Gains, trust_probe
                         else None)
     probe = make_trust_probe(config, base, trust_probe)
     probe0 = None if probe is None else jax.device_get(probe(jnp.asarray(theta0)))
-    # cosine decay to 10 %: the loss surface is rough at small scales, so late iterations must take small steps
-    schedule = optax.cosine_decay_schedule(config.learning_rate, max(1, config.iterations), alpha=0.1)
-    optimiser = optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(schedule))
+    optimiser = tuner_optimiser(config, *config.spec.log_bounds(base))
     start = value_and_grad(jnp.asarray(theta0))
     return Tuner(config, base, optimiser, value_and_grad, candidate_losses, probe, theta0, start, probe0)
 
@@ -111,17 +107,15 @@ def init(tuner: Tuner, saved: Optional[dict] = None) -> TunerState:
     theta0 = tuner.theta0
     if saved is None:
         grad, ev = tuner.start
-        state = TunerState(theta0, tuner.optimiser.init(jnp.asarray(theta0)), grad, ev, theta0, float(ev.loss),
-                           0, 1.0, 0, (), "running")
+        state = TunerState(theta0, tuner.optimiser.init(theta0), grad, ev, theta0, float(ev.loss), 0, 1.0, 0,
+                           "running")
     else:
         theta = np.asarray(saved["theta"], dtype=np.float64)
-        opt_state = restore_opt_state(saved["path"], tuner.optimiser.init(jnp.asarray(theta)), saved["opt_leaves"],
-                                      saved)
+        opt_state = restore_opt_state(saved["path"], tuner.optimiser.init(theta), saved["opt_leaves"], saved)
         grad, ev = tuner.start if np.array_equal(theta, theta0) else tuner.value_and_grad(jnp.asarray(theta))
         best_loss = float(ev.loss) if saved["best_loss"] is None else saved["best_loss"]
         state = TunerState(theta, opt_state, grad, ev, np.asarray(saved["best_theta"], dtype=np.float64), best_loss,
-                           saved["iteration"], saved["step_scale"], saved["stable"], tuple(saved["grad_norms"]),
-                           saved["status"], saved.get("phase", "adam"), saved.get("pairs", ()))
+                           saved["iteration"], saved["step_scale"], saved["stable"], saved["status"])
     ev = state.evaluation
     if rejection_reason(ev, tuner.start[1], np.inf):
         raise ValueError(f"tune: the initial gains are not a valid start (loss {float(ev.loss):.4g}, hard margin "
@@ -141,72 +135,52 @@ def _row(iteration: int, phase: str, ev: Evaluation, grad_norm: float, trusted: 
 
 
 def step(tuner: Tuner, state: TunerState) -> tuple[TunerState, dict]:
-    """One iteration: the search direction from the current gradient (zero if not finite, its direction only if
-    its norm jumps over ``explode_factor`` x the running median), searched along (``line_search`` or
-    ``halving_search``). The direction is Adam's step in the "adam" phase and the projected BFGS direction
-    (``tuning.quasi_newton``) in the "bfgs" phase, which follows when Adam has converged (``quasi_newton``).
-    Returns the next state and its history row (``seconds`` = 0: the caller times it)."""
+    """One iteration: the optimiser's direction from the current gradient (``tuning.optimiser``: the trusted-
+    gradient rule, then Adam's step in the "adam" phase or the projected BFGS direction in the "bfgs" phase,
+    which follows when Adam has converged, ``quasi_newton``), searched along (``line_search`` or
+    ``halving_search``). Returns the next state and its history row (``seconds`` = 0: the caller times it)."""
     config = tuner.config
-    g = np.asarray(state.grad, dtype=np.float64)
-    norm = float(np.linalg.norm(g))
-    median = float(np.median(state.grad_norms)) if state.grad_norms else norm
-    trusted = bool(np.all(np.isfinite(g))) and norm <= config.explode_factor * max(median, 1e-300)
-    if not np.all(np.isfinite(g)):
-        g = np.zeros_like(g)
-    elif not trusted:
-        g = g / norm            # direction only; clip_by_global_norm bounds the step anyway
-    quasi_newton = state.phase == "bfgs"
-    if quasi_newton:
-        lo, hi = config.spec.log_bounds(tuner.base)
-        updates, opt_state = direction(inverse_hessian(state.pairs), g, held_coordinates(state.theta, g, lo, hi)), \
-            state.opt_state
+    norm, median, trusted = gradient_trust(state.grad, trusted_norms(state.opt_state), config.explode_factor)
+    current = phase(state.opt_state)
+    updates, opt_state = tuner.optimiser.update(state.grad, state.opt_state, state.theta)
+    if current == "bfgs":
         state = state._replace(step_scale=1.0)      # BFGS's own step length is 1
-    else:
-        updates, opt_state = tuner.optimiser.update(jnp.asarray(g), state.opt_state, jnp.asarray(state.theta))
     found = (line_search if config.line_search else halving_search)(tuner, state, np.asarray(updates), median)
-    new = state._replace(iteration=state.iteration + 1, step_scale=found.step_scale,
-                         grad_norms=(state.grad_norms + (norm,))[-GRAD_NORM_WINDOW:] if trusted else state.grad_norms)
+    new = state._replace(iteration=state.iteration + 1, step_scale=found.step_scale)
     if found.stalled:
         new = new._replace(status="stalled")
     else:
         loss = float(state.evaluation.loss)
         improvement = abs(loss - float(found.evaluation.loss)) / max(abs(loss), 1e-12)
-        tolerance = config.quasi_newton_tolerance if quasi_newton else config.tolerance
+        tolerance = config.quasi_newton_tolerance if current == "bfgs" else config.tolerance
         stable = state.stable + 1 if improvement < tolerance else 0
         new = new._replace(theta=found.candidate, opt_state=opt_state, grad=found.grad, evaluation=found.evaluation,
                            stable=stable, status="converged" if stable >= config.patience else "running")
-        if trusted:             # curvature pairs from both phases: the "bfgs" phase starts with Adam's
-            s, y = found.candidate - state.theta, np.asarray(found.grad, dtype=np.float64) - g
-            new = new._replace(pairs=keep_pair(state.pairs, s, y))
-        if not quasi_newton and config.quasi_newton and new.status == "converged":
-            new = new._replace(phase="bfgs", status="running", stable=0)
+        if current == "adam" and config.quasi_newton and new.status == "converged":
+            new = new._replace(opt_state=enter_second_phase(new.opt_state), status="running", stable=0)
     if float(new.evaluation.loss) < new.best_loss:
         new = new._replace(best_theta=np.asarray(new.theta), best_loss=float(new.evaluation.loss))
-    row = _row(new.iteration, state.phase, new.evaluation, norm, trusted, new.step_scale, found.rejected, 0.0)
+    row = _row(new.iteration, current, new.evaluation, norm, trusted, new.step_scale, found.rejected, 0.0)
     row.update(reasons="; ".join(dict.fromkeys(found.reasons)), gradients=found.gradients, losses=found.losses)
     return new, row
 
 
 def save_checkpoint(path: Path, state: TunerState, history: list[dict], settings: str = "") -> None:
-    """Write atomically (``tuning.checkpoints``: a kill loses at most the iteration in progress). ``settings``: the
-    digest of what the state was computed under (``tuning.digests.settings_digest``), checked on resume."""
+    """Write atomically (``tuning.checkpoints``: a kill loses at most the iteration in progress): theta, the
+    optimiser's state (one pytree: Adam's moments, the trusted norms, the phase and the curvature pairs) and the
+    loop's bookkeeping. ``settings``: the digest of what the state was computed under
+    (``tuning.digests.settings_digest``), checked on resume."""
     meta = dict(iteration=state.iteration, step_scale=state.step_scale, history=history, status=state.status,
-                stable=state.stable, grad_norms=list(state.grad_norms),
-                best_theta=np.asarray(state.best_theta).tolist(),
-                best_loss=state.best_loss, phase=state.phase, settings=settings)
-    arrays = {"theta": np.asarray(state.theta)}
-    if state.pairs:
-        arrays["pairs_s"] = np.stack([s for s, _ in state.pairs])
-        arrays["pairs_y"] = np.stack([y for _, y in state.pairs])
-    write_checkpoint(path, state.opt_state, arrays, meta)
+                stable=state.stable, best_theta=np.asarray(state.best_theta).tolist(), best_loss=state.best_loss,
+                settings=settings)
+    write_checkpoint(path, state.opt_state, {"theta": np.asarray(state.theta)}, meta)
 
 
 def load_checkpoint(path: Path) -> dict:
-    """``save_checkpoint``'s contents: theta, opt_leaves, pairs, path and the meta fields (history included).
+    """``save_checkpoint``'s contents: theta, opt_leaves, path and the meta fields (history included).
     ``tuning.checkpoints.OtherVersions`` if another jax or optax version wrote it."""
     leaves, arrays, meta = read_checkpoint(path)
-    pairs = tuple(zip(arrays["pairs_s"], arrays["pairs_y"])) if "pairs_s" in arrays else ()
-    return dict(meta, theta=arrays["theta"], opt_leaves=leaves, pairs=pairs, path=path)
+    return dict(meta, theta=arrays["theta"], opt_leaves=leaves, path=path)
 
 
 def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
@@ -244,7 +218,7 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
             per_it = (time.perf_counter() - start) / max(1, len(history))
             progress(dict(row, eta=per_it * (config.iterations - state.iteration)))
     status = state.status if state.status != "running" else "max_iterations"
-    final = _row(state.iteration, state.phase, state.evaluation, math.nan, True, state.step_scale, 0, 0.0)
+    final = _row(state.iteration, phase(state.opt_state), state.evaluation, math.nan, True, state.step_scale, 0, 0.0)
     best = jnp.asarray(state.best_theta)
     gains = jax.tree.map(np.asarray, config.spec.unflatten(best, cast_tree(base, jnp.float64)))
     return TuneResult(gains, base, history, status, final)

@@ -35,7 +35,8 @@ class TunerState(NamedTuple):
     """Everything that changes from one iteration to the next; ``step`` returns a new one."""
 
     theta: np.ndarray                   # the current (last accepted) iterate
-    opt_state: optax.OptState           # the optimiser's state at theta
+    opt_state: optax.OptState           # the optimiser's state at theta (``tuning.optimiser``: Adam's moments, the
+                                        # trusted gradient norms, the phase, the curvature pairs)
     grad: jax.Array                     # the loss's gradient at theta
     evaluation: Evaluation              # the loss and its parts at theta
     best_theta: np.ndarray              # the accepted iterate with the lowest loss
@@ -43,7 +44,4 @@ class TunerState(NamedTuple):
     iteration: int                      # iterations done
     step_scale: float                   # the next search's step length relative to the optimiser's step
     stable: int                         # consecutive iterations that improved the loss by < the phase's tolerance
-    grad_norms: tuple[float, ...]       # the last ``GRAD_NORM_WINDOW`` trusted gradient norms
     status: str                         # "running", "converged" or "stalled"
-    phase: str = "adam"                 # "adam", then (``quasi_newton``) "bfgs" once Adam has converged
-    pairs: tuple = ()                   # the recent curvature pairs (s, y) of accepted steps (``quasi_newton``)
