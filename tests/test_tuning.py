@@ -277,5 +277,5 @@ def test_config_errors():
         ParameterSpec(free=("K3",))
     with pytest.raises(ValueError, match="tune.bounds.K2 = .1, 50.: excludes the initial gains.K2"):
         ParameterSpec(bounds={"K2": (1.0, 50.0)}).flatten(ej.paper_gains())
-    with pytest.raises(ValueError, match=r"tune.accurate_rtol = 2.0: allowed range is \(0, 1\)"):
+    with pytest.raises(ValueError, match=r"tune.accurate_rtol = 2: allowed range is \(0, 1\)"):
         TuneRunConfig(accurate_rtol=2.0)           # from Python as from the [tune] table
