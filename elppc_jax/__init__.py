@@ -12,8 +12,8 @@ except PackageNotFoundError:       # run from a source tree that was never insta
     __version__ = "unknown"
 
 from .closed_loop import Exogenous, LoopState, PlantState, Signals, closed_loop_rates, exogenous, initial_state
-from .controllers import CONTROLLER_NAMES, CONTROLLERS, ControllerLaw, ControllerOutput, ControllerState, \
-    controller_law, ends_at_crossing, log_ppc_law, paper_law, pd_gravity_law, virtual_control
+from .controllers import CONTROLLER_NAMES, CONTROLLERS, Controller, ControllerLaw, ControllerOutput, ControllerState, \
+    LawInputs, controller, log_ppc_law, paper_law, pd_gravity_law, virtual_control
 from .envelope import envelope, normalised_error
 from .faults import AdditiveFault, FaultSchedule, actual_torque, additive_fault, fault_regime
 from .friction import LuGreParams, lugre, steady_state_friction, stribeck
@@ -32,14 +32,15 @@ from .trajectory import Trajectory
 from .validation import validate_inputs
 
 __all__ = [
-    "AbstractIntegrator", "AdditiveFault", "CONTROLLERS", "CONTROLLER_NAMES", "ControllerLaw", "ControllerOutput",
+    "AbstractIntegrator", "AdditiveFault", "CONTROLLERS", "CONTROLLER_NAMES", "Controller", "ControllerLaw",
+    "ControllerOutput", "LawInputs",
     "ControllerState", "Execution", "Exogenous", "FaultSchedule", "FixedStep", "Gains", "INTEGRATORS", "ImplicitKick",
     "Integrator", "Kvaerno5",
     "LoopState", "LuGreParams", "METRIC_NAMES", "METRIC_UNITS", "Metrics", "PAPER_CASES", "Plant", "PlantParams",
     "PlantState",
     "RK4", "Reference", "Sampled", "Scenario", "Signals", "SimConfig", "SimResult", "TUNABLE_FIELDS", "TWO_LINK",
     "Trajectory", "acceleration", "actual_torque", "additive_fault", "batch_size", "closed_loop_rates",
-    "controller_law", "ends_at_crossing", "envelope", "exogenous", "fault_regime", "initial_state",
+    "controller", "envelope", "exogenous", "fault_regime", "initial_state",
     "lagrangian_plant", "log_ppc_law",
     "lugre", "normalised_error", "paper_case", "paper_gains", "paper_law", "pd_gravity_law", "planar_arm",
     "reference", "rk4_step", "rk4_step_inputs", "scenario_at", "simulate", "simulate_batch", "stack_gains",

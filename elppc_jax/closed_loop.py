@@ -18,7 +18,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
-from .controllers import ControllerLaw, ControllerOutput, ControllerState
+from .controllers import Controller, ControllerOutput, ControllerState, LawInputs
 from .envelope import envelope
 from .faults import actual_torque, fault_regime
 from .friction import LuGreParams, lugre
@@ -81,14 +81,14 @@ def exogenous(t: Array, gains: Gains, scenario: Scenario, faulted: Array) -> Exo
     return Exogenous(t, pd, pd_dot, alpha, alpha_dot, B, u_b, b_low)
 
 
-def initial_state(gains: Gains, scenario: Scenario, cost_dtype, law: ControllerLaw) -> LoopState:
+def initial_state(gains: Gains, scenario: Scenario, cost_dtype, controller: Controller) -> LoopState:
     """x(0) as (n,) arrays: p(0), p'(0) from the scenario; w(0) = 0; z1(0) = v(0), z2(0) = 0; mu_hat(0) from the
     gains (docs/model.md). v(0) does not depend on the gravity the law is given (zeros here)."""
     p, pdot = scenario.p0, scenario.pdot0
     ex = exogenous(jnp.zeros_like(p[0]), gains, scenario, jnp.asarray(False))
     zeros = jnp.zeros_like(p)
-    out, _ = law(p, pdot, ex.pd, ex.pd_dot, ex.alpha, ex.alpha_dot, scenario.faults.b_low_before, lambda: zeros,
-                 ControllerState(zeros, zeros, gains.mu_hat0), gains)
+    inputs = LawInputs(p, pdot, ex.pd, ex.pd_dot, ex.alpha, ex.alpha_dot, scenario.faults.b_low_before, lambda: zeros)
+    out, _ = controller(inputs, ControllerState(zeros, zeros, gains.mu_hat0), gains)
     return LoopState(PlantState(p, pdot, zeros),
                      ControllerState(jnp.stack(out.v), zeros, gains.mu_hat0.astype(p.dtype)),
                      jnp.zeros(3, dtype=cost_dtype))
@@ -109,22 +109,23 @@ def cost_rates(p_e: PerJoint, u: PerJoint, dtype) -> tuple[Array, Array, Array]:
             sum(v ** 2 for v in u).astype(dtype))
 
 
-def controller_signals(plant: Plant, law: ControllerLaw, state: PlantState, ctrl: ControllerState, ex: Exogenous,
+def controller_signals(plant: Plant, controller: Controller, state: PlantState, ctrl: ControllerState, ex: Exogenous,
                        gains: Gains, scenario: Scenario) -> tuple[ControllerOutput, ControllerState, Signals]:
-    """Output of the controller ``law`` for the exogenous signals ``ex``, its state rates, and the recorded
+    """Output of ``controller`` for the exogenous signals ``ex``, its state rates, and the recorded
     signals. The law may ask for the gravity G(p) of the scenario's own plant (PD + gravity compensation)."""
     n = plant.n_joints
     gravity = lambda: split(plant.gravity(jnp.stack(state.p), join(scenario.plant)))  # noqa: E731
-    out, rates = law(state.p, state.pdot, ex.pd, ex.pd_dot, ex.alpha, ex.alpha_dot, ex.b_low, gravity, ctrl, gains)
+    inputs = LawInputs(state.p, state.pdot, ex.pd, ex.pd_dot, ex.alpha, ex.alpha_dot, ex.b_low, gravity)
+    out, rates = controller(inputs, ctrl, gains)
     u_actual = tuple(actual_torque(out.u[i], ex.B[i], ex.u_b[i]) for i in range(n))
     return out, rates, Signals(tuple(ex.pd[i] for i in range(n)), out.p_e, out.alpha, out.u, u_actual, out.x2)
 
 
-def closed_loop_rates(plant: Plant, law: ControllerLaw, x: LoopState, ex: Exogenous, gains: Gains,
+def closed_loop_rates(plant: Plant, controller: Controller, x: LoopState, ex: Exogenous, gains: Gains,
                       scenario: Scenario) -> tuple[LoopState, Signals]:
     """dx/dt of the continuous-time closed loop at the state x and the exogenous signals ex, and the signals
     there; x, ex and the scenario in per-joint form (``joints.split``)."""
-    out, ctrl_rates, signals = controller_signals(plant, law, x.plant, x.ctrl, ex, gains, scenario)
+    out, ctrl_rates, signals = controller_signals(plant, controller, x.plant, x.ctrl, ex, gains, scenario)
     rates = LoopState(plant_rates(plant, x.plant, signals.u_actual, scenario), ctrl_rates,
                       cost_rates(out.p_e, out.u, x.costs[0].dtype))
     return rates, signals

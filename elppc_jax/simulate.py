@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .batching import batch_size, gather, in_chunks, over_devices, place
-from .controllers import controller_law
+from .controllers import controller
 from .gains import Gains
 from .metrics import Metrics
 from .plant import TWO_LINK, Plant
@@ -44,7 +44,7 @@ def simulate_batch(gains: Gains, scenarios: Scenario, *, config: SimConfig = Sim
     outputs are (G, B). The scenarios are split over the devices when the integrator is ``shardable`` and
     ``execution.spread``."""
     integrator = config.integrator
-    one = partial(integrator.integrate, plant, controller_law(config.controller), config, execution,
+    one = partial(integrator.integrate, plant, controller(config.controller), config, execution,
                   record=record)
     per_device = partial(in_chunks, one, execution.device_chunk)
     if gains_axis:

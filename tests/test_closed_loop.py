@@ -10,7 +10,7 @@ import pytest
 
 import elppc_jax as ej
 from elppc_jax.closed_loop import closed_loop_rates, exogenous, initial_state
-from elppc_jax.controllers import CONTROLLER_NAMES, controller_law
+from elppc_jax.controllers import CONTROLLER_NAMES, controller as controller_of
 from elppc_jax.fast_trig import sincos
 from elppc_jax.joints import join, split
 from tests.reference_model import RefParams, rhs
@@ -26,7 +26,7 @@ def _flat(x: ej.LoopState) -> np.ndarray:
 @pytest.mark.parametrize("plant_name", ["closed-form", "autodiff"])
 def test_rates_match_the_independent_model(controller, plant_name):
     plant = ej.TWO_LINK if plant_name == "closed-form" else ej.planar_arm(2)
-    law = controller_law(controller)
+    law = controller_of(controller)
     rng = np.random.default_rng(3)
     gains = jax.tree.map(jnp.asarray, ej.paper_gains())
     scenario = jax.tree.map(jnp.asarray, ej.paper_case("paper-c"))

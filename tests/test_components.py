@@ -24,7 +24,8 @@ C0, C1, C2 = 50.0, 1.0, 2.0
 def _paper_at(t, p, pdot, pd, pd_dot, b_low, state, gains):
     """The paper's law at time t (the envelope of eq. 5 at t), outputs stacked into (n,) arrays."""
     alpha, alpha_dot = ej.envelope(t, gains.alpha0, gains.alpha_inf, gains.gamma)
-    out, rates = ej.paper_law(p, pdot, pd, pd_dot, alpha, alpha_dot, b_low, lambda: jnp.zeros_like(p), state, gains)
+    out, rates = ej.paper_law(ej.LawInputs(p, pdot, pd, pd_dot, alpha, alpha_dot, b_low, lambda: jnp.zeros_like(p)),
+                              state, gains)
     return join(out), join(rates)
 
 

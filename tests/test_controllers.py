@@ -23,8 +23,9 @@ def runs():
 
 def test_same_signature():
     reference = inspect.signature(ej.paper_law).parameters
-    for name, law in ej.CONTROLLERS.items():
-        assert list(inspect.signature(law).parameters) == list(reference), name
+    for name, controller in ej.CONTROLLERS.items():
+        assert list(inspect.signature(controller.law).parameters) == list(reference), name
+        assert controller.name == name and controller.summary and hash(controller) == hash(ej.controller(name))
     assert tuple(ej.CONTROLLERS) == ej.CONTROLLER_NAMES
 
 
@@ -60,8 +61,8 @@ def test_pd_leaves_the_envelope_and_is_flagged(runs):
     time. The barrier laws' runs end at a crossing (``ends_at_crossing``)."""
     res = runs["pd"]
     m = res.metrics
-    assert not ej.ends_at_crossing(ej.pd_gravity_law) and ej.ends_at_crossing(ej.paper_law)
-    assert ej.ends_at_crossing(ej.log_ppc_law)
+    assert not ej.controller("pd").ends_at_crossing and ej.controller("paper").ends_at_crossing
+    assert ej.controller("log-ppc").ends_at_crossing
     assert np.all(np.asarray(m.violated)) and np.all(np.asarray(m.margin) <= 0)
     assert np.all(np.asarray(m.violation_time) > 1.0)
     for i in range(3):

@@ -8,11 +8,14 @@ inside the integration steps.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from dataclasses import dataclass
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax import Array
+
+from ..norms import PerJoint
 
 
 class ControllerState(NamedTuple):
@@ -35,10 +38,24 @@ class ControllerOutput(NamedTuple):
     adaptive_input: Array   # (mu1, mu2) driving terms of eq. (29)
 
 
+class LawInputs(NamedTuple):
+    """What a law is given at one time, every per-joint vector in per-joint form: the joint angles and
+    velocities, the reference and its rate, the envelope and its rate (eq. 5), the bound b_underline of the
+    actuator effectiveness the controller is told, and ``gravity``, a function of no arguments returning the
+    plant's G(p) per joint (evaluated only by laws that use it: PD + gravity compensation)."""
+
+    p: PerJoint
+    pdot: PerJoint
+    pd: PerJoint
+    pd_dot: PerJoint
+    alpha: PerJoint
+    alpha_dot: PerJoint
+    b_low: Array
+    gravity: Callable[[], PerJoint]
+
+
 ControllerLaw = Callable[..., tuple[ControllerOutput, ControllerState]]
-"""law(p, p', p_d, p_d', alpha, alpha', b_underline, gravity, state, gains) -> (ControllerOutput, state rates),
-every per-joint vector in per-joint form; ``gravity`` is a function of no arguments returning the plant's G(p)
-per joint (evaluated only by laws that use it: PD + gravity compensation)."""
+"""law(inputs: LawInputs, state: ControllerState, gains) -> (ControllerOutput, state rates)."""
 
 
 def stateless_output(u, v, x2, alpha, p_e, state: ControllerState) -> tuple[ControllerOutput, ControllerState]:
@@ -78,3 +95,25 @@ def linear_gain(out: ControllerOutput, state: ControllerState, gains, b_low: Arr
     """The implicit part of a law whose velocity feedback is -K2 x2 (the comparison baselines): s = 0."""
     zero = jnp.zeros_like(out.theta)
     return ImplicitGain(tuple(gains.K2[i] + zero for i in range(len(out.x2))), zero, zero, zero + 1, zero, zero + 1)
+
+
+ImplicitGainFn = Callable[[ControllerOutput, ControllerState, Any, Array], ImplicitGain]
+"""(output, state, gains, b_underline) -> ImplicitGain."""
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A controller as the integrators take it: its ``law`` (called through the value: ``controller(inputs,
+    state, gains)``), what the implicit-kick integrator solves for implicitly (``implicit_gain``), and whether a
+    run ends where the error crosses the envelope (``ends_at_crossing``: laws with a barrier, undefined outside
+    it; False for a law that stays defined there, whose run goes on to the horizon). Hashable: integrators
+    specialise their programs on it."""
+
+    name: str
+    law: ControllerLaw
+    implicit_gain: ImplicitGainFn = linear_gain
+    ends_at_crossing: bool = True
+    summary: str = ""
+
+    def __call__(self, inputs: LawInputs, state: ControllerState, gains) -> tuple[ControllerOutput, ControllerState]:
+        return self.law(inputs, state, gains)

@@ -22,8 +22,7 @@ from jax import Array
 
 from ..envelope import normalised_error
 from ..gains import Gains
-from ..norms import PerJoint
-from ._base import ControllerOutput, ControllerState, stateless_output
+from ._base import ControllerOutput, ControllerState, LawInputs, stateless_output
 
 
 def transformed_error(x1: Array) -> tuple[Array, Array]:
@@ -34,11 +33,10 @@ def transformed_error(x1: Array) -> tuple[Array, Array]:
     return jnp.where(inside, jnp.arctanh(safe), 0.0), jnp.where(inside, 1 / (1 - safe ** 2), 0.0)
 
 
-def log_ppc_law(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJoint, alpha: PerJoint, alpha_dot: PerJoint,
-                b_low: Array, gravity, state: ControllerState,
-                gains: Gains) -> tuple[ControllerOutput, ControllerState]:
+def log_ppc_law(x: LawInputs, state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
     """u of the log-transformation PPC (module docstring), joint by joint; uses K1, K2 and the envelope of the
     gains."""
+    p, pdot, pd, pd_dot, alpha, alpha_dot = x.p, x.pdot, x.pd, x.pd_dot, x.alpha, x.alpha_dot
     p_e, v, x2, u = [], [], [], []
     for i in range(len(p)):
         e = p[i] - pd[i]

@@ -9,8 +9,8 @@ from jax import Array
 from ..differentiator import td_rates
 from ..envelope import normalised_error
 from ..gains import Gains
-from ..norms import PerJoint, safe_norm
-from ._base import ControllerOutput, ControllerState, ImplicitGain
+from ..norms import safe_norm
+from ._base import ControllerOutput, ControllerState, LawInputs, ImplicitGain
 
 
 def barrier_factor(x1: Array) -> Array:
@@ -37,8 +37,7 @@ def adaptive_rates(mu_hat: Array, adaptive_input: Array) -> Array:
     return -mu_hat + adaptive_input
 
 
-def paper_law(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJoint, alpha: PerJoint, alpha_dot: PerJoint,
-              b_low: Array, gravity, state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
+def paper_law(x: LawInputs, state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
     """Eqs. (15), (28)-(30) given the envelope alpha, alpha' of eq. (5) at the current time, with every per-joint
     vector given and returned per joint (``ControllerLaw``).
 
@@ -47,6 +46,7 @@ def paper_law(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJoint, alpha
     terms of (29) are (theta^2 ||x2||^2/(theta ||x2|| + sigma0), ||x2||^2/(||x2|| + sigma0)). ``gravity`` (the
     model's G(p), in the common signature ``ControllerLaw``) is not used.
     """
+    p, pdot, pd, pd_dot, alpha, alpha_dot, b_low = x.p, x.pdot, x.pd, x.pd_dot, x.alpha, x.alpha_dot, x.b_low
     n = len(p)
     p_e = tuple(p[i] - pd[i] for i in range(n))
     v = tuple(virtual_control(p_e[i], pd_dot[i], alpha[i], alpha_dot[i], gains.K1[i]) for i in range(n))

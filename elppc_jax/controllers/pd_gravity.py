@@ -9,17 +9,14 @@ inside it, so PD may leave it (the simulator flags that like for any controller)
 
 from __future__ import annotations
 
-from jax import Array
 
 from ..gains import Gains
-from ..norms import PerJoint
-from ._base import ControllerOutput, ControllerState, stateless_output
+from ._base import ControllerOutput, ControllerState, LawInputs, stateless_output
 
 
-def pd_gravity_law(p: PerJoint, pdot: PerJoint, pd: PerJoint, pd_dot: PerJoint, alpha: PerJoint,
-                   alpha_dot: PerJoint, b_low: Array, gravity, state: ControllerState,
-                   gains: Gains) -> tuple[ControllerOutput, ControllerState]:
+def pd_gravity_law(x: LawInputs, state: ControllerState, gains: Gains) -> tuple[ControllerOutput, ControllerState]:
     """u = G(p) - K2 (p_e' + K1 p_e) (module docstring), joint by joint; no internal states (zero rates)."""
+    p, pdot, pd, pd_dot, alpha, gravity = x.p, x.pdot, x.pd, x.pd_dot, x.alpha, x.gravity
     G = gravity()
     n = len(p)
     p_e = [p[i] - pd[i] for i in range(n)]

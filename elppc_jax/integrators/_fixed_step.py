@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jax import Array, lax
 
 from ..closed_loop import Exogenous, LoopState, closed_loop_rates, exogenous, initial_state
-from ..controllers import ControllerLaw, ends_at_crossing
+from ..controllers import Controller
 from ..execution import Execution
 from ..gains import Gains
 from ..joints import join, split
@@ -125,14 +125,14 @@ class FixedStep(AbstractIntegrator):
             raise ValueError(f"sample_interval = {config.sample_interval:g} s: must divide the horizon "
                              f"{config.horizon:g} s")
 
-    def make_step(self, plant: Plant, law: ControllerLaw, execution: Execution, gains: Gains,
+    def make_step(self, plant: Plant, controller: Controller, execution: Execution, gains: Gains,
                   scenario: Scenario, field: Callable) -> Callable:
         """The inner scan's body: (carry, units) -> (carry, None), units being a block's inputs per update."""
         raise NotImplementedError
 
-    def integrate(self, plant: Plant, law: ControllerLaw, config: RunLength, execution: Execution,
+    def integrate(self, plant: Plant, controller: Controller, config: RunLength, execution: Execution,
                   gains: Gains, scenario: Scenario, record: bool) -> tuple[Optional[Trajectory], Metrics]:
-        return integrate_fixed_step(self, plant, law, config, execution, gains, scenario, record)
+        return integrate_fixed_step(self, plant, controller, config, execution, gains, scenario, record)
 
 
 def block_length(n_steps: int, sample_every: int, unit: int, record: bool) -> int:
@@ -158,7 +158,7 @@ def _per_update(tree: Any, unit: int, grouped: bool) -> Any:
     return jax.tree.map(one, tree)
 
 
-def integrate_fixed_step(method: FixedStep, plant: Plant, law: ControllerLaw, config: RunLength,
+def integrate_fixed_step(method: FixedStep, plant: Plant, controller: Controller, config: RunLength,
                          execution: Execution, gains: Gains, scenario: Scenario,
                          record: bool) -> tuple[Optional[Trajectory], Metrics]:
     """Simulate one scenario over [0, T] with the fixed steps of ``method``; (trajectory or None, metrics)."""
@@ -166,10 +166,10 @@ def integrate_fixed_step(method: FixedStep, plant: Plant, law: ControllerLaw, co
     dt = method.dt
     n_steps = method.n_steps(config.horizon)
     grid = onset_grid(scenario.faults.onset, dt, n_steps)
-    x0 = initial_state(gains, scenario, jnp.float64 if jax.config.jax_enable_x64 else dtype, law)
+    x0 = initial_state(gains, scenario, jnp.float64 if jax.config.jax_enable_x64 else dtype, controller)
     scenario_j = split(scenario)
-    field = partial(closed_loop_rates, plant, law)
-    step = method.make_step(plant, law, execution, gains, scenario_j, field)
+    field = partial(closed_loop_rates, plant, controller)
+    step = method.make_step(plant, controller, execution, gains, scenario_j, field)
     policy = jax.checkpoint_policies.save_only_these_names(*method.saved_names) if method.saved_names else None
     remat = partial(jax.checkpoint, policy=policy)
     if execution.checkpoint and method.checkpoint_each_step:
@@ -190,7 +190,7 @@ def integrate_fixed_step(method: FixedStep, plant: Plant, law: ControllerLaw, co
     # starts from zeros there instead of a separate evaluation of the controller.
     zeros = jnp.zeros_like(x0.plant.p)
     m0 = init_carry(ex0.t, x0.plant.p - ex0.pd, ex0.alpha, zeros, zeros, scenario.faults.onset, x0.costs.dtype,
-                    ends_at_crossing(law))
+                    controller.ends_at_crossing)
 
     def outer(carry, b):
         x, m = carry

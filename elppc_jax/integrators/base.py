@@ -19,7 +19,7 @@ methods answer every question a caller has about it, so that no caller asks for 
   ``fuel_gap_meaning`` (what its fuel quadrature gap measures, for warnings);
 - how it is written down: ``SETTINGS`` (the [simulation] keys it reads, with unit, range and help),
   ``settings()`` (their values) and ``from_settings(values, given)`` (the integrator those values describe);
-- the work: ``validate(config)`` (a ValueError naming the setting) and ``integrate(plant, law, config,
+- the work: ``validate(config)`` (a ValueError naming the setting) and ``integrate(plant, controller, config,
   execution, gains, scenario, record) -> (Trajectory or None, Metrics)`` for one scenario, traceable.
 
 Adding an integrator is one file with a subclass and one line in ``INTEGRATORS`` (``integrators/__init__.py``):
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable, ClassVar, Collection, Mapping, NamedTuple, Optional, Protocol
 
 if TYPE_CHECKING:
-    from ..controllers import ControllerLaw
+    from ..controllers import Controller
     from ..execution import Execution
     from ..gains import Gains
     from ..metrics import Metrics
@@ -115,7 +115,7 @@ class AbstractIntegrator:
         """ValueError naming the setting if this integrator cannot run ``config``."""
         raise NotImplementedError
 
-    def integrate(self, plant: "Plant", law: "ControllerLaw", config: RunLength, execution: "Execution",
+    def integrate(self, plant: "Plant", controller: "Controller", config: RunLength, execution: "Execution",
                   gains: "Gains", scenario: "Scenario", record: bool) -> tuple[Optional["Trajectory"], "Metrics"]:
         """One scenario over [0, T]: (trajectory on the output grid, or None without ``record``; metrics)."""
         raise NotImplementedError

@@ -35,7 +35,7 @@ from jax import Array, lax
 from jax.ad_checkpoint import checkpoint_name
 
 from ..closed_loop import Exogenous, LoopState, PlantState, controller_signals
-from ..controllers import ControllerState, ImplicitGain, implicit_gain
+from ..controllers import ControllerState, ImplicitGain
 from ..friction import LuGreParams, stribeck
 from ..metrics import observe_control
 from ..norms import safe_norm
@@ -107,12 +107,12 @@ class KickSignals(NamedTuple):
     x2: tuple
 
 
-def kick(plant, law, tau: Array, x: LoopState, ex: Exogenous, gains, scenario) -> tuple[tuple, KickSignals]:
+def kick(plant, controller, tau: Array, x: LoopState, ex: Exogenous, gains, scenario) -> tuple[tuple, KickSignals]:
     """Backward Euler of p' alone over tau (module docstring): (p'+, ``KickSignals``). Per-joint form."""
     n = plant.n_joints
     state = x.plant
-    out, _, _ = controller_signals(plant, law, state, x.ctrl, ex, gains, scenario)
-    gain = implicit_gain(law)(out, x.ctrl, gains, ex.b_low)
+    out, _, _ = controller_signals(plant, controller, state, x.ctrl, ex, gains, scenario)
+    gain = controller.implicit_gain(out, x.ctrl, gains, ex.b_low)
     s_node = gain.s(safe_norm(out.x2))
     u0 = tuple(out.u[i] + (gain.linear[i] + s_node) * out.x2[i] for i in range(n))
     d = dynamics(plant, state.p, state.pdot, scenario.plant)
@@ -151,55 +151,55 @@ class DriftState(NamedTuple):
     iae: Array
 
 
-def _drift_rates(plant, law, y: DriftState, inputs: tuple[Exogenous, tuple], state: PlantState, gains,
+def _drift_rates(plant, controller, y: DriftState, inputs: tuple[Exogenous, tuple], state: PlantState, gains,
                  scenario) -> tuple[DriftState, None]:
     """TD, adaptive-law and ISE/IAE rates at p = ``inputs[1]`` with p' and w of ``state`` frozen."""
     ex, p = inputs
-    out, rates, _ = controller_signals(plant, law, state._replace(p=p), y.ctrl, ex, gains, scenario)
+    out, rates, _ = controller_signals(plant, controller, state._replace(p=p), y.ctrl, ex, gains, scenario)
     dtype = y.ise.dtype
     return DriftState(rates, sum(e ** 2 for e in out.p_e).astype(dtype),
                       sum(jnp.abs(e) for e in out.p_e).astype(dtype)), None
 
 
-def split_step(plant, law, h: Array, x: LoopState, inputs: tuple[Exogenous, Exogenous, Exogenous],
+def split_step(plant, controller, h: Array, x: LoopState, inputs: tuple[Exogenous, Exogenous, Exogenous],
                gains, scenario) -> tuple[LoopState, KickSignals]:
     """Phi_h (module docstring), first order; the inputs at the step's start, midpoint and end."""
     ex0, ex_mid, ex1 = inputs
     n = plant.n_joints
-    pdot_a, node = kick(plant, law, h / 2, x, ex0, gains, scenario)
+    pdot_a, node = kick(plant, controller, h / 2, x, ex0, gains, scenario)
     state = bristle(plant, h / 2, x.plant._replace(pdot=pdot_a), scenario)
     p_at = lambda frac: tuple(state.p[i] + frac * h * state.pdot[i] for i in range(n))  # noqa: E731
-    rates = partial(_drift_rates, plant, law)
+    rates = partial(_drift_rates, plant, controller)
     y0 = DriftState(x.ctrl, x.costs[0], x.costs[1])
     k1, _ = rates(y0, (ex0, state.p), state, gains, scenario)          # explicit midpoint rule
     k2, _ = rates(axpy(y0, h / 2, k1), (ex_mid, p_at(0.5)), state, gains, scenario)
     y1 = axpy(y0, h, k2)
     state = bristle(plant, h / 2, state._replace(p=p_at(1.0)), scenario)
     x_mid = LoopState(state, y1.ctrl, x.costs)
-    pdot_b, end = kick(plant, law, h / 2, x_mid, ex1, gains, scenario)
+    pdot_b, end = kick(plant, controller, h / 2, x_mid, ex1, gains, scenario)
     dtype = x.costs[0].dtype
     fuel = x.costs[2] + h.astype(dtype) * sum(((node.u[i] + end.u[i]) / 2).astype(dtype) ** 2 for i in range(n))
     return LoopState(state._replace(pdot=pdot_b), y1.ctrl, (y1.ise, y1.iae, fuel)), node
 
 
-def extrapolated_step(plant, law, x: LoopState, inputs: tuple[Exogenous, ...], gains,
+def extrapolated_step(plant, controller, x: LoopState, inputs: tuple[Exogenous, ...], gains,
                       scenario) -> tuple[LoopState, KickSignals, Array]:
     """2 Phi_{h/2}(Phi_{h/2}(x)) - Phi_h(x) from the inputs at 0, 1/4, 1/2, 3/4 and 1 of the step; the first
     kick's signals, and the fuel increment of the two half steps alone (for the fuel gap)."""
     e0, e1, e2, e3, e4 = inputs
     h = e4.t - e0.t
-    full, node = split_step(plant, law, h, x, (e0, e2, e4), gains, scenario)
-    half, _ = split_step(plant, law, h / 2, x, (e0, e1, e2), gains, scenario)
-    half, _ = split_step(plant, law, h / 2, half, (e2, e3, e4), gains, scenario)
+    full, node = split_step(plant, controller, h, x, (e0, e2, e4), gains, scenario)
+    half, _ = split_step(plant, controller, h / 2, x, (e0, e1, e2), gains, scenario)
+    half, _ = split_step(plant, controller, h / 2, half, (e2, e3, e4), gains, scenario)
     return jax.tree.map(lambda a, b: 2 * a - b, half, full), node, half.costs[2] - x.costs[2]
 
 
-def _continuous_step(plant, law, gains, scenario, carry, inputs: tuple[Exogenous, ...]):
+def _continuous_step(plant, controller, gains, scenario, carry, inputs: tuple[Exogenous, ...]):
     """One extrapolated step; the metrics see the first kick's torque and x2 at the start node, and the carry's
     ``fuel_nodes`` accumulates the half steps' own fuel: the fuel gap |fuel - fuel_nodes| / fuel is the size of
     the extrapolation's correction to the fuel integral, which measures how well the steps resolve u."""
     x, m = carry
-    x_new, node, half_fuel = extrapolated_step(plant, law, x, inputs, gains, scenario)
+    x_new, node, half_fuel = extrapolated_step(plant, controller, x, inputs, gains, scenario)
     m = observe_control(m, inputs[0].t, node.u, node.x2, scenario.faults.onset)
     m = m._replace(fuel_nodes=jnp.where(m.alive, m.fuel_nodes + half_fuel, m.fuel_nodes))
     return accept(m, x, x_new, inputs[-1], scenario.faults.onset), None
@@ -226,5 +226,5 @@ class ImplicitKick(FixedStep):
     checkpoint_each_step: ClassVar[bool] = True
     saved_names: ClassVar[tuple[str, ...]] = (KICK_ROOT,)
 
-    def make_step(self, plant, law, execution, gains, scenario, field):
-        return partial(_continuous_step, plant, law, gains, scenario)
+    def make_step(self, plant, controller, execution, gains, scenario, field):
+        return partial(_continuous_step, plant, controller, gains, scenario)

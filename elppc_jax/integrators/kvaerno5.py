@@ -24,7 +24,6 @@ import jax.numpy as jnp
 from jax import lax
 
 from ..closed_loop import closed_loop_rates, exogenous, initial_state
-from ..controllers import ends_at_crossing
 from ..joints import join, split
 from ..metrics import Metrics, finalize, init_carry, observe_control, observe_state
 from ..trajectory import Trajectory, all_finite, snapshot
@@ -94,17 +93,17 @@ class Kvaerno5(AbstractIntegrator):
             raise ValueError(f"sample_interval = {config.sample_interval:g} s: must divide the horizon "
                              f"{config.horizon:g} s")
 
-    def integrate(self, plant, law, config, execution, gains, scenario,
+    def integrate(self, plant, controller, config, execution, gains, scenario,
                   record: bool) -> tuple[Optional[Trajectory], Metrics]:
         dtype = jnp.dtype(config.dtype)
         onset = scenario.faults.onset
         T = jnp.asarray(config.horizon, dtype)
-        x0 = initial_state(gains, scenario, jnp.float64 if jax.config.jax_enable_x64 else dtype, law)
+        x0 = initial_state(gains, scenario, jnp.float64 if jax.config.jax_enable_x64 else dtype, controller)
         scenario_j = split(scenario)
 
         def rates_and_signals(t, x):
             ex = split(exogenous(t, gains, scenario, t >= onset))
-            rates, signals = closed_loop_rates(plant, law, split(x), ex, gains, scenario_j)
+            rates, signals = closed_loop_rates(plant, controller, split(x), ex, gains, scenario_j)
             return join(rates), join(signals)
 
         n_samples = config.n_samples
@@ -114,12 +113,12 @@ class Kvaerno5(AbstractIntegrator):
         # The tolerance is the horizon's (finite where the onset is inf: no fault).
         ts = jnp.where(jnp.abs(ts - onset) <= 8 * jnp.finfo(dtype).eps * jnp.maximum(1.0, T), onset.astype(dtype), ts)
         jump = jnp.where((onset > 0) & (onset < T), onset, 2 * T)
-        controller = diffrax.ClipStepSizeController(
+        step_size = diffrax.ClipStepSizeController(
             diffrax.PIDController(rtol=self.rtol, atol=self.atol, pcoeff=0.3, icoeff=0.4),
             step_ts=ts, jump_ts=jump[None])
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(lambda t, x, args: rates_and_signals(t, x)[0]), diffrax.Kvaerno5(), 0.0, T, self.dt0,
-            x0, saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller, max_steps=self.max_steps,
+            x0, saveat=diffrax.SaveAt(ts=ts), stepsize_controller=step_size, max_steps=self.max_steps,
             throw=False, event=diffrax.Event(stop_requested) if execution.monitor else None)
         # stopped by the monitor's time limit: the samples it reached count, as a run over [0, t reached]
         stopped = sol.result == diffrax.RESULTS.event_occurred
@@ -128,7 +127,7 @@ class Kvaerno5(AbstractIntegrator):
         last = jnp.maximum(reached - 1, 0)
         sig = jax.vmap(lambda t, x: rates_and_signals(t, x)[1])(ts, sol.ys)
         m0 = init_carry(ts[0], sig.p_e[0], sig.alpha[0], sig.u[0], sig.x2[0], onset,
-                        ends_at_crossing=ends_at_crossing(law))
+                        ends_at_crossing=controller.ends_at_crossing)
 
         def observe(m, i):
             t = ts[i]

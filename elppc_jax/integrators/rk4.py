@@ -74,5 +74,5 @@ class RK4(FixedStep):
     alternative: ClassVar[Optional[str]] = "implicit-kick"   # implicit in the torque: it does not chatter
     fuel_gap_meaning: ClassVar[str] = "RK4's fuel integral and Simpson's rule on the step nodes differ"
 
-    def make_step(self, plant, law, execution, gains, scenario, field):
+    def make_step(self, plant, controller, execution, gains, scenario, field):
         return partial(_continuous_step, stage(field, execution.checkpoint), gains, scenario)

@@ -32,12 +32,12 @@ def _plant_rates_held(plant, xp: tuple[PlantState, tuple], ex, u, scenario):
     return (plant_rates(plant, plant_state, u_actual, scenario), cost_rates(p_e, u, costs[0].dtype)), None
 
 
-def _period(plant, law, period: float, checkpoint: bool, gains, scenario, zoh, carry, inputs: StepInputs):
+def _period(plant, controller, period: float, checkpoint: bool, gains, scenario, zoh, carry, inputs: StepInputs):
     """One controller period: sample, compute u (28), update TD (30) and adaptive laws (29) by their exact ZOH
     discretisation, integrate the plant with u held over the period's RK4 substeps."""
     x, m = carry
     first = jax.tree.map(lambda leaf: leaf[0], inputs.start)
-    out, _, s = controller_signals(plant, law, x.plant, x.ctrl, first, gains, scenario)
+    out, _, s = controller_signals(plant, controller, x.plant, x.ctrl, first, gains, scenario)
     m = observe_control(m, first.t, s.u, s.x2, scenario.faults.onset)
     Phi, Gamma = zoh
     n = plant.n_joints
@@ -130,6 +130,6 @@ class Sampled(FixedStep):
             raise ValueError(f"{where}.controller_period = {period:g}: must be a whole multiple of dt = {dt:g}")
         return cls(period, substeps)
 
-    def make_step(self, plant, law, execution, gains, scenario, field):
+    def make_step(self, plant, controller, execution, gains, scenario, field):
         zoh = td_zoh_matrices(gains.c0, gains.c1, gains.c2, self.period)
-        return partial(_period, plant, law, self.period, execution.checkpoint, gains, scenario, zoh)
+        return partial(_period, plant, controller, self.period, execution.checkpoint, gains, scenario, zoh)
