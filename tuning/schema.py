@@ -174,20 +174,12 @@ def built(cls: type, values: Mapping[str, Any], path: str, prefix: str) -> Any:
         raise ValueError(message) from None
 
 
-def from_dataclass(instance: Any, notes: Optional[Mapping[str, Field]] = None,
-                   skip: Sequence[str] = ()) -> tuple[Field, ...]:
-    """Fields for the dataclass fields of ``instance`` (in declaration order, except ``skip``): kind, check,
-    unit and help from the field's ``option`` declaration (or ``notes[name]``, ``declare``), the default the
-    instance's value. A field without either is typed from its default, with no range or help, or left out if
-    its default is no TOML value (tests/test_schema.py requires a declaration for every field)."""
-    out = []
-    for f in fields(instance):
-        value = getattr(instance, f.name)
-        note = (f.metadata.get(OPTION) or (notes or {}).get(f.name)
-                or (declare(_kind_of(value)) if _kind_of(value) else None))
-        if f.name not in skip and note is not None:
-            out.append(replace(note, name=f.name, default=value))
-    return tuple(out)
+def from_dataclass(instance: Any, skip: Sequence[str] = ()) -> tuple[Field, ...]:
+    """The table fields of the dataclass fields of ``instance`` declared by ``option`` (in declaration order,
+    except ``skip``), each with the instance's value as its default (tests/test_schema.py requires a declaration
+    for every field of a settings dataclass but its sub-configs)."""
+    return tuple(replace(f.metadata[OPTION], name=f.name, default=getattr(instance, f.name))
+                 for f in fields(instance) if f.name not in skip and OPTION in f.metadata)
 
 
 def _kind_of(value: Any) -> Optional[str]:
