@@ -137,10 +137,9 @@ def test_the_pd_search_descends_beyond_the_crossing():
     assert result.history[-1]["best"] < result.history[0]["best"]
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("objective, metric", [("settling", "settling_time_005"),
-                                               pytest.param("peak_torque", "peak_u", marks=pytest.mark.slow),
-                                               pytest.param("torque_variation", "tv_total", marks=pytest.mark.slow)])
+@pytest.mark.slow     # 85-95 s each (a reverse-mode compilation per objective): the smoothed one of the metrics;
+# peak_torque and torque_variation, node metrics, run end to end in tests/test_falsify_cli.py
+@pytest.mark.parametrize("objective, metric", [("settling", "settling_time_005")])
 def test_requirement_objectives_are_the_tuners_metrics(objective, metric):
     """A requirement objective's hard value is minus the simulator's metric (times censored at the horizon, as
     in the tuner's sign-off), and its soft value is the tuner's surrogate, close to it."""
