@@ -39,7 +39,7 @@ import numpy as np
 from elppc_jax import PAPER_CASES, AdditiveFault, Gains, Reference, Scenario, paper_case
 from elppc_jax.validation import validate_scenarios
 
-from .schema import NUMBER, OPTION, RANGE, STRING, TABLE, Check, Field, Table, check_options, option, read
+from .schema import NUMBER, OPTION, RANGE, STRING, TABLE, Check, Field, Table, built, check_options, option, read
 
 Range = tuple[float, float]
 
@@ -171,21 +171,13 @@ DISTRIBUTION_TABLE = _distribution_table(ScenarioDistribution)
 """The keys of a scenario distribution ([tune.train]; also the distribution keys of [sweep])."""
 
 
-def _build(cls: type, values: Mapping[str, Any], path: str) -> Any:
-    """``cls`` from read values; its own cross-field errors get ``path.`` in front."""
-    try:
-        return cls(**values)
-    except ValueError as err:
-        raise ValueError(f"{path}.{err}") from None
-
-
 def distribution_from_values(values: Mapping[str, Any], path: str = "sweep") -> ScenarioDistribution:
     """ScenarioDistribution from a table already read against ``DISTRIBUTION_TABLE`` (``schema.read``)."""
     values = dict(values)
     for name, cls in _NESTED.items():
         if name in values:
-            values[name] = _build(cls, values[name], f"{path}.{name}")
-    return _build(ScenarioDistribution, values, path)
+            values[name] = built(cls, values[name], f"{path}.{name}")
+    return built(ScenarioDistribution, values, path)
 
 
 def distribution_from_table(table: Mapping[str, Any], path: str = "sweep") -> ScenarioDistribution:

@@ -18,8 +18,9 @@ consumers with the same ``<field> = <value>: ...`` form.
 
 Where the tables are declared: [simulation], [gains] and [scenario] (with its sub-tables) in ``tuning.tables``,
 defaults read from ``SimConfig`` and its integrators, ``paper_gains()`` and ``paper_case("paper-a")``; the others
-next to their readers, defaults read from the dataclasses they build: the scenario distribution in ``tuning.sampling``
-(``DISTRIBUTION_TABLE``, checks from the dataclass fields' metadata), [sweep] in ``tuning.sweep``
+built from the settings dataclasses' fields (``option``: kind, check, unit, help and default declared once, the
+dataclass applying the same check): the scenario distribution in ``tuning.sampling``
+(``DISTRIBUTION_TABLE``), [sweep] in ``tuning.sweep``
 (``SWEEP_TABLE``), [tune] with [tune.bounds], [tune.objective] and [tune.train] in ``tuning.tune_config``
 (``TUNE_TABLE``). ``documents.document(command)`` is the whole file of ``elppc simulate | tune | sweep``,
 ``documents.show(command)`` its annotated defaults (``elppc config --show COMMAND``) and ``load(command, data)`` the
@@ -162,14 +163,17 @@ def check_options(obj: Any, prefix: str) -> None:
         object.__setattr__(obj, f.name, convert(replace(note, name=f.name), value, name))
 
 
-def built(cls: type, values: Mapping[str, Any], path: str, prefix: str) -> Any:
+def built(cls: type, values: Mapping[str, Any], path: str, prefix: str = "") -> Any:
     """``cls(**values)``, its errors' ``prefix.`` (how the dataclass names its own fields) replaced by ``path.``
-    (the table the reader found them in)."""
+    (the table the reader found them in); with no ``prefix`` (a dataclass that names its fields bare), ``path.``
+    put in front."""
     try:
         return cls(**values)
     except ValueError as err:
         message = str(err)
-        if message.startswith(prefix + "."):
+        if not prefix:
+            message = f"{path}.{message}"
+        elif message.startswith(prefix + "."):
             message = path + message[len(prefix):]
         raise ValueError(message) from None
 
