@@ -2,6 +2,7 @@
 simulated scenario-steps, and its known answers.
 
     python bench/falsify.py [--starts 12] [--iterations 6] [--horizon 5] [--sweep 10000] [--tuned GAINS] [--markdown]
+                            [--rows pd paper weak tuned] [--no-known-answers] [--learning-rate X] [--patience N]
 
 Budget: the search's random screen (``--screen`` x starts forward runs, whose worst become the starts) and one
 gradient evaluation of every start per iteration, charged at its measured cost in forward runs (value-and-gradient
@@ -39,6 +40,14 @@ def main() -> None:
     ap.add_argument("--tuned", default=None, help="a gains file (e.g. runs/tune/gains.toml) for a tuned row")
     ap.add_argument("--requirement-margin", type=float, default=0.3, dest="requirement_margin",
                     help="the weak-K2 known answer's requirement: |e| <= (1 - this) alpha(t)")
+    ap.add_argument("--rows", nargs="+", default=["pd", "paper", "weak", "tuned"],
+                    choices=["pd", "paper", "weak", "tuned"], help="controller rows of the first table (tuned: with "
+                    "--tuned)")
+    ap.add_argument("--no-known-answers", action="store_false", dest="known_answers",
+                    help="leave out the known-answer table")
+    ap.add_argument("--learning-rate", type=float, default=None, dest="learning_rate",
+                    help="the search's learning rate (default: falsify's)")
+    ap.add_argument("--patience", type=int, default=None, help="the search's patience (default: falsify's)")
     args = parse_and_configure(ap)
 
     import cma
@@ -59,6 +68,8 @@ def main() -> None:
     dist = ScenarioDistribution(onset=(0.25 * args.horizon, 0.75 * args.horizon))
     sim = ej.SimConfig(ej.ImplicitKick(2e-3), horizon=args.horizon)
     config = FalsifyConfig(starts=args.starts, iterations=args.iterations, screen=args.screen, sim=sim)
+    config = replace(config, **{k: getattr(args, k) for k in ("learning_rate", "patience")
+                                if getattr(args, k) is not None})
     width = n_draws(2)
 
     def forward_seconds(gains, config_) -> float:
@@ -94,13 +105,16 @@ def main() -> None:
 
     paper = ej.paper_gains()
     weak = paper._replace(K2=np.full(2, args.weak_k2))
-    controllers = [("PD", paper, "pd"), ("paper", paper, "paper"), (f"paper, K2 = {args.weak_k2:g}", weak, "paper")]
+    controllers = [("PD", paper, "pd", "pd"), ("paper", paper, "paper", "paper"),
+                   (f"paper, K2 = {args.weak_k2:g}", weak, "paper", "weak")]
     if args.tuned:
         from tuning.config import load_gains
-        controllers.append((f"tuned ({args.tuned})", load_gains(args.tuned), "paper"))
+        controllers.append((f"tuned ({args.tuned})", load_gains(args.tuned), "paper", "tuned"))
+    controllers = [(label, gains, controller) for label, gains, controller, row in controllers if row in args.rows]
     screened = f" (the worst of a screen of {args.screen * args.starts})" if args.screen > 1 else ""
     lines = [f"{args.starts} starts{screened} x {args.iterations} iterations (projected Adam, learning rate "
-             f"{config.learning_rate:g}, soft-min sharpness annealed from {config.sharpness:g} to a gap of "
+             f"{config.learning_rate:g}, patience {config.patience}, soft-min sharpness annealed from "
+             f"{config.sharpness:g} to a gap of "
              f"{config.gap_tolerance:g}), {args.horizon:g} s scenarios, implicit-kick at dt 2e-3, the tuner's default "
              f"distribution with the onset in [{dist.onset[0]:g}, {dist.onset[1]:g}] s; {len(jax.devices())} "
              f"devices. Budgets in scenarios of this horizon and integrator, the screen included. Values are "
@@ -130,6 +144,9 @@ def main() -> None:
     lines += ["", f"The search wins on {sum(wins)} of {len(wins)} rows: at or below random and CMA-ES at its budget "
               f"and the sweep of {args.sweep} with at most a tenth of its scenario-steps, all on the search's "
               "integrator; Kvaerno5 confirms the search's worst."]
+    if not args.known_answers:
+        print("\n".join(lines))
+        return
     lines += ["", "| known answer | envelope | margin of the starts | iteration of the first crossing | worst margin | "
               "Kvaerno5 | verdict |", "|---|---|---|---|---|---|---|"]
     pd_search = replace(config, sim=replace(sim, controller="pd"))

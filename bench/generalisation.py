@@ -58,9 +58,9 @@ def main() -> None:
     for name, run in runs:
         with tempfile.TemporaryDirectory() as folder:
             summary = run_tune(run, Path(folder), progress=lambda text: print(text, file=sys.stderr, flush=True))
-        failing = [r["name"] for r in summary["requirements"] if not r["pass"]]
+        failing = summary.failed_requirements
         if name.startswith("seed"):
-            changes.append(summary["heldout"]["ise_change"])
+            changes.append(summary.heldout["ise_change"])
         line = row([name, ise_cell(summary)] + outcome_cells(summary, failing))
         lines.append(line)
         print(line, flush=True)

@@ -41,7 +41,7 @@ def leaving_out(run, metric: str):
 def failing_by_default(summary: dict) -> list[str]:
     """The failing rows under the default rule (relative limit 1: the whole interval of the change <= 0), for
     every row, left out or not."""
-    return [r["name"] for r in summary["requirements"] if not r["ci"][1] <= 0]
+    return [r["name"] for r in summary.requirements if not r["ci"][1] <= 0]
 
 
 def main() -> None:
@@ -76,7 +76,7 @@ def main() -> None:
     for name, run in runs:
         with tempfile.TemporaryDirectory() as folder:
             summary = run_tune(run, Path(folder), progress=lambda text: print(text, file=sys.stderr, flush=True))
-        change = summary["heldout"]["ise_change"]
+        change = summary.heldout["ise_change"]
         if full_change is None:
             full_change = change
         cost = "-" if run is base else f"{100 * (change - full_change):+.1f} points"

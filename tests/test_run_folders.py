@@ -162,7 +162,8 @@ def test_an_accurate_check_not_done_is_said_never_nan():
     """With the accurate check switched off, or nothing to check, the report says so and why: no nan, no claim
     that the integrators disagree."""
     from tuning.tune_config import tune_run_from_table
-    from tuning.tune_run import accurate_check, accurate_sentence, accurate_verdict
+    from tuning.report import accurate_sentence
+    from tuning.tune_run import accurate_check, accurate_verdict
 
     after = {"per_trust": np.zeros(4), "per_gap": np.zeros(4)}
     off = tune_run_from_table({"n_accurate": 0, "n_accurate_sample": 0}, {})

@@ -18,7 +18,7 @@ from elppc_jax import RK4, ImplicitKick, Kvaerno5, Sampled, SimConfig
 from elppc_jax.integrators.monitor import MONITOR, stop_requested
 from tuning.cli import main
 from tuning.diagnostics import scenario_warnings
-from tuning.runs import describe
+from tuning.report import describe
 from tuning.step_check import TOLERANCES, compare
 
 SHORT = ["--horizon", "0.5"]

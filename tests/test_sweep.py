@@ -11,6 +11,7 @@ from scipy.stats import beta
 import elppc_jax as ej
 from tuning.statistics import clopper_pearson_upper
 from tuning.sweep import SweepConfig, summarise, sweep, sweep_config_from_table
+from tuning.summaries import SweepSummary
 
 SIM = ej.SimConfig(horizon=0.5)
 
@@ -148,8 +149,8 @@ def test_candidates_see_the_same_scenarios_and_are_compared_pairwise(tmp_path):
         for k in params:
             np.testing.assert_array_equal(cols[label][k], cols["paper"][k])
     assert not np.array_equal(cols["fast"]["ise"], cols["paper"]["ise"])
-    assert set(out["pairs"]) == {"paper vs fast", "paper vs ppc", "fast vs ppc"}
-    pair = out["pairs"]["paper vs fast"]["metrics"]
+    assert set(out.pairs) == {"paper vs fast", "paper vs ppc", "fast vs ppc"}
+    pair = out.pairs["paper vs fast"]["metrics"]
     d = cols["paper"]["ise"] - cols["fast"]["ise"]
     assert pair["ise"]["mean_difference"] == pytest.approx(np.mean(d), rel=1e-12)
     assert pair["ise"]["wins_a"] == int(np.sum(d < 0)) and pair["ise"]["wins_b"] == int(np.sum(d > 0))
@@ -199,10 +200,10 @@ def test_violating_scenarios_are_counted_and_the_others_unaffected(tmp_path):
     s = sweep(config, ej.paper_gains(), tmp_path, progress=lambda _: None)
     cols = _csv_columns(tmp_path / "results.csv")
     violated = cols["violated"].astype(bool)
-    assert 0 < s["violations"] < 8 and s["violating_indices"] == np.flatnonzero(violated).tolist()
+    assert 0 < s.violations < 8 and s.violating_indices == np.flatnonzero(violated).tolist()
     assert np.all(cols["margin"][violated] <= 0)
-    assert s["confirmation"]["confirmed_indices"] == s["violating_indices"]
-    assert s["confirmation"]["numerical_indices"] == [] and s["confirmation"]["dt"] == pytest.approx(1e-4)
+    assert s.confirmation["confirmed_indices"] == s.violating_indices
+    assert s.confirmation["numerical_indices"] == [] and s.confirmation["dt"] == pytest.approx(1e-4)
     from tuning.sampling import sample_scenarios
 
     ok = int(np.flatnonzero(~violated)[0])
@@ -229,10 +230,10 @@ def test_numerical_violations_are_told_apart(tmp_path):
     aggressive = ej.paper_gains()._replace(K1=np.full(2, 2.0), gamma=np.full(2, 2.0))
     s = sweep(SweepConfig(n=4, chunk=4, seed=1, worst=1, sim=ej.SimConfig(horizon=0.2)), aggressive, tmp_path,
               progress=lambda _: None)
-    c = s["confirmation"]
-    assert s["violations"] > 0 and c["checked"] == s["violations"]
-    assert sorted(c["numerical_indices"] + c["confirmed_indices"]) == s["violating_indices"]
-    assert len(c["numerical_indices"]) > 0 and c["confirmed_rate"] < s["violation_rate"]
+    c = s.confirmation
+    assert s.violations > 0 and c["checked"] == s.violations
+    assert sorted(c["numerical_indices"] + c["confirmed_indices"]) == s.violating_indices
+    assert len(c["numerical_indices"]) > 0 and c["confirmed_rate"] < s.violation_rate
     assert "numerical (the finer step keeps the envelope)" in (tmp_path / "summary.md").read_text()
 
 
@@ -246,15 +247,17 @@ def test_worst_scenarios_rerun_from_their_toml_to_the_same_margin(tmp_path):
 
     summary = sweep(SweepConfig(n=6, chunk=3, seed=4, worst=2, sim=SIM), ej.paper_gains(), tmp_path / "s",
                     progress=lambda _: None)
+    saved = json.loads((tmp_path / "s" / "summary.json").read_text())    # the typed summary is the file's object
+    assert SweepSummary(**saved) == summary and saved == summary.to_json()
     with open(tmp_path / "s" / "results.csv", newline="") as fh:
         margin = {int(row["index"]): float(row["margin"]) for row in csv.DictReader(fh)}
-    for k, index in enumerate(summary["worst_by_margin"], start=1):
+    for k, index in enumerate(summary.worst_by_margin, start=1):
         assert (tmp_path / "s" / f"worst_{k}.png").stat().st_size > 10_000
         simulate_command(None, tmp_path / "s" / f"worst_{k}.toml", None, {}, tmp_path / f"r{k}", lambda _: None,
                          step_check=False)
         rerun = json.loads((tmp_path / f"r{k}" / "metrics.json").read_text())["scenarios"][f"worst_{k}"]["margin"]
         assert rerun == pytest.approx(margin[index], rel=1e-9, abs=1e-12)
-    assert margin[summary["worst_by_margin"][0]] == min(margin.values())
+    assert margin[summary.worst_by_margin[0]] == min(margin.values())
     assert (tmp_path / "s" / "margins.png").stat().st_size > 10_000
     units = json.loads((tmp_path / "s" / "results_units.json").read_text())       # every column has its unit
     with open(tmp_path / "s" / "results.csv", newline="") as fh:

@@ -88,7 +88,7 @@ SCRIPT = textwrap.dedent('''
     # a sweep on it (from Python: the [sweep] table keeps the default integrator)
     summary = sweep(SweepConfig(n=4, chunk=4, worst=0, sim=ej.SimConfig(Midpoint(), horizon=0.5)),
                     ej.paper_gains(), out / "sweep", progress=lambda _: None)
-    assert summary["n"] == 4
+    assert summary.n == 4
     # and it integrates: against RK4 on the paper's case a over 1 s
     case = ej.paper_case("paper-a")
     a = ej.simulate(ej.paper_gains(), case, ej.SimConfig(Midpoint(1e-4), horizon=1.0))

@@ -11,6 +11,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Mapping, Optional, Sequence
 
+from elppc_jax import PAPER_CASES, SimConfig, paper_gains
+from elppc_jax.validation import validate_config
+
 from .compare import Candidate, candidate_gains_toml, check_candidates, sweep_candidates
 from .config import experiment_from_dict, load_config, load_gains, read_toml, validate_experiment
 from .diagnostics import friction_warnings
@@ -23,6 +26,7 @@ from .progress import KVAERNO5_TIME_LIMIT_S
 from .rundir import RunFolder, run_folder
 from .runs import RunResult, run_reproduce, run_simulate
 from .schema import shown
+from .summaries import SweepSummary
 from .sweep import sweep, sweep_config_from_table
 from .toml_dump import gains_toml
 from .tune import load_checkpoint
@@ -64,9 +68,6 @@ def simulate_command(case: Optional[str], config: Optional[Path], gains: Optiona
 
 def reproduce_command(out: Path, horizon: float, progress: Progress) -> RunResult:
     """``elppc reproduce`` into the locked run folder ``out``."""
-    from elppc_jax import PAPER_CASES, SimConfig
-
-
     check_simulation(SimConfig(horizon=horizon), 3 * len(PAPER_CASES), None)
     with run_folder(out, "--out", "elppc reproduce") as folder:
         folder.begin(replace_previous=True)
@@ -185,15 +186,15 @@ def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[P
         if resume is not None and not run.adversarial.rounds:    # robust runs keep a checkpoint per round/
             _verified_checkpoint(resume, progress)
         summary = run_tune(run, out_dir, progress)
-    warnings = [] if summary["validated"] else [f"warning: tuned gains not validated by the accurate integrator "
-                                                f"(accurate check: {summary['accurate_check']})"]
-    failed = [r["name"] for r in summary["requirements"] if not r["pass"]]
+    warnings = [] if summary.validated else [f"warning: tuned gains not validated by the accurate integrator "
+                                             f"(accurate check: {summary.accurate_check})"]
+    failed = summary.failed_requirements
     if failed:
         warnings.append(f"warning: {len(failed)} requirements not met on the held-out set ({', '.join(failed)}); "
                         "see the sign-off table in report.md")
-    gates = {"not-validated": f"accurate check: {summary['accurate_check']}"} if not summary["validated"] else {}
+    gates = {"not-validated": f"accurate check: {summary.accurate_check}"} if not summary.validated else {}
     if failed:
-        gates["requirement"] = f"{len(failed)} of {len(summary['requirements'])} requirements fail"
+        gates["requirement"] = f"{len(failed)} of {len(summary.requirements)} requirements fail"
     return RunResult(out_dir, {}, warnings, [], gates)
 
 
@@ -221,9 +222,9 @@ def sweep_candidates_of(gains: Optional[Sequence[Path]], controllers: Optional[S
     return out
 
 
-def _numerical_note(summary: dict) -> str:
+def _numerical_note(summary: SweepSummary) -> str:
     """How many of a sweep's violations the finer re-simulation did not reproduce."""
-    c = summary.get("confirmation")
+    c = summary.confirmation
     if not c or not c["numerical_indices"]:
         return ""
     return (f"; {len(c['numerical_indices'])} of them keep the envelope at dt = {c['dt']:g} s (numerical: RK4 "
@@ -249,10 +250,6 @@ def _sweep_in(folder: RunFolder, config: Optional[Path], resume: Optional[Path],
               controllers: Optional[Sequence[str]], flags: Mapping[str, object], progress: Progress,
               max_memory: Optional[float]) -> RunResult:
     """The body of ``sweep_command`` in its locked folder."""
-    from elppc_jax import paper_gains
-    from elppc_jax.validation import validate_config
-
-
     if resume is not None:
         if gains or controllers:
             raise ValueError("--resume: the gains and controllers are those of the run; do not give --gains or "
@@ -305,13 +302,14 @@ def _sweep_in(folder: RunFolder, config: Optional[Path], resume: Optional[Path],
         summaries = {"sweep": sweep(replace(config_, sim=replace(config_.sim, controller=loaded[0].controller)),
                                     loaded[0].gains, out_dir, report)}
     else:
-        summaries = sweep_candidates(config_, loaded, out_dir, report)["summaries"]
-    warnings = [f"warning: {label}: {s['violations']} of {s['n']} scenarios left the envelope "
-                f"(indices {s['violating_indices'][:10]})" + _numerical_note(s)
-                for label, s in summaries.items() if s.get("violations")]
-    real = {label: s.get("violations", 0) - len((s.get("confirmation") or {}).get("numerical_indices", []))
-            for label, s in summaries.items()}          # the other processes of a multi-host run hold no summary
-    gates = {"violation": ", ".join(f"{label}: {k} of {summaries[label]['n']} scenarios left the envelope"
+        summaries = sweep_candidates(config_, loaded, out_dir, report).summaries
+    # the other processes of a multi-host run hold no summary (None)
+    written = {label: s for label, s in summaries.items() if s is not None}
+    warnings = [f"warning: {label}: {s.violations} of {s.n} scenarios left the envelope "
+                f"(indices {s.violating_indices[:10]})" + _numerical_note(s)
+                for label, s in written.items() if s.violations]
+    real = {label: s.violations - s.numerical for label, s in written.items()}
+    gates = {"violation": ", ".join(f"{label}: {k} of {written[label].n} scenarios left the envelope"
                                     for label, k in real.items() if k)} if any(real.values()) else {}
     return RunResult(out_dir, {}, warnings, [], gates)
 
@@ -321,9 +319,6 @@ def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optiona
     """``elppc falsify``: a new worst-case search in ``out`` (default runs/falsify) from the [falsify] table of
     ``config`` against ``gains`` (default the paper's), or the search in ``resume`` continued with its saved
     settings and gains (flags that differ from them are refused). The run folder is locked for the run."""
-    from elppc_jax import paper_gains
-
-
     flags = {k: v for k, v in flags.items() if v is not None}
     if resume is not None:
         if gains is not None:
@@ -363,9 +358,8 @@ def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optiona
             taken.begin(["falsify_table.json", "gains.toml"])
         results = run_falsify(run, gains_, label, folder, progress)
     warnings = [f"warning: {label}: worst point {k} crosses the envelope with Kvaerno5 too (a real violation), "
-                f"see worst_{k}.toml" for k, p in enumerate(results["points"], start=1) if p["verdict"] == "violation"]
+                f"see worst_{k}.toml" for k in results.with_verdict("violation")]
     gates = {"violation": f"{len(warnings)} worst point(s) confirmed by Kvaerno5"} if warnings else {}
     warnings += [f"warning: {label}: worst point {k} is unconfirmed: Kvaerno5 did not finish within its step "
-                 f"budget (see worst_{k}.toml)" for k, p in enumerate(results["points"], start=1)
-                 if p["verdict"] == "unconfirmed"]
+                 f"budget (see worst_{k}.toml)" for k in results.with_verdict("unconfirmed")]
     return RunResult(folder, {}, warnings, [], gates)

@@ -14,7 +14,7 @@ import json
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, NamedTuple, Sequence
+from typing import Callable, NamedTuple, Optional, Sequence
 
 import numpy as np
 
@@ -25,6 +25,8 @@ from .hosts import is_writer
 from .outputs import failure_warning, write_atomic
 from .statistics import median_interval
 from .sweep import SweepConfig, chunk_files, metric_column, sweep
+from .report import comparison_report
+from .summaries import CandidatesSummary, SweepSummary
 from .toml_dump import gains_toml
 
 Progress = Callable[[str], None]
@@ -92,30 +94,6 @@ def _columns(folder: Path, config: SweepConfig) -> dict[str, np.ndarray]:
     return {name: metric_column(files, name) for name in ("index", "violated", *COMPARED_METRICS)}
 
 
-def comparison_md(pairs: dict[str, dict]) -> str:
-    lines = ["# Paired comparison of the candidates", "",
-             "Each pair (A, B) on the same scenarios: mean paired difference A - B with a 95 % normal-approximation "
-             "interval, the median difference with a distribution-free 95 % interval (sign test: it holds for heavy "
-             "tails, as of fuel and peak torque, where the normal interval of the mean may not), and the scenarios "
-             "each one wins (lower is better except for the margin).", ""]
-    for key, pair in pairs.items():
-        a, b = pair["a"], pair["b"]
-        v = pair["violations"]
-        lines += [f"## {a} vs {b} ({pair['n']} scenarios)", "",
-                  f"Envelope violations: {a} {v['a']}, {b} {v['b']} (only {a}: {v['only_a']}, only {b}: "
-                  f"{v['only_b']}, both: {v['both']}).", "",
-                  f"| metric | mean {a} - {b} | 95 % interval | median | its 95 % interval | {a} wins | {b} wins | "
-                  f"ties |", "|---|---|---|---|---|---|---|---|"]
-        for name, m in pair["metrics"].items():
-            lo, hi = m["ci95"]
-            mlo, mhi = m["median_ci95"]
-            median_ci = f"[{mlo:.4g}, {mhi:.4g}]" if math.isfinite(mlo) else "too few scenarios"
-            lines.append(f"| {name} | {m['mean_difference']:.4g} | [{lo:.4g}, {hi:.4g}] | "
-                         f"{m['median_difference']:.4g} | {median_ci} | {m['wins_a']} | {m['wins_b']} | {m['ties']} |")
-        lines += ["", f"![{key}](compare_{a}_vs_{b}.png)", ""]
-    return "\n".join(lines)
-
-
 def _finite_json(value):
     """NaN/inf -> None, recursively (strict JSON)."""
     if isinstance(value, dict):
@@ -128,11 +106,11 @@ def _finite_json(value):
 
 
 def sweep_candidates(config: SweepConfig, candidates: Sequence[Candidate], out_dir: Path,
-                     progress: Progress = print) -> dict:
-    """Sweep every candidate over the same scenarios (each in out_dir/<label>), then compare them pairwise.
-    Returns {"summaries": {label: summary}, "pairs": {"A vs B": comparison}}."""
+                     progress: Progress = print) -> CandidatesSummary:
+    """Sweep every candidate over the same scenarios (each in out_dir/<label>), then compare them pairwise
+    (comparison.json, comparison.md and a figure per pair); returns their summaries and comparisons."""
     check_candidates(candidates)
-    summaries = {}
+    summaries: dict[str, Optional[SweepSummary]] = {}
     writer = is_writer()
     for c in candidates:
         folder = out_dir / c.label
@@ -143,14 +121,14 @@ def sweep_candidates(config: SweepConfig, candidates: Sequence[Candidate], out_d
         summaries[c.label] = sweep(replace(config, sim=replace(config.sim, controller=c.controller)), c.gains,
                                    folder, progress)
     if not writer:          # the other processes of a multi-host run only compute
-        return {"summaries": summaries, "pairs": {}}
+        return CandidatesSummary(summaries, {})
     columns = {c.label: _columns(out_dir / c.label, config) for c in candidates}
     pairs = {}
     for a, b in itertools.combinations([c.label for c in candidates], 2):
         pair = {"a": a, "b": b, **paired_comparison(columns[a], columns[b])}
         pairs[f"{a} vs {b}"] = pair
     write_atomic(out_dir / "comparison.json", json.dumps(_finite_json(pairs), indent=2))
-    write_atomic(out_dir / "comparison.md", comparison_md(pairs))
+    write_atomic(out_dir / "comparison.md", comparison_report(pairs))
     try:                  # figures last: a failure there must not lose the comparison
         for pair in pairs.values():
             a, b = pair["a"], pair["b"]
@@ -162,4 +140,4 @@ def sweep_candidates(config: SweepConfig, candidates: Sequence[Candidate], out_d
         progress(f"{key}: ISE wins {ise['wins_a']}:{ise['wins_b']}, violations {pair['violations']['a']}:"
                  f"{pair['violations']['b']}")
     progress(f"wrote {out_dir}/comparison.md, comparison.json")
-    return {"summaries": summaries, "pairs": pairs}
+    return CandidatesSummary(summaries, pairs)

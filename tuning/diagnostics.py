@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Optional
 
+import numpy as np
+
 from elppc_jax import SimConfig
 from elppc_jax.integrators import CHATTER_THRESHOLD, integrator_for
 
@@ -120,8 +122,6 @@ def scenario_warnings(name: str, row: Mapping[str, Any], sim: SimConfig,
 def friction_warnings(scenario) -> list[str]:
     """A warning per joint whose static friction level Fs is below its Coulomb level Fc (LuGre then has no
     Stribeck dip: friction rises with speed; the model stays well defined, so this is allowed if intended)."""
-    import numpy as np
-
     f = scenario.friction
     return [f"warning: scenario.friction.Fs = {fs:g} (joint {j + 1}) is below Fc = {fc:g}: no Stribeck effect "
             f"(friction rises with speed); set Fs >= Fc unless that is intended"

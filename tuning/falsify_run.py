@@ -28,16 +28,15 @@ import numpy as np
 
 from elppc_jax import Gains, SimConfig, paper_case, simulate
 
-from .falsify import REQUIREMENT_OBJECTIVES, FalsifyConfig, FalsifyResult, confirm, evaluate_points, falsify, \
+from .falsify import FalsifyConfig, FalsifyResult, confirm, evaluate_points, falsify, \
     refine_onset, screen_size, start_state
 from .falsify_config import FalsifyRunConfig
 from .objective import requirement_bound
 from .outputs import write_atomic
 from .progress import duration, progress_bar
-from .report import gains_summary
-from .requirements import UNITS
-from .runs import describe
+from .report import accurate_text, describe, falsify_report, screen_words
 from .sampling import ScenarioDistribution, scenarios_from_unit, unit_draws
+from .summaries import FalsifySummary
 from .worst_cases import write_worst
 
 Progress = Callable[[str], None]
@@ -168,70 +167,16 @@ def _write_worst(run: FalsifyRunConfig, gains: Gains, points: list[dict], out_di
     for k, point in enumerate(points, start=1):
         header = (f"Worst scenario {k} found by elppc falsify against {label} ({search.objective}, "
                   f"{search.envelope} envelope): value {point['fast']:.6g} with the search's integrator, "
-                  f"{_accurate_text(point, '.6g')} with Kvaerno5 ({point['verdict']}).")
-        title = (f"worst {k}: {search.objective} {point['fast']:.4g} (Kvaerno5 {_accurate_text(point, '.4g')}, "
+                  f"{accurate_text(point, '.6g')} with Kvaerno5 ({point['verdict']}).")
+        title = (f"worst {k}: {search.objective} {point['fast']:.4g} (Kvaerno5 {accurate_text(point, '.4g')}, "
                  f"{point['verdict']}); closest at t = {point['time']:.3g} s, joint {point['joint']}")
         write_worst(out_dir, k, gains, scenarios, search.sim, res, k - 1, header, title,
                     band=None if bounds is None else bounds[k - 1],
                     band_label=r"requirement $\pm(1 - m)\,\alpha_{req}$" if requirement else r"envelope $\pm\alpha$")
 
 
-def _accurate_text(point: dict, spec: str) -> str:
-    """A point's Kvaerno5 value, or "not finished" (None: the solve did not finish within its step budget)."""
-    return "not finished" if point["accurate"] is None else format(point["accurate"], spec)
-
-
-def _value_name(config: FalsifyConfig) -> str:
-    if config.objective in REQUIREMENT_OBJECTIVES:
-        return f"-{config.objective} ({UNITS[config.objective]}; the tuner's requirement metric)"
-    return {"margin": f"envelope margin ({config.envelope} envelope; <= 0: crossed)", "ise": "-ISE (rad^2 s)",
-            "torque": "-peak |u| (N m)", "post_fault": "-max |p_e| after the onset (rad)"}[config.objective]
-
-
-def _screen_words(config: FalsifyConfig) -> str:
-    return f" (the worst of a random screen of {screen_size(config)})" if screen_size(config) else ""
-
-
-def _starts_words(config: FalsifyConfig) -> str:
-    return (f"the worst {config.starts} of a random screen of {screen_size(config)}" if screen_size(config)
-            else f"a random sample of {config.starts}")
-
-
-def _report(run: FalsifyRunConfig, label: str, gains: Gains, result: FalsifyResult, worst: dict,
-            random: Optional[dict], seconds: float) -> str:
-    search = run.search
-    lines = [f"# Worst-case search against {label}", "",
-             f"Objective: {search.objective}; the value minimised is the {_value_name(search)}. Search: "
-             f"{search.starts} starts{_screen_words(search)} x {search.iterations} projected Adam steps (learning rate "
-             f"{search.learning_rate:g}), {describe(search.sim)}, controller {search.sim.controller}; seed "
-             f"{search.seed}. The reference family and the fault onset are held during the gradient search; the "
-             f"onset of the worst points is then searched on a {search.onset_points}-value grid.", "",
-             "| | worst value |", "|---|---|",
-             f"| the search's starts ({_starts_words(search)}) | {np.min(result.start_hard):.6g} |",
-             f"| the search | {np.min(result.hard):.6g} |",
-             f"| the search, after the onset grid of its {len(worst['points'])} worst | "
-             f"{min([np.min(result.hard)] + [p['fast'] for p in worst['points']]):.6g} |"]
-    if random:
-        lines.append(f"| random sample, same budget ({random['budget']} scenarios, the screen included; gradient "
-                     f"charged at {random['cost']:.1f} forward runs) | {random['best']:.6g} (scenario "
-                     f"{random['best_index']}) |")
-    lines += ["", "## Worst points, confirmed", "",
-              "| k | start | search | after onset grid | dt/5 | Kvaerno5 | verdict | closest approach |",
-              "|---|---|---|---|---|---|---|---|"]
-    for k, p in enumerate(worst["points"], start=1):
-        lines.append(f"| {k} | {p['start']} | {p['search']:.6g} | {p['refined']:.6g} | {p['fine']:.6g} | "
-                     f"{_accurate_text(p, '.6g')} | {p['verdict']} | t = {p['time']:.4g} s, joint {p['joint']} |")
-    lines += ["", "Verdicts: violation = Kvaerno5 crosses the envelope too (a real violation); numerical = only a "
-              "fixed-step path crosses (an artefact of the step, not of the controller); unconfirmed = Kvaerno5 did "
-              "not finish within its step budget (no verdict); holds = no crossing. "
-              "worst_<k>.toml reruns point k: `elppc simulate --config worst_<k>.toml`.", "",
-              f"Gains ({label}): {gains_summary(gains)}.", "",
-              f"Search history in history.csv; this run took {duration(seconds)}."]
-    return "\n".join(lines) + "\n"
-
-
 def run_falsify(run: FalsifyRunConfig, gains: Gains, label: str, out_dir: Path,
-                progress: Progress = print) -> dict:
+                progress: Progress = print) -> FalsifySummary:
     """The whole run in ``out_dir`` (module docstring); a run whose files are there continues from them. Returns
     the results (``results.json``): the search's and the random sample's worst values and the confirmed worst
     points."""
@@ -245,7 +190,7 @@ def run_falsify(run: FalsifyRunConfig, gains: Gains, label: str, out_dir: Path,
                  f"{row['improved']:4d}  {row['seconds']:.1f} s  ETA {duration(row['eta'])}")
 
     start_state(gains, run.distribution, search, out_dir / "checkpoint.npz")    # a damaged one: refused here
-    progress(f"search: {search.starts} starts{_screen_words(search)} x {search.iterations} iterations, "
+    progress(f"search: {search.starts} starts{screen_words(search)} x {search.iterations} iterations, "
              f"{describe(search.sim)} "
              f"({search.starts * steps:,} scenario-steps per iteration)")
     result = falsify(gains, run.distribution, search, report_iteration, out_dir / "checkpoint.npz")
@@ -257,11 +202,11 @@ def run_falsify(run: FalsifyRunConfig, gains: Gains, label: str, out_dir: Path,
     random = _random_comparison(run, gains, result, out_dir, progress) if run.compare_random else None
     _write_worst(run, gains, worst["points"], out_dir, label)
     seconds = time.perf_counter() - begun
-    results = dict(objective=search.objective, envelope=search.envelope, label=label,
-                   start_worst=float(np.min(result.start_hard)), search_worst=float(np.min(result.hard)),
-                   worst=min([float(np.min(result.hard))] + [p["fast"] for p in worst["points"]]),
-                   random=random, points=worst["points"],
-                   violations=sum(p["verdict"] == "violation" for p in worst["points"]))
-    write_atomic(out_dir / "results.json", json.dumps(results, indent=2))
-    write_atomic(out_dir / "report.md", _report(run, label, gains, result, worst, random, seconds))
+    results = FalsifySummary(objective=search.objective, envelope=search.envelope, label=label,
+                             start_worst=float(np.min(result.start_hard)), search_worst=float(np.min(result.hard)),
+                             worst=min([float(np.min(result.hard))] + [p["fast"] for p in worst["points"]]),
+                             random=random, points=worst["points"],
+                             violations=sum(p["verdict"] == "violation" for p in worst["points"]))
+    write_atomic(out_dir / "results.json", json.dumps(results.to_json(), indent=2))
+    write_atomic(out_dir / "report.md", falsify_report(run, label, gains, result, worst, random, seconds))
     return results

@@ -12,17 +12,19 @@ from typing import Callable, NamedTuple, Optional, Sequence
 import jax
 import numpy as np
 
-from elppc_jax import PAPER_CASES, Execution, Gains, Scenario, SimConfig, SimResult, paper_case, \
+from elppc_jax import CONTROLLER_NAMES, PAPER_CASES, Execution, Gains, Scenario, SimConfig, SimResult, paper_case, \
     paper_gains, simulate, stack_scenarios
 from elppc_jax.integrators.monitor import MONITOR, SolveStatus
 
 from .config import Experiment
 from .diagnostics import scenario_warnings, trust_flags
 from .figures import write_case_figures
+from .memory import check_simulation
+from .plots import compared_errors_figure, compared_torques_figure, save_figure
 from .outputs import derived_metrics, failure_warning, metrics_row, trajectory_arrays, write_atomic, write_metrics, \
     write_trajectories
 from .progress import KVAERNO5_TIME_LIMIT_S, TimeLimitReached, duration
-from .report import render_report
+from .report import describe, render_report
 from .step_check import compare, describe as describe_check
 from .toml_dump import dump_experiment
 
@@ -46,12 +48,6 @@ GATES = {"tune": ("not-validated", "requirement"), "sweep": ("violation",), "fal
 """The result checks a command's ``--fail-on`` can name: not-validated (the accurate integrator did not validate
 the tuned gains), requirement (a requirement fails its sign-off on the held-out set), violation (a sweep scenario
 that left the envelope and was not shown to be numerical; a worst point that Kvaerno5 confirms)."""
-
-
-def describe(sim: SimConfig) -> str:
-    """One line of settings for the progress output."""
-    i = sim.integrator
-    return f"{i.name}, {i.step_text}, horizon {sim.horizon:g} s, {sim.dtype}, {sim.time_model} time model"
 
 
 class Simulated(NamedTuple):
@@ -165,8 +161,6 @@ def check_steps(names: Sequence[str], gains: Gains, scenarios: Sequence[Scenario
     under ``sim``) are flagged (``trust_flags``): one batched rerun at dt / 2 with the same integrator, its memory
     estimate checked as the main run's. Returns (the check's record per flagged scenario, warnings for a check
     that could not run); nothing for an adaptive integrator or when nothing is flagged."""
-    from .memory import check_simulation
-
     flagged = [i for i, name in enumerate(names) if trust_flags(rows[name], sim)]
     integrator = sim.integrator.finer(2)
     if not flagged or integrator is None:
@@ -238,9 +232,6 @@ def compare_controllers(cases: Sequence[str], scenarios: Sequence[Scenario], gai
     """The comparison controllers (log-PPC, PD + gravity) on the same cases and gains as the paper's run
     ``paper``: rows[controller][case] of metrics, and per case figures of the errors and torques of all three in
     out_dir/comparison/. Returns the rows."""
-    from elppc_jax import CONTROLLER_NAMES
-    from .plots import compared_errors_figure, compared_torques_figure, save_figure
-
     results = {"paper": paper}
     for name in CONTROLLER_NAMES[1:]:
         results[name] = simulate_named([f"{c} ({name})" for c in cases], gains, scenarios,

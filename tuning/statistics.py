@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 from jax.scipy.special import betainc
 
 
@@ -26,8 +27,6 @@ def median_interval(differences, confidence: float = 0.95) -> tuple[float, float
     P(Bin(n, 1/2) <= k - 1) <= (1 - confidence) / 2, so that the interval covers the median with probability at
     least ``confidence`` whatever the distribution (heavy tails included). NaN values are left out; (nan, nan)
     when fewer are left than the confidence needs (n = 5 at 95 %)."""
-    import numpy as np
-
     d = np.sort(np.asarray(differences, dtype=float))
     d = d[~np.isnan(d)]
     n, alpha = d.size, (1 - confidence) / 2

@@ -19,7 +19,7 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Mapping, Optional, Sequence
 
 import jax
 import numpy as np
@@ -32,13 +32,13 @@ from .digests import OtherSettings, file_sha256, settings_digest
 from .hosts import from_writer, is_writer
 from .outputs import atomic_open, failure_warning, metrics_row, write_atomic
 from .progress import progress_bar
-from .report import gains_summary
-from .runs import describe
+from .report import describe, gains_summary, sweep_report
 from .sampling import DISTRIBUTION_TABLE, ScenarioDistribution, distribution_from_values, sample_scenarios
 from .schema import AT_LEAST_ONE, BOOLEAN, COUNT, INTEGER, NUMBER, OPEN_UNIT, STRING, Field, Table, check_options, \
     from_dataclass, option, read
 from .plots import margin_histogram_figure, save_figure
 from .statistics import clopper_pearson_upper
+from .summaries import SweepSummary
 from .worst_cases import write_worst
 from .tables import SCENARIO, SIMULATION
 
@@ -154,7 +154,6 @@ def concatenate_chunks(files: list[Path], path: Path) -> None:
                     out.write(line)
 
 
-
 _SWEEP_SIM_KEYS = ("horizon", "dt", "dtype")
 _SWEEP_OWN = from_dataclass(SweepConfig(), skip=("distribution", "sim"))
 
@@ -210,30 +209,6 @@ def summarise(column: Callable[[str], np.ndarray], config: SweepConfig) -> dict:
                 violation_rate_upper=clopper_pearson_upper(k, n, config.confidence), confidence=config.confidence,
                 violating_indices=violating, non_finite_indices=non_finite, worst_by_margin=worst,
                 quantiles=quantiles)
-
-
-def _summary_md(s: dict) -> str:
-    lines = ["# Monte Carlo sweep", "",
-             f"Controller {s['controller']}, gains {s['gains']}; {s['simulation']}.", "",
-             f"{s['n']} scenarios; envelope violations: {s['violations']} (rate {s['violation_rate']:.4g}, "
-             f"exact one-sided {100 * s['confidence']:.0f} % Clopper-Pearson upper bound "
-             f"{s['violation_rate_upper']:.4g}).",
-             f"Non-finite (diverged) scenarios: {len(s['non_finite_indices'])} {s['non_finite_indices'][:20]}; "
-             f"violating: {s['violating_indices'][:20]}; worst by margin: {s['worst_by_margin']}.", "",
-             "| metric | 50 % | 90 % | 99 % | max |", "|---|---|---|---|---|"]
-    c = s.get("confirmation")
-    if c:
-        lines[6:6] = [f"Re-simulated at dt = {c['dt']:g} s ({c.get('integrator', 'rk4')}, "
-                      f"{c['checked']} violating scenario(s)): "
-                      f"{len(c['confirmed_indices'])} confirmed {c['confirmed_indices'][:20]}, "
-                      f"{len(c['numerical_indices'])} numerical (the finer step keeps the envelope) "
-                      f"{c['numerical_indices'][:20]}" + (f", {c['unchecked']} not re-checked (counted as confirmed)"
-                                                          if c["unchecked"] else "") +
-                      f"; confirmed rate {c['confirmed_rate']:.4g}, upper bound {c['confirmed_rate_upper']:.4g}."]
-    for name, q in s["quantiles"].items():
-        cells = ["-" if v is None else f"{v:.4g}" for v in q.values()]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
 
 
 def _dispatch(config: SweepConfig, gains: Gains, indices: range):
@@ -337,10 +312,11 @@ def metric_column(chunk_files: list[Path], name: str) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress = print) -> dict:
+def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress = print) -> Optional[SweepSummary]:
     """Run (or resume) the sweep in ``out_dir`` with the controller ``config.sim.controller``; returns the
     summary. Chunk k + 1 is sampled and dispatched before chunk k is written, so that sampling and writing
-    overlap the simulation. With several JAX processes (tuning.hosts) all of them compute and process 0 writes."""
+    overlap the simulation. With several JAX processes (tuning.hosts) all of them compute and process 0 writes (and
+    returns the summary; the others return None)."""
     writer = is_writer()
     chunks_dir = out_dir / "chunks"
     if writer:
@@ -361,8 +337,8 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
             simulated, done = simulated + count, done + count
             progress("  " + progress_bar(done, config.n, time.perf_counter() - t0, counted=simulated))
         pending = nxt
-    summary = _summarise_run(config, gains, out_dir, chunk_files(out_dir, config), progress) if writer else {}
-    worst = [int(k) for k in from_writer(np.array((summary.get("worst_by_margin", []) + [-1] * config.worst)
+    summary = _summarise_run(config, gains, out_dir, chunk_files(out_dir, config), progress) if writer else None
+    worst = [int(k) for k in from_writer(np.array(((summary.worst_by_margin if summary else []) + [-1] * config.worst)
                                                   [:config.worst], dtype=np.int64)) if k >= 0]
     if worst:
         scenarios = sample_scenarios(config.distribution, config.seed, worst, gains)
@@ -372,16 +348,16 @@ def sweep(config: SweepConfig, gains: Gains, out_dir: Path, progress: Progress =
                 _write_worst(config, gains, worst, scenarios, res, out_dir)
             except Exception as err:   # matplotlib on extreme values: the summary below is written regardless
                 progress(failure_warning("the worst scenarios", err, "the summary"))
-    confirmation = _confirm_violations(config, gains, summary.get("violating_indices", []), progress)
-    if writer:
+    confirmation = _confirm_violations(config, gains, summary.violating_indices if summary else [], progress)
+    if summary is not None:
         if confirmation:
-            summary["confirmation"] = confirmation
-        write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
-        write_atomic(out_dir / "summary.md", _summary_md(summary))
+            summary = replace(summary, confirmation=confirmation)
+        write_atomic(out_dir / "summary.json", json.dumps(summary.to_json(), indent=2))
+        write_atomic(out_dir / "summary.md", sweep_report(summary))
         confirmed = (f", {len(confirmation['confirmed_indices'])} confirmed at dt = {confirmation['dt']:g} s (upper "
                      f"bound {confirmation['confirmed_rate_upper']:.3g})") if confirmation else ""
-        progress(f"violations {summary['violations']}/{summary['n']} (upper bound "
-                 f"{summary['violation_rate_upper']:.3g} at {100 * config.confidence:.0f} %){confirmed}; wrote "
+        progress(f"violations {summary.violations}/{summary.n} (upper bound "
+                 f"{summary.violation_rate_upper:.3g} at {100 * config.confidence:.0f} %){confirmed}; wrote "
                  f"{out_dir}/summary.md, summary.json, results.csv" + (", results.parquet" if config.parquet else ""))
     return summary
 
@@ -411,7 +387,7 @@ def write_parquet(files: list[Path], path: Path, units: Mapping[str, str]) -> No
 
 
 def _summarise_run(config: SweepConfig, gains: Gains, out_dir: Path, files: list[Path],
-                   progress: Progress) -> dict:
+                   progress: Progress) -> SweepSummary:
     """results.csv (the chunks in index order; with ``parquet``, results.parquet too), margins.png (their
     histogram) and the summary (written by the caller once it is complete)."""
     concatenate_chunks(files, out_dir / "results.csv")
@@ -421,12 +397,13 @@ def _summarise_run(config: SweepConfig, gains: Gains, out_dir: Path, files: list
     write_atomic(out_dir / "results_units.json", json.dumps(units, indent=1))
     if config.parquet:
         write_parquet(files, out_dir / "results.parquet", units)
-    summary = {**summarise(lambda name: metric_column(files, name), config), "controller": config.sim.controller,
-               "gains": gains_summary(gains), "simulation": describe(config.sim)}
+    summary = SweepSummary(**summarise(lambda name: metric_column(files, name), config),
+                           controller=config.sim.controller, gains=gains_summary(gains),
+                           simulation=describe(config.sim))
     try:
         save_figure(margin_histogram_figure(metric_column(files, "margin"), f"Envelope margins of {config.n} "
                                             f"scenarios (seed {config.seed}, controller {config.sim.controller})",
-                                            summary["violation_rate_upper"], config.confidence),
+                                            summary.violation_rate_upper, config.confidence),
                     out_dir / "margins.png")
     except Exception as err:   # matplotlib on extreme values: the summary stands without its figure
         progress(failure_warning("the margin histogram", err, "the summary"))

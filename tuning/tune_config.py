@@ -41,7 +41,7 @@ from .objective import ObjectiveConfig
 from .parameters import ParameterSpec
 from .requirements import METRICS, UNITS, Requirement, RequirementSettings
 from .sampling import DISTRIBUTION_TABLE, distribution_from_values
-from .schema import NAMES, RANGE, TABLE, Check, Field, Table, from_dataclass, read
+from .schema import NAMES, RANGE, TABLE, Check, Field, Table, built, from_dataclass, read
 from .tables import SIMULATION
 from .tune_settings import AdversarialConfig, TuneConfig, TuneRunConfig
 
@@ -75,7 +75,7 @@ def requirements_from_values(values: Mapping[str, Any]) -> RequirementSettings:
     default)."""
     rules = tuple(Requirement(m, **values.get(m, {})) for m in METRICS)
     rest = {k: v for k, v in values.items() if k not in METRICS}
-    return _build(RequirementSettings, dict(requirements=rules, **rest), "tune.requirements")
+    return RequirementSettings(requirements=rules, **rest)  # its messages name tune.requirements
 
 
 _ADVERSARIAL = Table(from_dataclass(AdversarialConfig()),
@@ -108,15 +108,6 @@ TUNE_TABLE = Table(
 the simulation, free, and the sub-tables [tune.bounds], [tune.objective] and [tune.train]."""
 
 
-def _build(cls: type, values: Mapping[str, Any], path: str) -> Any:
-    """``cls(**values)``; a cross-field error that does not name its table yet gets ``path.`` in front."""
-    try:
-        return cls(**values)
-    except ValueError as err:
-        message = str(err)
-        raise ValueError(message if message.startswith("tune") else f"tune.{message}") from None
-
-
 def tune_run_from_table(table: Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> TuneRunConfig:
     """TuneRunConfig from a [tune] table (``TUNE_TABLE``); ``overrides`` (e.g. from flags; None: not given) win
     over the table. Missing keys keep the dataclasses' defaults; every error is a ValueError naming
@@ -126,13 +117,14 @@ def tune_run_from_table(table: Mapping[str, Any], overrides: Mapping[str, Any] |
     spec = ParameterSpec(**({"free": values["free"]} if "free" in values else {}), bounds=values.get("bounds", {}))
     sim = simulation_over(TuneConfig().sim, {k: values[k] for k in _SIM_KEYS if k in values}, "tune")
     validate_config(sim)
-    objective = _build(ObjectiveConfig, dict(values.get("objective", {}),
-                                             requirements=requirements_from_values(values.get("requirements", {}))),
-                       "tune.objective")
-    tune = _build(TuneConfig, dict(sim=sim, spec=spec, objective=objective,
-                                   **{f.name: values[f.name] for f in _TUNE_FIELDS if f.name in values}), "tune")
-    extra = {"distribution": distribution_from_values(values["train"], "tune.train")} if "train" in values else {}
+    objective = built(ObjectiveConfig, dict(values.get("objective", {}),
+                                            requirements=requirements_from_values(values.get("requirements", {}))),
+                      "tune.objective", prefix="objective")
+    # TuneConfig, AdversarialConfig and TuneRunConfig name their fields as the [tune] table does
+    tune = TuneConfig(sim=sim, spec=spec, objective=objective,
+                      **{f.name: values[f.name] for f in _TUNE_FIELDS if f.name in values})
+    extra: dict[str, Any] = ({"distribution": distribution_from_values(values["train"], "tune.train")}
+                             if "train" in values else {})
     if "adversarial" in values:
-        extra["adversarial"] = _build(AdversarialConfig, values["adversarial"], "tune.adversarial")
-    return _build(TuneRunConfig, dict(tune=tune, **{f.name: values[f.name] for f in _RUN_FIELDS if f.name in values},
-                                      **extra), "tune")
+        extra["adversarial"] = AdversarialConfig(**values["adversarial"])
+    return TuneRunConfig(tune=tune, **{f.name: values[f.name] for f in _RUN_FIELDS if f.name in values}, **extra)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import json
-import re
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -21,13 +20,14 @@ from elppc_jax.scenario import concatenate_batches
 
 from .adversarial import robust_tune
 from .objective import requirement_bound, requirement_envelope, requirement_margins
-from .requirements import UNITS, exact_metrics
+from .requirements import exact_metrics
 from .signoff import cost_change, markdown_table, requirement_rows, resample_indices, violation_statement
 from .outputs import atomic_open, failure_warning, write_atomic
 from .sampling import overlapping_rows, sample_scenarios
-from .statistics import clopper_pearson_upper
+from .report import tune_report, violation_bound
+from .summaries import TuneSummary
 from .toml_dump import gains_toml
-from .tune import HISTORY_FIELDS, TuneResult, tune
+from .tune import HISTORY_FIELDS, tune
 from .tune_settings import TuneConfig, TuneRunConfig
 
 Progress = Callable[[str], None]
@@ -169,54 +169,6 @@ def _figures(run: TuneRunConfig, hist: list[dict], rows: dict, out_dir: Path) ->
                 out_dir / "worst_heldout.png")
 
 
-def phases(history: list[dict]) -> str:
-    """'N Adam + M L-BFGS' (the optimiser's phases, ``tuning.tune.step``) from the history rows."""
-    lbfgs = sum(row.get("phase") == "bfgs" for row in history)
-    return f"{len(history) - lbfgs} Adam + {lbfgs} L-BFGS"
-
-
-def refused_steps(history: list[dict]) -> str:
-    """One sentence: how many iterations had refused trial steps, and why (the reasons by count)."""
-    refused = [row for row in history if row.get("rejected")]
-    reasons: dict[str, int] = {}
-    for row in refused:
-        for reason in filter(None, str(row.get("reasons", "")).split("; ")):
-            kind = re.sub(r"\[[^]]*\]|[-+]?\d[\d.e+-]*", "N", reason)
-            reasons[kind] = reasons.get(kind, 0) + 1
-    why = "; ".join(f"{kind}: {count}" for kind, count in sorted(reasons.items(), key=lambda kv: -kv[1]))
-    return (f"Refused trial steps: in {len(refused)} of {len(history)} iterations"
-            + (f" (why, by iterations: {why})." if why else "."))
-
-
-def _adversarial_lines(run: TuneRunConfig, adversarial: dict) -> list[str]:
-    """The robust-tuning section of the report: per round the worst value (the requirement margin, or the
-    requirement metric searched) the search found against the gains it started from, and the final search
-    against the tuned gains with Kvaerno5's values."""
-    a = run.adversarial
-    margin = a.objective == "margin"
-    what = "requirement margin" if margin else f"{a.objective} ({UNITS[a.objective]})"
-    shown = (lambda v: v) if margin else (lambda v: -v)     # noqa: E731  (the search minimises -metric)
-    held = ("their requirement margin is constrained" if margin else
-            f"their requirement margin is constrained and their {a.objective} held no worse than the initial gains'")
-    lines = ["", "## Robust tuning", "",
-             f"{a.rounds} rounds; before each, a worst-case search ({a.starts} starts x {a.iterations} steps, the "
-             f"{what}) against the current gains added its {a.add} worst scenarios as constraint scenarios "
-             f"({adversarial['points']} in all, kept in adversarial.npz): {held}, the cost and the fuel budget stay "
-             f"the training set's.", "",
-             f"| round | searched against | worst {what} found | tuning iterations |", "|---|---|---|---|"]
-    for r in adversarial["rounds"]:
-        against = "the initial gains" if r["round"] == 0 else f"round {r['round']}'s tuned gains"
-        lines.append(f"| {r['round'] + 1} | {against} | {shown(r['worst']):.4f} | {r.get('iterations', '-')} |")
-    fast, accurate = adversarial["tuned_fast"], adversarial["tuned_accurate"]
-    initial = adversarial["initial_worst"]
-    lines += ["", f"Against the tuned gains the search finds a worst {what} of {shown(adversarial['tuned_worst']):.4f}"
-              f" (initial gains: {'-' if initial is None else format(shown(initial), '.4f')}); its {len(fast)} worst "
-              f"scenarios by Kvaerno5: " + ", ".join(f"{shown(x):.4f}" for x in accurate)
-              + ((" (" + ("all positive: the requirement holds on every scenario found" if min(accurate) > 0 else
-                          "**a scenario crosses the requirement**") + ").") if margin else ".")]
-    return lines
-
-
 def sign_off(run: TuneRunConfig, rows: dict, check: dict, elapsed: float) -> dict:
     """The held-out statement of a tuning result (``tuning.signoff``): ISE and fuel changes of the means and
     every requirement at its statement levels, paired against the initial gains with 95 % intervals, the violation
@@ -236,86 +188,11 @@ def sign_off(run: TuneRunConfig, rows: dict, check: dict, elapsed: float) -> dic
                 table=markdown_table(requirement, constraints))
 
 
-def _signoff_lines(run: TuneRunConfig, statement: dict) -> list[str]:
-    h = statement["heldout"]
-    ci = lambda pair: f"[{100 * pair[0]:+.1f}, {100 * pair[1]:+.1f}] %"  # noqa: E731
-    return ["", "## Sign-off (held-out set, paired against the initial gains)", "",
-            f"{h['n']} held-out scenarios (seed {h['seed']}), never seen by the optimiser, each simulated under "
-            f"both gains. Mean ISE {100 * h['ise_change']:+.1f} % {ci(h['ise_change_ci'])}, mean fuel "
-            f"{100 * h['fuel_change']:+.1f} % {ci(h['fuel_change_ci'])}; {h['violations']} violations (rate <= "
-            f"{h['violation_bound']:.2g} at 95 % confidence, exact). Intervals: 95 %, paired bootstrap of the "
-            f"scenarios. A relative requirement passes when its whole interval lies at or below its bound's change "
-            f"(\"no worse\": at or below 0), an absolute one when the interval of the tuned statement lies at or "
-            f"below the limit. Times are censored at the horizon.", "", *statement["table"], "",
-            "**Every requirement passes.**" if statement["passed"] else
-            "**Not every requirement passes**: do not sign these gains off for the requirements that fail."]
-
-
-def _report(run: TuneRunConfig, result: TuneResult, rows: dict, check: dict, elapsed: float,
-            adversarial: Optional[dict] = None, statement: Optional[dict] = None) -> str:
-    names = ("K1", "K2", "gamma", "sigma0")
-    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
-    lines = ["# Gain tuning report", "",
-             f"Status: **{result.status}** after {len(result.history)} iterations ({phases(result.history)}, "
-             f"{elapsed:.0f} s). Training set: "
-             f"the paper's 3 cases + {run.n_train_random} random scenarios (seed {run.train_seed}); held-out: "
-             f"{run.n_heldout} scenarios (seed {run.heldout_seed}), never seen by the optimiser; the integrator's "
-             f"trust checked at every step on {run.n_trust_probe} more training-seed scenarios. "
-             f"{run.tune.sim.integrator.name}, dt = "
-             f"{run.tune.sim.dt:g} s, horizon {run.tune.sim.horizon:g} s. Hard margin: min over scenarios, joints "
-             f"and the 0.01 s grid of 1 - |p_e| / ((1 - {run.tune.objective.margin:g}) alpha_req).", "",
-             refused_steps(result.history), "", "| gain | initial | tuned |", "|---|---|---|"]
-    for name in names:
-        lines.append(f"| {name} | {np.round(np.asarray(getattr(result.initial_gains, name), float), 5).tolist()} | "
-                     f"{np.round(np.asarray(getattr(result.gains, name), float), 5).tolist()} |")
-    lines += ["", "| set | gains | ISE (mean) | fuel (mean) | TV of u (mean) | peak torque | hard margin | "
-              "violations | chattering scenarios |", "|---|---|---|---|---|---|---|---|---|"]
-    for (set_name, which), s in rows.items():
-        lines.append(f"| {set_name} | {which} | {fmt(s['ise'])} | {fmt(s['fuel'])} | {fmt(s['tv'])} | "
-                     f"{fmt(s['peak_u'])} | {fmt(s['hard_margin'])} | {s['violations']} | {s['chattering']} |")
-    before, after = rows[("held-out", "initial")], rows[("held-out", "tuned")]
-    lines += ["", f"On the held-out set the tuned gains change ISE by "
-              f"{100 * (after['ise'] / before['ise'] - 1):+.1f} % "
-              f"and fuel by {100 * (after['fuel'] / before['fuel'] - 1):+.1f} %, with {after['violations']} violations "
-              f"({violation_bound(after['violations'], run.n_heldout)}).",
-              "", accurate_sentence(run, check), "",
-              "Figures: `history.png` (loss and margin per iteration), `worst_heldout.png` (errors of the worst "
-              "held-out scenario before and after, against the requirement)."]
-    if statement is not None:
-        lines += _signoff_lines(run, statement)
-    if adversarial is not None:
-        lines += _adversarial_lines(run, adversarial)
-    return "\n".join(lines) + "\n"
-
-
 def accurate_verdict(check: dict) -> str:
     """'validated', 'NOT validated' or 'not done: <why>' (``accurate_check``'s outcome in a few words)."""
     if "not_done" in check:
         return f"not done: {check['not_done']}"
     return "validated" if check["validated"] else "NOT validated"
-
-
-def accurate_sentence(run: TuneRunConfig, check: dict) -> str:
-    """The report's paragraph on the accurate-integrator check (what was checked, the changes, the verdict)."""
-    if "not_done" in check:
-        return (f"Accurate-integrator check (Kvaerno5) of the tuned gains on the held-out set: **not done**, "
-                f"{check['not_done']}; the result is therefore **not validated**.")
-    return ("Accurate-integrator check (Kvaerno5) of the tuned gains on the held-out set: "
-            f"{check['checked']} of the {check.get('untrusted', 0)} scenarios on which {run.tune.sim.integrator.name} "
-            f"is not trusted (x2 chatters, or fuel quadrature gap > {run.tune.sim.integrator.gap_threshold:g}) and a "
-            f"random sample of {check['sampled']} of the others, standing for the rest. Estimated relative change "
-            f"of the set's mean ISE {check['change_ise']:+.2e}, mean fuel {check['change_fuel']:+.2e}, hard margin "
-            f"{check['change_margin']:.2e}; largest change of ISE + fuel on one scenario "
-            f"{check['max_change_scenario']:.2e} (held-out scenario {check.get('worst_scenario', '-')}): "
-            + ("**validated**" if check["validated"] else
-               f"**NOT validated** (tolerance {run.validation_tolerance:g}): the fast path may be exploiting "
-               f"discretisation artefacts; do not use these gains without checking them"))
-
-
-def violation_bound(k: int, n: int) -> str:
-    """The held-out violation count as a rate bound: with 0 of 200 the requirement can still fail on up to 1.5 %
-    of the distribution (exact one-sided 95 % Clopper-Pearson bound, as in the sweeps)."""
-    return f"violation rate <= {clopper_pearson_upper(k, n):.2g} at 95 % confidence"
 
 
 def envelope_warning(tune: TuneConfig) -> str:
@@ -341,7 +218,7 @@ def check_start(run: TuneRunConfig) -> None:
     trust_probe_set(run, base, heldout)
 
 
-def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> dict:
+def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> TuneSummary:
     """Tune, validate and write the run directory; an existing checkpoint in ``out_dir`` is resumed."""
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
@@ -381,22 +258,22 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> d
     check = accurate_check(result.gains, heldout, rows[("held-out", "tuned")], run)
     elapsed = time.perf_counter() - start
     statement = sign_off(run, rows, check, elapsed)
-    summary = dict(status=result.status, iterations=len(result.history), accurate_check=accurate_verdict(check),
-                   **{k: v for k, v in statement.items() if k != "table"})
-    write_atomic(out_dir / "summary.json", json.dumps(summary, indent=2))
-    write_atomic(out_dir / "report.md", _report(run, result, rows, check, elapsed, adversarial, statement))
+    summary = TuneSummary(status=result.status, iterations=len(result.history), accurate_check=accurate_verdict(check),
+                          **{k: v for k, v in statement.items() if k != "table"})
+    write_atomic(out_dir / "summary.json", json.dumps(summary.to_json(), indent=2))
+    write_atomic(out_dir / "report.md", tune_report(run, result, rows, check, elapsed, adversarial, statement))
     hist = result.history
     try:
         _figures(run, hist, rows, out_dir)
     except Exception as err:  # noqa: BLE001 - a figure must never lose the report and gains already written
         progress(failure_warning("the tuning figures", err, "report.md"))
-    h = summary["heldout"]
-    failed = [r["name"] for r in summary["requirements"] if not r["pass"]]
+    h = summary.heldout
+    failed = summary.failed_requirements
     progress(f"held-out ({h['n']} scenarios): ISE {100 * h['ise_change']:+.1f} % "
              f"[{100 * h['ise_change_ci'][0]:+.1f}, {100 * h['ise_change_ci'][1]:+.1f}], fuel "
              f"{100 * h['fuel_change']:+.1f} %, {h['violations']} violations "
              f"({violation_bound(h['violations'], run.n_heldout)}); requirements: "
-             + (f"all {len(summary['requirements'])} pass" if not failed
+             + (f"all {len(summary.requirements)} pass" if not failed
                 else f"{len(failed)} fail: {', '.join(failed)}")
              + f"; accurate check: {accurate_verdict(check)}")
     if not check["validated"] and "not_done" not in check:
