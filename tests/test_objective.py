@@ -38,3 +38,26 @@ def test_the_loss_has_no_slope_in_a_summary_field_left_out_of_the_gradient():
             assert slope > 0, f"{name} is differentiated but the loss does not depend on it"
         else:
             assert slope == 0, f"the loss depends smoothly on Summary.{name}, which DIFFERENTIATED leaves out"
+
+
+def test_the_summary_ignores_the_fields_only_the_loss_reads():
+    """The simulation programs are compiled for ``programs.simulated_objective`` (the ``COMBINE_ONLY`` fields at
+    their defaults), so ``summarise`` must not read those fields: every one of them changed, the Summary of the
+    same runs is the same, bit for bit."""
+    from dataclasses import replace
+
+    import elppc_jax as ej
+    from tuning.objective import summarise
+    from tuning.programs import COMBINE_ONLY, simulated_objective
+
+    scenarios = ej.stack_scenarios([ej.paper_case(c) for c in ej.PAPER_CASES])
+    run = ej.simulate(ej.paper_gains(), scenarios, ej.SimConfig(ej.RK4(1e-3), horizon=1.0))
+    changed = {"w_ise": 2.0, "w_fuel": 0.7, "w_tv": 0.9, "aggregate": "cvar", "cvar_level": 0.6,
+               "smoothmax_temperature": 5.0, "barrier_weight": 0.3, "fuel_cap": 1.2, "fuel_penalty": 10.0,
+               "fuel_slack": 0.1}
+    assert set(changed) == set(COMBINE_ONLY)
+    default, other = ObjectiveConfig(), replace(ObjectiveConfig(), **changed)
+    assert simulated_objective(other) == default
+    a, b = (summarise(run.trajectory, run.metrics, obj, scenarios.faults.onset) for obj in (default, other))
+    for name in Summary._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), err_msg=name)

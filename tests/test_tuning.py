@@ -107,6 +107,25 @@ def test_new_scenarios_do_not_recompile(gradient_setup):
     scen2 = scen._replace(p0=scen.p0 * 0.5, faults=scen.faults._replace(onset=np.full_like(scen.faults.onset, 0.25)))
     base2 = base._replace(c0=np.float64(40.0), mu_hat0=np.full(2, 0.9))
     assert run(base2, scen2) == before
+    # another fuel budget and weighting: the simulation programs are reused, only the cheap combines compile
+    config = replace(config, objective=replace(config.objective, fuel_cap=1.1, w_fuel=0.5, barrier_weight=0.02))
+    after = run(base, scen)
+    simulating = ("_scale_share", "_jacobian_share", "_candidates_share", "_probe_share")
+    assert {name: after[name] for name in simulating} == {name: before[name] for name in simulating}
+
+
+@pytest.mark.slow
+def test_a_start_apart_from_the_base_is_judged_against_the_base(gradient_setup):
+    """``make_tuner(..., start_gains=g)`` starts at g's tuned numbers and evaluates them as the tuner from ``base``
+    evaluates that point (the same normalisation and reference): the same gradient and loss, bit for bit."""
+    from tuning.tune import make_tuner
+    config, base, scen, _, _ = gradient_setup
+    start = base._replace(K1=np.array([0.15, 0.2]), K2=np.array([90.0, 60.0]))
+    moved, from_base = make_tuner(config, scen, base, start_gains=start), make_tuner(config, scen, base)
+    np.testing.assert_array_equal(moved.theta0, config.spec.flatten(start))
+    grad, ev = from_base.value_and_grad(jnp.asarray(config.spec.flatten(start)))
+    np.testing.assert_array_equal(np.asarray(moved.start[0]), np.asarray(grad))
+    assert float(moved.start[1].loss) == float(ev.loss) != float(from_base.start[1].loss)
 
 
 def test_constraint_scenarios_count_only_in_the_margin():

@@ -13,6 +13,7 @@ new scenario sets or base gains of the same shapes never recompile; ``make_*`` b
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import partial
 from typing import Callable, NamedTuple, Optional
 
@@ -36,6 +37,21 @@ DIFFERENTIATED = ("ise", "fuel", "tv", "softmin_terms", "requirements")
 """The summary fields the loss depends on smoothly (the rest: hard margin, flags, trust)."""
 
 
+COMBINE_ONLY = ("w_ise", "w_fuel", "w_tv", "aggregate", "cvar_level", "smoothmax_temperature", "barrier_weight",
+                "fuel_cap", "fuel_penalty", "fuel_slack")
+"""The ``ObjectiveConfig`` fields that ``objective.combine`` reads and ``objective.summarise`` does not
+(tests/test_objective.py checks that summarise ignores them)."""
+
+
+
+def simulated_objective(objective: ObjectiveConfig) -> ObjectiveConfig:
+    """``objective`` with the fields that only ``combine`` reads (``COMBINE_ONLY``) at their defaults: the static
+    argument of the simulation programs, so that those compiled for one fuel budget or weighting serve every
+    other (a series of budgets tuned one after another compiles them once)."""
+    defaults = ObjectiveConfig()
+    return replace(objective, **{name: getattr(defaults, name) for name in COMBINE_ONLY})
+
+
 class Problem(NamedTuple):
     """The settings a program is specialised on (hashable: its static argument). ``cost_count``: only the first
     that many scenarios count in the cost and the fuel budget, the rest are constraint scenarios (None: all
@@ -49,6 +65,10 @@ class Problem(NamedTuple):
     @classmethod
     def of(cls, config: TuneConfig, cost_count: Optional[int] = None) -> Problem:
         return cls(config.sim, config.objective, tuple(config.spec.free), cost_count)
+
+    def simulated(self) -> Problem:
+        """The problem as the simulation programs see it (``simulated_objective``)."""
+        return self._replace(objective=simulated_objective(self.objective))
 
     def gains(self, theta: jax.Array, base: Gains) -> Gains:
         """``ParameterSpec.unflatten`` (which needs only the tuned fields, not their bounds)."""
@@ -91,7 +111,8 @@ def cost_scale(gains: Gains, scenarios: Scenario, sim: SimConfig, objective: Obj
     """ISE, fuel, TV and the requirement surrogates per scenario at ``gains`` (the normalisation of the objective
     and the reference of the relative requirements)."""
     shares = DeviceShares.of(cast_tree(scenarios, jnp.float64))
-    return shares.map(partial(_scale_share, sim=sim, objective=objective), cast_tree(gains, jnp.float64))
+    return shares.map(partial(_scale_share, sim=sim, objective=simulated_objective(objective)),
+                      cast_tree(gains, jnp.float64))
 
 
 @partial(jax.jit, static_argnames=("problem",))
@@ -149,14 +170,14 @@ def value_and_grad_program(theta, shares: DeviceShares, base: Gains, scale: Cost
     """(gradient of the loss, Evaluation) at theta: forward mode (per-scenario Jacobians by jacfwd) or reverse
     mode (per-scenario vector-Jacobian products over checkpointed blocks), combined on the first device."""
     if mode == "forward":
-        summary, jacobians = shares.map(partial(_jacobian_share, problem=problem), theta, base)
+        summary, jacobians = shares.map(partial(_jacobian_share, problem=problem.simulated()), theta, base)
         return _combine_jacobians(summary, jacobians, scale, problem)
 
     def forward(theta, base, share):
         thetas = jnp.broadcast_to(theta, (jax.tree.leaves(share)[0].shape[0],) + theta.shape)
 
         def fields(ths):
-            summary = _per_scenario_share(ths, base, share, problem)
+            summary = _per_scenario_share(ths, base, share, problem.simulated())
             return _differentiated(summary), summary
 
         _, pullback, summary = jax.vjp(fields, thetas, has_aux=True)
@@ -183,7 +204,7 @@ def candidate_losses_program(thetas, shares: DeviceShares, base: Gains, scale: C
                              problem: Problem) -> Evaluation:
     """Evaluation with a leading axis K of K candidates thetas (K, n), in one vmapped forward simulation per
     device."""
-    summaries = shares.map(partial(_candidates_share, problem=problem), thetas, base, axis=1)
+    summaries = shares.map(partial(_candidates_share, problem=problem.simulated()), thetas, base, axis=1)
     return _combine_candidates(summaries, scale, problem)
 
 
@@ -197,7 +218,7 @@ def trust_probe_program(theta, shares: DeviceShares, base: Gains, problem: Probl
     """(RK4's trust metrics (B, 2), requirement met (B,)) per scenario. "Requirement met": the hard requirement
     margin on the output grid is > 0 and the controller's barrier was never crossed (the training set's
     feasibility test, per scenario)."""
-    return shares.map(partial(_probe_share, problem=problem), theta, base)
+    return shares.map(partial(_probe_share, problem=problem.simulated()), theta, base)
 
 
 def _data(base: Gains, scenarios: Scenario) -> tuple:

@@ -83,13 +83,15 @@ def with_constraints(scenarios: Scenario, constraints: Optional[Scenario]) -> tu
 
 
 def make_tuner(config: TuneConfig, scenarios: Scenario, base: Gains, trust_probe: Optional[Scenario] = None,
-               constraints: Optional[Scenario] = None) -> Tuner:
+               constraints: Optional[Scenario] = None, start_gains: Optional[Gains] = None) -> Tuner:
     """Bind the programs to the scenario sets and evaluate the start (value-and-gradient, trust probe).
     ``constraints``: scenarios whose requirement margin is constrained like the training set's but which do not
-    count in the cost or the fuel budget."""
+    count in the cost or the fuel budget. ``start_gains``: the gains the optimiser starts from (default ``base``, the
+    initial gains against which the costs are normalised and the relative requirements and budget stated); only
+    their tuned fields are read."""
     scenarios, cost_count = with_constraints(scenarios, constraints)
     scale = cost_scale(base, scenarios, config.sim, config.objective)
-    theta0 = config.spec.flatten(base)
+    theta0 = config.spec.flatten(base if start_gains is None else start_gains)
     mode = resolve_mode(config, theta0.size)
     value_and_grad = make_value_and_grad(config, base, scenarios, scale, mode, cost_count)
     candidate_losses = (make_candidate_losses(config, base, scenarios, scale, cost_count) if config.line_search
@@ -185,7 +187,8 @@ def load_checkpoint(path: Path) -> dict:
 
 def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
          progress: Optional[Progress] = None, checkpoint: Optional[Path] = None,
-         trust_probe: Optional[Scenario] = None, constraints: Optional[Scenario] = None) -> TuneResult:
+         trust_probe: Optional[Scenario] = None, constraints: Optional[Scenario] = None,
+         start_gains: Optional[Gains] = None) -> TuneResult:
     """Minimise the objective over ``scenarios`` (a batch) from ``base`` (default: the paper's gains).
 
     ``progress`` receives one dict per iteration (the history row plus ``eta``). With ``checkpoint``, the state
@@ -193,18 +196,20 @@ def tune(config: TuneConfig, scenarios: Scenario, base: Optional[Gains] = None,
     ``trust_probe`` (a batch not in the objective), a candidate is also rejected if RK4 is less trusted on one of
     those scenarios than at ``base``, or the requirement is lost on one (see ``probe_reason``). ``constraints``
     (a batch): their requirement margin is part of the barrier and of feasibility, as the training set's, but
-    they do not count in the cost or the fuel budget. The result's gains are the accepted iterate with the
-    lowest loss.
+    they do not count in the cost or the fuel budget. ``start_gains``: where the optimiser starts (default ``base``;
+    e.g. a neighbouring budget's tuned gains); the costs, budget and relative requirements stay relative to
+    ``base``, the result's ``initial_gains``. The result's gains are the accepted iterate with the lowest loss.
     """
     base = base if base is not None else paper_gains()
     start = time.perf_counter()
-    settings = settings_digest(replace(config, iterations=0), scenarios, base, trust_probe, constraints)
+    settings = settings_digest(replace(config, iterations=0), scenarios, base, trust_probe, constraints,
+                               *(() if start_gains is None else (start_gains,)))
     saved = load_checkpoint(checkpoint) if checkpoint is not None and checkpoint.exists() else None
     if saved is not None and saved.get("settings") != settings:      # refused before anything is compiled
         raise OtherSettings(f"{checkpoint}: computed under other settings than this run's (optimiser, objective, "
                             f"simulation, scenarios or gains differ); a resume never continues a run under new "
                             f"settings: start afresh with another --out")
-    tuner = make_tuner(config, scenarios, base, trust_probe, constraints)
+    tuner = make_tuner(config, scenarios, base, trust_probe, constraints, start_gains)
     state = init(tuner, saved)
     history = list(saved["history"]) if saved is not None else []
     while state.iteration < config.iterations and state.status == "running":   # a signal: the checkpoint
