@@ -595,7 +595,9 @@ def test_a_failing_figure_keeps_the_metrics_and_fs_below_fc_is_warned(tmp_path, 
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert metrics["scenarios"]["c"]["finite"] is True
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["config.toml", "metrics.json", "run.json",
-                                                                        "trajectories.npz"]
+                                                                        "summary.json", "trajectories.npz"]
+    warned = json.loads((tmp_path / "out" / "summary.json").read_text())["warnings"]     # after the figures
+    assert any("writing trajectories and figures failed" in w for w in warned)
 
 
 # ----------------------------------------------------------------------------------------- the memory guard

@@ -91,6 +91,11 @@ def test_simulate_case_writes_npz_metrics_and_figures(tmp_path, monkeypatch, cap
     printed = capsys.readouterr()
     assert "simulating paper-c" in printed.err and "done in" in printed.err     # progress: standard error
     assert printed.out.startswith("outputs in ") and "warning" not in printed.err
+    verdict = json.loads((out / "summary.json").read_text())       # the verdicts, read from the same metrics
+    assert verdict["scenarios"]["paper-c"] == {**{k: row[k] for k in ("finite", "violated", "margin", "violation_time",
+                                                                      "settling_time_005")},
+                                               "trust_flags": [], "step_halving": None}
+    assert verdict["warnings"] == [] and "claims" not in verdict
 
 
 def test_simulate_config_with_gains_file_and_fault_zoom(tmp_path, capsys):
@@ -236,6 +241,9 @@ def test_reproduce_short_run(tmp_path, capsys):
     report = (out / "report.md").read_text()
     assert "| paper's claim |" in report and "dt = 0.0005 s" in report
     assert report.count("not met") + report.count("| met |") == len(PAPER_CLAIMS)
+    claims = json.loads((out / "summary.json").read_text())             # the same verdicts as the report's
+    assert len(claims["claims"]) == len(PAPER_CLAIMS) and report.count("not met") == sum(
+        not c["met"] for c in claims["claims"]) and claims["claims_met"] == all(c["met"] for c in claims["claims"])
     assert "simulating paper-a, paper-b, paper-c" in capsys.readouterr().err
     # the comparison controllers on the same cases: figures, metrics and a report section per case
     compared = json.loads((out / "comparison" / "metrics.json").read_text())["scenarios"]

@@ -71,7 +71,7 @@ def test_no_point_leaves_the_box(run_dir):
 
 
 def test_report_and_results_agree_with_the_stage_files(run_dir):
-    results = json.loads((run_dir / "results.json").read_text())
+    results = json.loads((run_dir / "summary.json").read_text())
     random = json.loads((run_dir / "random.json").read_text())
     report = (run_dir / "report.md").read_text()
     assert results["random"] == random and random["done"] == random["budget"]
@@ -97,10 +97,10 @@ def test_a_run_killed_and_resumed_ends_with_the_same_search(run_dir, tmp_path):
         falsify_command(config, None, tmp_path / "run", None, {}, kill_at("iteration   1"))
     with pytest.raises(Killed):                       # resumed, killed again in the random comparison
         falsify_command(None, tmp_path / "run", None, None, {}, kill_at("random comparison"))
-    assert not (tmp_path / "run" / "results.json").exists()
+    assert not (tmp_path / "run" / "summary.json").exists()
     falsify_command(None, tmp_path / "run", None, None, {}, lambda _: None)
-    again = json.loads((tmp_path / "run" / "results.json").read_text())
-    first = json.loads((run_dir / "results.json").read_text())
+    again = json.loads((tmp_path / "run" / "summary.json").read_text())
+    first = json.loads((run_dir / "summary.json").read_text())
     assert again["search_worst"] == first["search_worst"]
     assert [p["u"] for p in again["points"]] == [p["u"] for p in first["points"]]
     assert again["random"]["done"] == again["random"]["budget"]
@@ -111,7 +111,7 @@ def test_pd_leaves_the_envelope_and_kvaerno5_confirms_it(tmp_path):
     table = {**SMALL, "controller": "pd", "horizon": 3.0, "onset": [0.5, 1.5], "starts": 8, "iterations": 8,
              "top": 1, "compare_random": False}
     result = falsify_command(write_config(tmp_path, table), None, tmp_path / "run", None, {}, lambda _: None)
-    points = json.loads((tmp_path / "run" / "results.json").read_text())["points"]
+    points = json.loads((tmp_path / "run" / "summary.json").read_text())["points"]
     assert points[0]["verdict"] == "violation" and points[0]["accurate"] <= 0
     assert any("real violation" in w for w in result.warnings)
     history = (tmp_path / "run" / "history.csv").read_text().splitlines()[1:]
@@ -128,11 +128,11 @@ def test_pd_leaves_the_envelope_and_kvaerno5_confirms_it(tmp_path):
       for m in ("recovery", "peak_torque", "torque_variation", "fuel", "late_envelope"))])
 def test_every_objective_and_envelope_runs_end_to_end(objective, envelope, tmp_path):
     """Each objective and envelope choice (besides the fixture's margin against the controller's envelope) runs
-    from its TOML to results.json, with finite values at every stage and the worst no better than the search's."""
+    from its TOML to summary.json, with finite values at every stage and the worst no better than the search's."""
     table = {**SMALL, "starts": 2, "iterations": 1, "top": 1, "onset_points": 2, "compare_random": False,
              "objective": objective, "envelope": envelope}
     falsify_command(write_config(tmp_path, table), None, tmp_path / "run", None, {}, lambda _: None)
-    result = json.loads((tmp_path / "run" / "results.json").read_text())
+    result = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert result["objective"] == objective and result["envelope"] == envelope
     assert np.isfinite(result["search_worst"]) and result["worst"] <= result["search_worst"]
     assert result["points"] and all(np.isfinite([p["fast"], p["fine"]]).all() for p in result["points"])

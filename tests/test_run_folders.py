@@ -284,7 +284,7 @@ def test_ctrl_c_stops_a_falsify_search_with_exit_130_and_it_resumes(tmp_path):
     assert f"resume with elppc falsify --resume {out}" in err.splitlines()[-1]
     done = _elppc(["falsify", "--resume", str(out)], {"XLA_FLAGS": ""}, timeout=600)
     assert done.returncode == 0, done.stderr
-    assert json.loads((out / "results.json").read_text())["search_worst"] <= 1
+    assert json.loads((out / "summary.json").read_text())["search_worst"] <= 1
 
 
 def test_a_signal_before_the_run_began_leaves_nothing(tmp_path):

@@ -78,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sim = commands.add_parser("simulate", help="simulate one built-in case or one TOML config",
                               description="Simulate one scenario; writes trajectories.npz, metrics.json, "
-                                          "config.toml and PNG figures into --out.")
+                                          "summary.json (the verdicts), config.toml and PNG figures into --out.")
     source = sim.add_mutually_exclusive_group(required=True)
     source.add_argument("--case", metavar="NAME", help="a built-in case of the paper (elppc_jax.PAPER_CASES: "
                         "paper-a, paper-b, paper-c)")
@@ -113,7 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     rep = commands.add_parser("reproduce", help="the paper's three cases, figures and report.md",
                               description="Run paper-a, paper-b and paper-c with the paper's gains in one batch; "
-                                          "writes figures, trajectories, metrics.json and report.md.")
+                                          "writes figures, trajectories, metrics.json, summary.json (the paper's "
+                                          "claims met or not) and report.md.")
     rep.add_argument("--out", type=_folder_path, metavar="DIR", default=Path("runs/reproduce"),
                      help="output folder (default runs/reproduce)")
     rep.add_argument("--horizon", type=float, default=20.0, help=argparse.SUPPRESS)   # for quick tests
@@ -171,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
                                           "error) by projected gradient steps from many starts at once; confirm "
                                           "the worst at dt/5 and with Kvaerno5; compare with a random sample of "
                                           "the same budget. Writes report.md, worst_<k>.toml (rerun with elppc "
-                                          "simulate --config), worst_<k>.png, history.csv and results.json.")
+                                          "simulate --config), worst_<k>.png, history.csv and summary.json.")
     fal.add_argument("--config", type=Path, metavar="FILE", help="a TOML file with a [falsify] table (optional; "
                      "elppc config --show falsify)")
     fal.add_argument("--gains", type=Path, metavar="FILE", help="gains.toml (e.g. from elppc tune); default the "

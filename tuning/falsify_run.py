@@ -10,7 +10,7 @@ Stages and the files they leave (each written atomically; a resumed run redoes o
 - random comparison: ``random.json`` after every chunk (the measured gradient cost, the budget in scenarios, how
   many are done and the worst found);
 - outputs: ``worst_<k>.toml`` (a config that ``elppc simulate --config`` reruns exactly), ``worst_<k>.png``
-  (errors against the envelope and torques), ``results.json`` and ``report.md``.
+  (errors against the envelope and torques), ``summary.json`` and ``report.md``.
 """
 
 from __future__ import annotations
@@ -178,7 +178,7 @@ def _write_worst(run: FalsifyRunConfig, gains: Gains, points: list[dict], out_di
 def run_falsify(run: FalsifyRunConfig, gains: Gains, label: str, out_dir: Path,
                 progress: Progress = print) -> FalsifySummary:
     """The whole run in ``out_dir`` (module docstring); a run whose files are there continues from them. Returns
-    the results (``results.json``): the search's and the random sample's worst values and the confirmed worst
+    the results (``summary.json``): the search's and the random sample's worst values and the confirmed worst
     points."""
     search = run.search
     begun = time.perf_counter()
@@ -207,6 +207,6 @@ def run_falsify(run: FalsifyRunConfig, gains: Gains, label: str, out_dir: Path,
                              worst=min([float(np.min(result.hard))] + [p["fast"] for p in worst["points"]]),
                              random=random, points=worst["points"],
                              violations=sum(p["verdict"] == "violation" for p in worst["points"]))
-    write_atomic(out_dir / "results.json", json.dumps(results.to_json(), indent=2))
+    write_atomic(out_dir / "summary.json", json.dumps(results.to_json(), indent=2))
     write_atomic(out_dir / "report.md", falsify_report(run, label, gains, result, worst, random, seconds))
     return results

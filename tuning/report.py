@@ -100,6 +100,13 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     return [line(header), "|" + "|".join("---" for _ in header) + "|"] + [line(row) for row in rows]
 
 
+def claim_rows(rows: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The paper's claims checked on the cases of ``rows`` that have them: claim, case, condition, value (None:
+    never reached), met (summary.json of ``elppc reproduce``)."""
+    return [dict(claim=c.text, case=c.case, condition=c.condition(), value=rows[c.case][c.metric],
+                 met=c.met(rows[c.case][c.metric])) for c in PAPER_CLAIMS if c.case in rows]
+
+
 def claims_table(rows: Mapping[str, Mapping[str, Any]]) -> list[str]:
     body = []
     for claim in PAPER_CLAIMS:

@@ -3,11 +3,12 @@ run directory and return what the command line prints. No argument parsing here.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, NamedTuple, Optional, Sequence
+from typing import Any, Callable, Mapping, NamedTuple, Optional, Sequence
 
 import jax
 import numpy as np
@@ -24,8 +25,9 @@ from .plots import compared_errors_figure, compared_torques_figure, save_figure
 from .outputs import derived_metrics, failure_warning, metrics_row, trajectory_arrays, write_atomic, write_metrics, \
     write_trajectories
 from .progress import KVAERNO5_TIME_LIMIT_S, TimeLimitReached, duration
-from .report import describe, render_report
+from .report import claim_rows, describe, render_report
 from .step_check import compare, describe as describe_check
+from .summaries import SimulationSummary
 from .toml_dump import dump_experiment
 
 Progress = Callable[[str], None]
@@ -219,7 +221,25 @@ def run_simulate(exp: Experiment, name: str, out_dir: Path, progress: Progress =
     warnings = scenario_warnings(name, rows[name], exp.sim, checks.get(name)) + warnings
     files += _timed_figures(progress, lambda: write_scenario(run.result, 0, exp, out_dir, name, rows[name]),
                             warnings)
+    files.append(write_summary(out_dir, simulation_summary(rows, exp.sim, checks, warnings)))
     return RunResult(out_dir, rows, warnings, files)
+
+
+VERDICT_METRICS = ("finite", "violated", "margin", "violation_time", "settling_time_005")
+
+
+def simulation_summary(rows: Mapping[str, Mapping[str, Any]], sim: SimConfig, checks: Mapping[str, Mapping],
+                       warnings: Sequence[str], claims: Optional[list[dict]] = None) -> SimulationSummary:
+    """The verdicts of simulated scenarios (``SimulationSummary``) from their metrics ``rows`` under ``sim`` and
+    their step-halving records ``checks``."""
+    return SimulationSummary(
+        {name: {**{k: row[k] for k in VERDICT_METRICS}, "trust_flags": trust_flags(row, sim),
+                "step_halving": checks[name]["verdict"] if name in checks else None} for name, row in rows.items()},
+        list(warnings), claims)
+
+
+def write_summary(out_dir: Path, summary: SimulationSummary) -> Path:
+    return write_atomic(out_dir / "summary.json", json.dumps(summary.to_json(), indent=2, allow_nan=False) + "\n")
 
 
 def _run_label(name: str, row: dict) -> str:
@@ -285,6 +305,7 @@ def run_reproduce(out_dir: Path, horizon: float = 20.0, progress: Progress = pri
                for case in cases}
     report = out_dir / "report.md"
     write_atomic(report, render_report(rows, sim, gains, elapsed, figures, warnings, comparison))
-    progress(f"wrote {report}")
-    return RunResult(out_dir, rows, warnings, files + [report])
+    summary = write_summary(out_dir, simulation_summary(rows, sim, checks, warnings, claim_rows(rows)))
+    progress(f"wrote {report}, {summary.name}")
+    return RunResult(out_dir, rows, warnings, files + [report, summary])
 

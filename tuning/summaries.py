@@ -1,6 +1,6 @@
 """What each command's run returns, typed: ``run_tune`` a ``TuneSummary`` (summary.json), ``sweep`` a
 ``SweepSummary`` (summary.json), ``sweep_candidates`` a ``CandidatesSummary`` (comparison.json beside the
-candidates' summaries), ``run_falsify`` a ``FalsifySummary`` (results.json). The command line's warnings and exit
+candidates' summaries), ``run_falsify`` a ``FalsifySummary`` (summary.json). The command line's warnings and exit
 gates (``tuning.commands``) and Python callers read their fields; ``to_json`` is the file's object, key for key.
 The nested statements (held-out changes, requirement rows, quantiles, confirmed points) stay JSON records: they are
 written and read as such, and ``tuning.signoff`` / ``tuning.falsify_run`` document their keys."""
@@ -84,7 +84,7 @@ class CandidatesSummary:
 
 @dataclass(frozen=True)
 class FalsifySummary:
-    """A worst-case search's results (results.json): the worst value of its starts, of the search, and after the
+    """A worst-case search's results (summary.json): the worst value of its starts, of the search, and after the
     onset grid (``worst``); the random sample of the same budget (None when not compared); the confirmed worst
     points (``falsify_run._worst_points``: u, fast, accurate, verdict, ...) and how many Kvaerno5 confirms as
     violations."""
@@ -105,3 +105,30 @@ class FalsifySummary:
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
+
+
+@dataclass(frozen=True)
+class SimulationSummary:
+    """The verdicts of ``elppc simulate`` and ``elppc reproduce`` (summary.json; the full metrics are in
+    metrics.json): per scenario whether it stayed finite and inside the envelope (margin, first violation time,
+    settling time to 0.05 rad), the trust flags its integrator raised (``diagnostics.trust_flags``; empty: the
+    result is trusted) and the step-halving check's verdict where one ran (None otherwise); the run's warnings
+    (trust, step halving, outputs that failed; the input warnings the command line adds are not among them);
+    for reproduce, ``claims``: each of the paper's claims checked (claim, case, condition, value, met)."""
+
+    scenarios: dict[str, dict[str, Any]]
+    warnings: list[str]
+    claims: Optional[list[dict[str, Any]]] = None
+
+    @property
+    def claims_met(self) -> bool:
+        """Every checked claim of the paper holds (True without claims)."""
+        return all(c["met"] for c in self.claims or ())
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        if self.claims is None:
+            del out["claims"]
+        else:
+            out["claims_met"] = self.claims_met
+        return out
