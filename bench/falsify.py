@@ -4,11 +4,12 @@ simulated scenario-steps, and its known answers.
     python bench/falsify.py [--starts 12] [--iterations 6] [--horizon 5] [--sweep 10000] [--tuned GAINS] [--markdown]
                             [--rows pd paper weak tuned] [--no-known-answers] [--learning-rate X] [--patience N]
 
-Budget: the search's random screen (``--screen`` x starts forward runs, whose worst become the starts) and one
-gradient evaluation of every start per iteration, charged at its measured cost in forward runs (value-and-gradient
-time / forward time of the same batch, measured here): screen + starts x (1 + iterations) x that cost, in
-scenarios of the same horizon and integrator (``tuning.falsify_run.search_budget``). Compared at that budget: a
-random sample of the same distribution (the stream's first scenarios, the screen's included) and CMA-ES
+Budget: the search's random screen (``--screen`` x starts forward runs, whose worst become the starts), one gradient
+evaluation of every start per iteration, charged at its measured cost in forward runs (value-and-gradient time /
+forward time of the same batch, measured here), and the onset grid of its ``top`` worst points (as ``elppc falsify``
+does: ``onset_points`` + 1 forward runs each): screen + starts x (1 + iterations) x that cost + top x (onset_points
++ 1), in scenarios of the same horizon and integrator (``tuning.falsify_run.search_budget``). Compared at that
+budget: a random sample of the same distribution (the stream's first scenarios, the screen's included) and CMA-ES
 (the bench extra's ``cma``; every draw of the unit cube, the reference family and the onset included, popsize =
 starts, bounds [0, 1]); and a random sweep of ``--sweep`` scenarios, of which the search uses the stated fraction.
 Known answers, searched and confirmed by Kvaerno5 (violation, numerical or holds) with the iteration at which the
@@ -59,8 +60,8 @@ def main() -> None:
     import elppc_jax as ej
     from elppc_jax.simulate import cast_tree
     from elppc_jax.sim_config import Execution
-    from tuning.falsify import FalsifyConfig, confirm, evaluate_points, falsify, held_columns, search_values, \
-        start_points
+    from tuning.falsify import FalsifyConfig, confirm, evaluate_points, falsify, held_columns, refine_onset, \
+        search_values, start_points
     from tuning.falsify_run import gradient_cost, search_budget
     from tuning.objective import ObjectiveConfig
     from tuning.sampling import ScenarioDistribution, n_draws, unit_draws
@@ -115,9 +116,11 @@ def main() -> None:
     lines = [f"{args.starts} starts{screened} x {args.iterations} iterations (projected Adam, learning rate "
              f"{config.learning_rate:g}, patience {config.patience}, soft-min sharpness annealed from "
              f"{config.sharpness:g} to a gap of "
-             f"{config.gap_tolerance:g}), {args.horizon:g} s scenarios, implicit-kick at dt 2e-3, the tuner's default "
+             f"{config.gap_tolerance:g}), then the onset of its {config.top} worst on a {config.onset_points}-value "
+             f"grid (as elppc falsify), {args.horizon:g} s scenarios, implicit-kick at dt 2e-3, the tuner's default "
              f"distribution with the onset in [{dist.onset[0]:g}, {dist.onset[1]:g}] s; {len(jax.devices())} "
-             f"devices. Budgets in scenarios of this horizon and integrator, the screen included. Values are "
+             f"devices. Budgets in scenarios of this horizon and integrator, the screen and the onset grid "
+             f"included. Values are "
              f"minimised: the envelope margin, or minus a requirement metric (N m for peak torque and torque "
              f"variation).",
              "", "| controller | objective | search (Kvaerno5) | random, same budget | CMA-ES, same budget | "
@@ -129,15 +132,19 @@ def main() -> None:
             config_ = replace(config, objective=objective, sim=replace(sim, controller=controller))
             result = falsify(gains, dist, config_)
             cost = gradient_cost(result.history, forward_seconds(gains, config_))
-            budget = search_budget(config_, cost)
+            budget = search_budget(config_, cost)        # the onset grid of the top points included
+            refined_u, refined = refine_onset(gains, dist, result.u[result.order[:config_.top]], config_,
+                                              points=config_.onset_points)
+            worst = refined_u[np.argmin(refined)][None]
+            found = min(float(result.hard.min()), float(refined.min()))
             values = sweep_values_of(gains, max(args.sweep, budget), config_)
             rand, sweep = float(values[:budget].min()), float(values[:args.sweep].min())
             cmaes = cma_worst(gains, budget, config_)
-            checked = confirm(gains, dist, result.u[result.order[:1]], config_)
-            won = float(result.hard.min()) <= min(rand, cmaes, sweep) and budget <= args.sweep / 10
+            checked = confirm(gains, dist, worst, config_)
+            won = found <= min(rand, cmaes, sweep) and budget <= args.sweep / 10
             wins.append(won)
             verdict = f", {checked.verdict[0]}" if objective == "margin" else ""
-            lines.append(f"| {label} | {objective} | {result.hard.min():.4f} ({checked.accurate[0]:.4f}{verdict}) | "
+            lines.append(f"| {label} | {objective} | {found:.4f} ({checked.accurate[0]:.4f}{verdict}) | "
                          f"{rand:.4f} | {cmaes:.4f} | {sweep:.4f} | {budget} ({100 * budget / args.sweep:.1f} %) | "
                          f"{cost:.1f} | {result.history[-1]['soft_gap']:.2g} | {'yes' if won else '**no**'} |")
             print(lines[-1], flush=True)

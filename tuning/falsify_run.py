@@ -109,9 +109,11 @@ def _count(state: dict, values: np.ndarray) -> None:
 
 
 def search_budget(config: FalsifyConfig, cost: float) -> int:
-    """The search's budget in forward runs of a scenario: its screen, and (1 + iterations) x starts gradient
-    evaluations at ``cost`` forward runs each."""
-    return int(math.floor(screen_size(config) + config.starts * (1 + config.iterations) * cost))
+    """The search's budget in forward runs of a scenario: its screen, (1 + iterations) x starts gradient
+    evaluations at ``cost`` forward runs each, and the onset grid of its ``top`` worst points (``onset_points``
+    + 1 forward runs each, ``falsify.refine_onset``)."""
+    grid = min(config.top, config.starts) * (config.onset_points + 1)
+    return int(math.floor(screen_size(config) + config.starts * (1 + config.iterations) * cost)) + grid
 
 
 def _random_comparison(run: FalsifyRunConfig, gains: Gains, result: FalsifyResult, out_dir: Path,

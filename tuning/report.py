@@ -366,8 +366,9 @@ def falsify_report(run: FalsifyRunConfig, label: str, gains: Gains, result: Fals
              f"| the search, after the onset grid of its {len(worst['points'])} worst | "
              f"{min([np.min(result.hard)] + [p['fast'] for p in worst['points']]):.6g} |"]
     if random:
-        lines.append(f"| random sample, same budget ({random['budget']} scenarios, the screen included; gradient "
-                     f"charged at {random['cost']:.1f} forward runs) | {random['best']:.6g} (scenario "
+        lines.append(f"| random sample, same budget ({random['budget']} scenarios, the screen and the onset grid "
+                     f"included; gradient charged at {random['cost']:.1f} forward runs) | {random['best']:.6g} "
+                     f"(scenario "
                      f"{random['best_index']}) |")
     lines += ["", "## Worst points, confirmed", "",
               "| k | start | search | after onset grid | dt/5 | Kvaerno5 | verdict | closest approach |",
