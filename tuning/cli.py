@@ -137,6 +137,24 @@ def build_parser() -> argparse.ArgumentParser:
     _gate_flag(tun, GATES["tune"])
     for name in ("n-train-random", "n-heldout", "n-trust-probe", "horizon"):   # small settings for tests, quick looks
         tun.add_argument(f"--{name}", type=float if name == "horizon" else int, help=argparse.SUPPRESS)
+    frt = commands.add_parser("front", help="the ISE-fuel trade-off: tuned gains for a series of fuel budgets",
+                              description="Tune (as elppc tune) for each fuel budget in turn, each from the previous "
+                                          "budget's gains, each signed off on the same held-out set; writes "
+                                          "front.csv, front.json, front.png, gains_<k>.toml and a tuning run per "
+                                          "point (point_<k>/) into --out.")
+    frt.add_argument("--config", type=Path, metavar="FILE", help="a TOML file with a [tune] table (optional)")
+    frt.add_argument("--budgets", type=float, nargs="+", metavar="B", help="fuel budgets, mean fuel over the "
+                     "training set relative to the initial gains', increasing, each >= 1 (default 1 1.02 1.05 1.1 1.2 "
+                     "1.35 1.5)")
+    frt.add_argument("--iterations", type=int, help="tuning iterations of the first budget (default [tune]'s, 30)")
+    frt.add_argument("--iterations-per-point", type=int, metavar="N", help="tuning iterations of every later "
+                     "budget (default 10: each starts from its neighbour's gains)")
+    frt.add_argument("--resume", type=_folder_path, metavar="RUN_DIR", help="continue the front in RUN_DIR")
+    frt.add_argument("--out", type=_folder_path, metavar="DIR", help="run folder (default runs/front)")
+    _memory_flag(frt)
+    _gate_flag(frt, GATES["front"])
+    for name in ("n-train-random", "n-heldout", "n-trust-probe", "horizon"):   # small settings for tests, quick looks
+        frt.add_argument(f"--{name}", type=float if name == "horizon" else int, help=argparse.SUPPRESS)
     swp = commands.add_parser("sweep", help="Monte Carlo fault sweep: violation rate with a confidence bound",
                               description="Simulate N seeded random fault scenarios in chunks; writes results.csv, "
                                           "summary.md, summary.json and the worst cases into --out.")
@@ -223,6 +241,15 @@ def _tune(args: argparse.Namespace):
     flags = {"iterations": args.iterations, "n_train_random": args.n_train_random, "n_heldout": args.n_heldout,
              "n_trust_probe": args.n_trust_probe, "horizon": args.horizon, "adversarial": args.adversarial}
     return tune_command(args.config, args.resume, args.out, flags, _progress, args.max_memory)
+
+
+def _front(args: argparse.Namespace):
+    from .commands import front_command
+
+    flags = {"budgets": args.budgets, "iterations": args.iterations, "iterations_per_point": args.iterations_per_point,
+             "n_train_random": args.n_train_random, "n_heldout": args.n_heldout, "n_trust_probe": args.n_trust_probe,
+             "horizon": args.horizon}
+    return front_command(args.config, args.resume, args.out, flags, _progress, args.max_memory)
 
 
 def _sweep(args: argparse.Namespace):
@@ -328,7 +355,7 @@ def _run(args: argparse.Namespace) -> int:
         _emit(sys.stderr, cache_warning)
     if args.command != "sweep" or not (args.distributed or args.coordinator):
         start_backend()        # a distributed sweep starts it after jax.distributed.initialize
-    result = {"simulate": _simulate, "reproduce": _reproduce, "tune": _tune, "sweep": _sweep,
+    result = {"simulate": _simulate, "reproduce": _reproduce, "tune": _tune, "front": _front, "sweep": _sweep,
               "falsify": _falsify}[args.command](args)
     for line in result.warnings:
         _emit(sys.stderr, line)

@@ -19,6 +19,7 @@ from .config import experiment_from_dict, load_config, load_gains, read_toml, va
 from .diagnostics import friction_warnings
 from .falsify_config import falsify_run_from_table
 from .falsify_run import run_falsify
+from .front import DEFAULT_BUDGETS, DEFAULT_ITERATIONS, check_budgets, run_front
 from .hosts import is_writer
 from .memory import check_simulation, check_sweep, check_tune
 from .outputs import previous_generation, usable_generation, write_atomic
@@ -34,7 +35,8 @@ from .tune_config import tune_run_from_table
 from .tune_run import check_start, run_tune
 
 Progress = Callable[[str], None]
-DEFAULT_FOLDERS = {"tune": Path("runs/tune"), "sweep": Path("runs/sweep"), "falsify": Path("runs/falsify")}
+DEFAULT_FOLDERS = {"tune": Path("runs/tune"), "sweep": Path("runs/sweep"), "falsify": Path("runs/falsify"),
+                   "front": Path("runs/front")}
 """The run folder of a resumable command without --out."""
 RESUME_MAY_CHANGE = ("iterations",)
 """The flags a resumed tuning run may change: more iterations continue the same run."""
@@ -195,6 +197,49 @@ def tune_command(config: Optional[Path], resume: Optional[Path], out: Optional[P
     gates = {"not-validated": f"accurate check: {summary.accurate_check}"} if not summary.validated else {}
     if failed:
         gates["requirement"] = f"{len(failed)} of {len(summary.requirements)} requirements fail"
+    return RunResult(out_dir, {}, warnings, [], gates)
+
+
+def front_command(config: Optional[Path], resume: Optional[Path], out: Optional[Path],
+                  flags: Mapping[str, object], progress: Progress, max_memory: Optional[float] = None) -> RunResult:
+    """``elppc front``: a new front in ``out`` (default runs/front) from the [tune] table of ``config`` with the
+    flags' ``budgets`` and ``iterations`` (defaults ``front.DEFAULT_BUDGETS`` and ``DEFAULT_ITERATIONS``) and the
+    [tune] flags, or the front in ``resume`` continued with its saved settings (flags that differ are refused).
+    The run folder is locked for the run."""
+    flags = {k: v for k, v in flags.items() if v is not None}
+    if resume is not None:
+        _resume_folder(resume, out)
+        out_dir, flag = resume, "--resume"
+    else:
+        out_dir, flag = out or DEFAULT_FOLDERS["front"], "--out"
+    with run_folder(out_dir, flag, "elppc front", resume=resume is not None) as folder:
+        if resume is not None:
+            folder.verify_settings()
+            saved = _saved_table(out_dir / "front_table.json", ("table", "budgets", "iterations"))
+            settings = {**saved["table"], "budgets": saved["budgets"], "iterations_per_point": saved["iterations"]}
+            _refuse_changed_flags(flags, settings, "front")
+            table, budgets, iterations = saved["table"], saved["budgets"], saved["iterations"]
+        else:
+            if folder.begun:
+                raise ValueError(f"--out = {out_dir}: holds a front already; use --resume {out_dir} or another "
+                                 "--out")
+            budgets = list(check_budgets(flags.pop("budgets", DEFAULT_BUDGETS)))
+            iterations = int(flags.pop("iterations_per_point", DEFAULT_ITERATIONS))
+            if iterations < 1:
+                raise ValueError(f"--iterations-per-point = {iterations}: allowed range is an integer >= 1")
+            table = {**_command_table(config, "tune"), **flags}
+        run = tune_run_from_table(table)
+        check_tune(run, max_memory)
+        check_start(run)
+        if resume is None:
+            write_atomic(out_dir / "front_table.json", json.dumps(dict(table=table, budgets=budgets,
+                                                                       iterations=iterations)))
+            folder.begin(["front_table.json"])
+        front = run_front(run, budgets, out_dir, progress, iterations)
+    not_validated = [str(p["point"]) for p in front.points if not p["validated"]]
+    warnings = [f"warning: points {', '.join(not_validated)} not validated by the accurate integrator (see "
+                "point_<k>/report.md)"] if not_validated else []
+    gates = {"not-validated": f"{len(not_validated)} of {len(front.points)} points"} if not_validated else {}
     return RunResult(out_dir, {}, warnings, [], gates)
 
 

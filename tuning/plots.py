@@ -333,3 +333,27 @@ def paired_metrics_figure(a: dict[str, np.ndarray], b: dict[str, np.ndarray], la
         ax.grid(alpha=0.3)
         ax.legend(fontsize="small", loc="upper left")
     return fig
+
+
+def front_figure(fuel: np.ndarray, fuel_ci: np.ndarray, ise: np.ndarray, ise_ci: np.ndarray, labels: Sequence[str],
+                 validated: Sequence[bool], title: str) -> Figure:
+    """The trade-off front: held-out change of mean ISE against that of mean fuel (%, paired against the initial
+    gains, drawn at the origin), each point with its 95 % intervals (``*_ci``: (points, 2), relative) and its
+    label (its budget); a point not validated by the accurate integrator is drawn hollow."""
+    fig = Figure(figsize=(7.5, 5.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    fig.suptitle(title, fontsize="large")
+    x, y = 100 * np.asarray(fuel, float), 100 * np.asarray(ise, float)
+    xerr = np.abs(100 * np.asarray(fuel_ci, float).T - x)
+    yerr = np.abs(100 * np.asarray(ise_ci, float).T - y)
+    ax.errorbar(x, y, xerr=xerr, yerr=yerr, fmt="-", color=SIGNAL_COLOUR, ecolor="0.6", lw=1.2, capsize=3)
+    for xi, yi, label, ok in zip(x, y, labels, validated):
+        ax.plot(xi, yi, "o", ms=7, color=SIGNAL_COLOUR, mfc=SIGNAL_COLOUR if ok else "white")
+        ax.annotate(label, (xi, yi), textcoords="offset points", xytext=(6, 6), fontsize="small")
+    ax.plot(0.0, 0.0, "s", ms=8, color="0.3", label="initial gains (the paper's)")
+    ax.set_xlabel("mean fuel on the held-out set, change against the initial gains [%]")
+    ax.set_ylabel("mean ISE on the held-out set, change [%]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    return fig

@@ -46,7 +46,8 @@ class RunResult(NamedTuple):
     failed_gates: dict[str, str] = {}
 
 
-GATES = {"tune": ("not-validated", "requirement"), "sweep": ("violation",), "falsify": ("violation",)}
+GATES = {"tune": ("not-validated", "requirement"), "sweep": ("violation",), "falsify": ("violation",),
+         "front": ("not-validated",)}
 """The result checks a command's ``--fail-on`` can name: not-validated (the accurate integrator did not validate
 the tuned gains), requirement (a requirement fails its sign-off on the held-out set), violation (a sweep scenario
 that left the envelope and was not shown to be numerical; a worst point that Kvaerno5 confirms)."""

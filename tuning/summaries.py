@@ -132,3 +132,19 @@ class SimulationSummary:
         else:
             out["claims_met"] = self.claims_met
         return out
+
+
+@dataclass(frozen=True)
+class FrontSummary:
+    """The trade-off front (front.json; front.csv holds the same rows): per budget, in the order tuned, its
+    ``TuneSummary`` fields that the front reports (``front.FRONT_COLUMNS``), one dict each."""
+
+    points: list[dict[str, Any]]
+
+    @property
+    def validated(self) -> int:
+        """How many points the accurate integrator validated."""
+        return sum(bool(p["validated"]) for p in self.points)
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)

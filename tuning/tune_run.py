@@ -218,8 +218,11 @@ def check_start(run: TuneRunConfig) -> None:
     trust_probe_set(run, base, heldout)
 
 
-def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> TuneSummary:
-    """Tune, validate and write the run directory; an existing checkpoint in ``out_dir`` is resumed."""
+def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print,
+             start_gains: Optional[Gains] = None) -> TuneSummary:
+    """Tune, validate and write the run directory; an existing checkpoint in ``out_dir`` is resumed.
+    ``start_gains``: where the optimiser starts (default the initial gains, the paper's; ``tune.tune``); every
+    statement stays paired against the initial gains."""
     out_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     base = paper_gains()
@@ -246,7 +249,7 @@ def run_tune(run: TuneRunConfig, out_dir: Path, progress: Progress = print) -> T
         write_atomic(out_dir / "adversarial.json", json.dumps(adversarial, indent=2))
     else:
         result, adversarial = tune(run.tune, train, base, progress=on_iteration, checkpoint=ckpt,
-                                   trust_probe=probe), None
+                                   trust_probe=probe, start_gains=start_gains), None
     _write_history(out_dir / "history.csv", result.history)
     write_atomic(out_dir / "gains.toml",
                  gains_toml(result.gains, "Tuned by `elppc tune`; load with `elppc simulate --gains gains.toml`"))
