@@ -138,7 +138,7 @@ def run_front(run: TuneRunConfig, budgets: Sequence[float], out_dir: Path, progr
 
         save_figure(front_figure(columns("fuel_change")[:, 0], columns("fuel_low", "fuel_high"),
                                  columns("ise_change")[:, 0], columns("ise_low", "ise_high"),
-                                 [f"{r['budget']:g}" for r in rows],
+                                 [f"b = {r['budget']:g}" for r in rows],
                                  [r["validated"] for r in rows],
                                  f"ISE against fuel, {rows[0]['budget']:g} to {rows[-1]['budget']:g} x the initial "
                                  "gains' fuel (held-out set)"), out_dir / "front.png")
