@@ -31,6 +31,9 @@ def probe() -> dict:
     """The quantities of one commit (module docstring), in seconds; runs inside the commit's worktree."""
     import time
 
+    here = Path(__file__).resolve().parent          # bench/ holds a tuning.py: the package must win
+    sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != here]
+
     from tuning.host import set_host_xla_flags
     set_host_xla_flags(os.environ, 2)
     import jax
@@ -109,7 +112,9 @@ def main() -> None:
                 for commit, tree in trees.items():
                     env = {**os.environ, "PYTHONPATH": str(tree)}
                     done = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--probe"], cwd=tree,
-                                          env=env, capture_output=True, text=True, check=True)
+                                          env=env, capture_output=True, text=True)
+                    if done.returncode:
+                        raise SystemExit(f"the probe failed at {commit}:\n{done.stderr[-3000:]}")
                     runs[commit].append(json.loads(done.stdout.strip().splitlines()[-1]))
                     print(f"round {round_ + 1}: {commit} done", file=sys.stderr, flush=True)
         finally:
