@@ -126,6 +126,15 @@ def _resume_folder(resume: Path, out: Optional[Path]) -> None:
         raise ValueError(f"--resume = {resume}: not a folder; name the run folder to resume")
 
 
+def _run_folder_of(resume: Optional[Path], out: Optional[Path], command: str) -> tuple[Path, str]:
+    """(the run folder, the flag that named it): ``resume`` (checked by ``_resume_folder``) or ``out``, default
+    the command's ``DEFAULT_FOLDERS`` entry."""
+    if resume is not None:
+        _resume_folder(resume, out)
+        return resume, "--resume"
+    return out or DEFAULT_FOLDERS[command], "--out"
+
+
 def _verified_checkpoint(folder: Path, progress: Progress) -> None:
     """Make ``folder/checkpoint.npz`` loadable for the resume: if it is damaged (or missing) and the previous
     generation (``checkpoint.prev.npz``, see ``tuning.outputs.PREVIOUS_GENERATION``) loads, that one is copied
@@ -207,11 +216,7 @@ def front_command(config: Optional[Path], resume: Optional[Path], out: Optional[
     [tune] flags, or the front in ``resume`` continued with its saved settings (flags that differ are refused).
     The run folder is locked for the run."""
     flags = {k: v for k, v in flags.items() if v is not None}
-    if resume is not None:
-        _resume_folder(resume, out)
-        out_dir, flag = resume, "--resume"
-    else:
-        out_dir, flag = out or DEFAULT_FOLDERS["front"], "--out"
+    out_dir, flag = _run_folder_of(resume, out, "front")
     with run_folder(out_dir, flag, "elppc front", resume=resume is not None) as folder:
         if resume is not None:
             folder.verify_settings()
@@ -365,13 +370,9 @@ def falsify_command(config: Optional[Path], resume: Optional[Path], out: Optiona
     ``config`` against ``gains`` (default the paper's), or the search in ``resume`` continued with its saved
     settings and gains (flags that differ from them are refused). The run folder is locked for the run."""
     flags = {k: v for k, v in flags.items() if v is not None}
-    if resume is not None:
-        if gains is not None:
-            raise ValueError("--resume: the gains are those of the run; do not give --gains")
-        _resume_folder(resume, out)
-        folder, flag = resume, "--resume"
-    else:
-        folder, flag = out or DEFAULT_FOLDERS["falsify"], "--out"
+    if resume is not None and gains is not None:
+        raise ValueError("--resume: the gains are those of the run; do not give --gains")
+    folder, flag = _run_folder_of(resume, out, "falsify")
     with run_folder(folder, flag, "elppc falsify", resume=resume is not None) as taken:
         if resume is not None:
             taken.verify_settings()
